@@ -1,0 +1,119 @@
+"""`minebl`: run the pipeline, or run it on the simulator and score it (demo)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from minebl_ros.pipeline import NODES, Pipeline, default_param_files
+
+
+class CliError(Exception):
+    """A user-facing failure: printed as one line, exit code 1, no traceback."""
+
+
+def _pipeline(args: argparse.Namespace, nodes=NODES) -> Pipeline:
+    files = [Path(p) for p in args.params] if args.params else default_param_files()
+    overrides: dict[str, dict[str, str]] = {}
+    if args.scenario:
+        overrides["camera_node"] = {"scenario": args.scenario}
+    log_dir = Path(args.log_dir) if getattr(args, "log_dir", None) else None
+    return Pipeline(param_files=files, overrides=overrides, nodes=nodes, log_dir=log_dir)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    nodes = [n for n in NODES if not (args.no_camera and n == "camera_node")]
+    pipe = _pipeline(args, nodes)
+    pipe.start()
+    print(f"running {', '.join(nodes)} (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}); Ctrl-C stops")
+    try:
+        deadline = time.monotonic() + args.duration if args.duration > 0 else None
+        while deadline is None or time.monotonic() < deadline:
+            dead = pipe.dead()
+            if dead:
+                raise CliError(f"node exited: {dead}")
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        pipe.stop()
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from minebl_ros.core.metrics import MetricsError
+    from minebl_ros.ros.collector import PoseCollector
+
+    pipe = _pipeline(args)
+    rclpy.init(args=[])
+    collector = PoseCollector()
+    executor = SingleThreadedExecutor()
+    executor.add_node(collector)
+    pipe.start()
+    print(f"demo: {len(NODES)} nodes as processes, scenario '{args.scenario or 'default'}', {args.duration:.0f} s")
+    try:
+        deadline = time.monotonic() + args.duration
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+            dead = pipe.dead()
+            if dead:
+                raise CliError(f"node exited early: {dead} (logs in {args.log_dir})")
+    finally:
+        codes = pipe.stop()
+        executor.remove_node(collector)
+        collector.destroy_node()
+        rclpy.try_shutdown()
+    try:
+        summary = collector.summary()
+    except MetricsError as exc:
+        raise CliError(
+            f"no localization to score: {exc} ({len(collector.estimates)} poses, "
+            f"{len(collector.truths)} ground-truth poses; node logs in {args.log_dir})"
+        ) from exc
+    print(f"localization error vs ground truth: {summary.format()}")
+    print(f"availability: {summary.count} poses for {len(collector.truths)} frames; node exit codes {codes}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="minebl", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--params", action="append", help="parameter file (repeatable; default: the bundled ones)")
+        sp.add_argument("--scenario", default=None, help="simulator scenario name or YAML path")
+        sp.add_argument("--log-dir", default="log/minebl", help="directory for the node logs")
+
+    run = sub.add_parser("run", help="run the pipeline, one process per node")
+    common(run)
+    run.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: until Ctrl-C)")
+    run.add_argument("--no-camera", action="store_true", help="leave out camera_node (a real RealSense driver feeds it)")
+    run.set_defaults(func=cmd_run)
+
+    demo = sub.add_parser("demo", help="run the pipeline on the simulator and print the localization error")
+    common(demo)
+    demo.add_argument("--duration", type=float, default=20.0, help="seconds to run")
+    demo.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (CliError, FileNotFoundError, ValueError) as exc:
+        print(f"minebl {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

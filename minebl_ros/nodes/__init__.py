@@ -1,0 +1,1 @@
+"""One rclpy Node class per file, each with a main() installed as a console script."""

@@ -1,0 +1,165 @@
+"""ranging_node: detections + aligned depth + camera_info -> labelled ball centres and ranges.
+
+Publishes on /minebl/ranges a RangeArray: every measured ball (camera optical frame) labelled
+with its anchor id or a target id, the range from the camera to each anchor (target_id
+"camera"), and from each target to each anchor (Eq. 7), each with its variance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image
+
+from minebl_msgs.msg import AnchorMap, NodeDetectionArray, RangeArray
+from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
+from minebl_ros.core.association import TargetTracker, associate_anchors
+from minebl_ros.core.ranging import RangingParams, measure_nodes, point_range
+from minebl_ros.core.transforms import Transform
+from minebl_ros.ros import qos
+from minebl_ros.ros.convert import (
+    ConversionError,
+    anchor_map_from_msg,
+    camera_info_to_intrinsics,
+    detections_to_numpy,
+    image_to_depth_m,
+    node_point_msg,
+    node_range_msg,
+    pose_to_transform,
+    range_array,
+    stamp_to_ns,
+    stamp_to_sec,
+)
+from minebl_ros.ros.params import ParamBinding, ParamSpec
+from minebl_ros.ros.runtime import spin_node
+from minebl_ros.ros.sync import StampSynchronizer
+
+CAMERA_ID = "camera"
+
+SPECS = [
+    ParamSpec("camera_in_base", [0.2, 0.0, 0.5, -0.5, 0.5, -0.5, 0.5], "Camera optical frame in base_link: x y z qx qy qz qw."),
+    ParamSpec("initial_pose", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], "base_link in map before the first /minebl/pose."),
+    ParamSpec("ball_radius", 0.035, "Radius of the reflective balls (m).", (0.005, 0.2)),
+    ParamSpec("disparity_sigma_px", 0.08, "Sub-pixel disparity noise of the stereo matcher (px).", (0.001, 2.0)),
+    ParamSpec("baseline", 0.095, "Stereo baseline (m); D455: 0.095.", (0.01, 1.0)),
+    ParamSpec("max_depth", 10.0, "Depth readings beyond this are ignored (m).", (0.5, 50.0)),
+    ParamSpec("association_gate", 0.6, "Max distance from a predicted anchor to accept a match (m).", (0.05, 5.0)),
+    ParamSpec("target_gate", 0.6, "Max frame-to-frame motion of a target keeping its id (m).", (0.05, 5.0)),
+    ParamSpec("sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)),
+]
+
+
+@dataclass(frozen=True)
+class RangingConfig:
+    camera_in_base: Transform
+    initial_pose: Transform
+    ranging: RangingParams
+    association_gate: float
+    target_gate: float
+    sync_slop_ns: int
+
+    @classmethod
+    def build(cls, v: dict[str, Any]) -> RangingConfig:
+        return cls(
+            camera_in_base=Transform.from_xyzquat(v["camera_in_base"]),
+            initial_pose=Transform.from_xyzquat(v["initial_pose"]),
+            ranging=RangingParams(
+                ball_radius=float(v["ball_radius"]),
+                baseline=float(v["baseline"]),
+                disparity_sigma_px=float(v["disparity_sigma_px"]),
+                max_depth=float(v["max_depth"]),
+            ),
+            association_gate=float(v["association_gate"]),
+            target_gate=float(v["target_gate"]),
+            sync_slop_ns=int(float(v["sync_slop_ms"]) * 1e6),
+        )
+
+
+class RangingNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("ranging_node", **kwargs)
+        self._params = ParamBinding(self, SPECS, RangingConfig.build, self._on_config)
+        cfg = self._params.snapshot
+        self._anchors: CoreAnchorMap | None = None
+        self._base_in_map: Transform = cfg.initial_pose
+        self._tracker = TargetTracker(gate=cfg.target_gate, prefix="target_")
+        self._sync = StampSynchronizer(["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns)
+        self._pub = self.create_publisher(RangeArray, "/minebl/ranges", qos.RELIABLE)
+        self.create_subscription(NodeDetectionArray, "/minebl/detections", self._on_det, qos.RELIABLE)
+        depth_ns = "/camera/camera/aligned_depth_to_color"
+        self.create_subscription(Image, f"{depth_ns}/image_raw", self._on_depth, qos.SENSOR)
+        self.create_subscription(CameraInfo, f"{depth_ns}/camera_info", self._on_info, qos.SENSOR)
+        self.create_subscription(PoseWithCovarianceStamped, "/minebl/pose", self._on_pose, qos.RELIABLE)
+        self.create_subscription(AnchorMap, "/minebl/anchors", self._on_anchors, qos.LATCHED)
+
+    def _on_config(self, cfg: RangingConfig) -> None:
+        self._tracker.gate = cfg.target_gate
+        self._sync = StampSynchronizer(["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns)
+
+    def _on_det(self, msg: NodeDetectionArray) -> None:
+        self._sync.add("det", stamp_to_ns(msg.header.stamp), msg)
+
+    def _on_depth(self, msg: Image) -> None:
+        self._sync.add("depth", stamp_to_ns(msg.header.stamp), msg)
+
+    def _on_info(self, msg: CameraInfo) -> None:
+        self._sync.add("info", stamp_to_ns(msg.header.stamp), msg)
+
+    def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        try:
+            self._base_in_map = pose_to_transform(msg.pose.pose)
+        except ValueError as exc:
+            self.get_logger().warning(f"/minebl/pose ignored: {exc}", throttle_duration_sec=5.0)
+
+    def _on_anchors(self, msg: AnchorMap) -> None:
+        try:
+            self._anchors = anchor_map_from_msg(msg)
+        except ValueError as exc:
+            self.get_logger().error(f"anchor map on /minebl/anchors rejected: {exc}")
+
+    def _on_frame(self, det: NodeDetectionArray, depth: Image, info: CameraInfo) -> None:
+        cfg = self._params.snapshot
+        if self._anchors is None:
+            self.get_logger().warning("no anchor map received on /minebl/anchors yet", throttle_duration_sec=5.0)
+            return
+        try:
+            intr = camera_info_to_intrinsics(info)
+            depth_m = image_to_depth_m(depth)
+            dets = detections_to_numpy(det)
+            measured = measure_nodes(dets[:, :3], depth_m, intr, cfg.ranging)
+        except (ConversionError, ValueError) as exc:
+            self.get_logger().warning(f"frame skipped: {exc}", throttle_duration_sec=5.0)
+            return
+        nodes = [m for m in measured if m is not None]
+        out = range_array([], [], det.header)
+        if nodes:
+            points = np.array([m.position for m in nodes])
+            camera_in_map = self._base_in_map @ cfg.camera_in_base
+            labels = associate_anchors(points, camera_in_map, self._anchors, cfg.association_gate).anchor_ids
+            free = [i for i, lab in enumerate(labels) if lab is None]
+            if free:
+                ids = self._tracker.update(camera_in_map.apply(points[free]), stamp_to_sec(det.header.stamp))
+                for i, tid in zip(free, ids, strict=True):
+                    labels[i] = tid
+            anchor_idx = [i for i, lab in enumerate(labels) if lab in self._anchors.ids]
+            out.nodes = [node_point_msg(lab, m) for lab, m in zip(labels, nodes, strict=True)]
+            for a in anchor_idx:
+                r = point_range(nodes[a].position, nodes[a].covariance)
+                out.ranges.append(node_range_msg(labels[a], CAMERA_ID, r.range, r.variance))
+            for t in free:
+                for a in anchor_idx:
+                    r = point_range(nodes[a].position, nodes[a].covariance, nodes[t].position, nodes[t].covariance)
+                    out.ranges.append(node_range_msg(labels[a], labels[t], r.range, r.variance))
+        self._pub.publish(out)
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin_node(RangingNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

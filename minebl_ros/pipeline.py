@@ -1,0 +1,86 @@
+"""Start the four nodes as separate processes (the launch package has no wheel) and stop them cleanly."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+from minebl_ros.resources import params_dir
+
+NODES = ("camera_node", "detector_node", "ranging_node", "pose_solver_node")
+
+
+def default_param_files() -> list[Path]:
+    d = params_dir()
+    return [d / "anchors.yaml", d / "minebl.yaml"]
+
+
+def ros_env(domain_id: int | None = None) -> dict[str, str]:
+    """The current environment with DDS kept on loopback and an optional domain id."""
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def node_command(node: str, param_files: Sequence[Path], overrides: dict[str, str] | None = None) -> list[str]:
+    cmd = [sys.executable, "-m", f"minebl_ros.nodes.{node}", "--ros-args"]
+    for f in param_files:
+        cmd += ["--params-file", str(f)]
+    for k, v in (overrides or {}).items():
+        cmd += ["-p", f"{k}:={v}"]
+    return cmd
+
+
+@dataclass
+class Pipeline:
+    """The node processes of one pipeline run."""
+
+    param_files: list[Path] = field(default_factory=default_param_files)
+    overrides: dict[str, dict[str, str]] = field(default_factory=dict)
+    nodes: Sequence[str] = NODES
+    env: dict[str, str] = field(default_factory=ros_env)
+    log_dir: Path | None = None
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    _logs: list = field(default_factory=list)
+
+    def start(self) -> None:
+        for f in self.param_files:
+            if not Path(f).is_file():
+                raise FileNotFoundError(f"parameter file '{f}' does not exist")
+        for node in self.nodes:
+            out = subprocess.DEVNULL
+            if self.log_dir is not None:
+                self.log_dir.mkdir(parents=True, exist_ok=True)
+                out = open(self.log_dir / f"{node}.log", "w")  # noqa: SIM115 - closed in stop()
+                self._logs.append(out)
+            cmd = node_command(node, self.param_files, self.overrides.get(node))
+            self.procs[node] = subprocess.Popen(cmd, env=self.env, stdout=out, stderr=subprocess.STDOUT)
+
+    def dead(self) -> dict[str, int]:
+        """Nodes that have exited, with their exit codes."""
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def stop(self, timeout: float = 5.0) -> dict[str, int]:
+        """SIGINT every node, wait, then SIGKILL stragglers; returns exit codes."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        codes = {}
+        for n, p in self.procs.items():
+            try:
+                codes[n] = p.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                codes[n] = p.wait()
+        for f in self._logs:
+            f.close()
+        self._logs.clear()
+        return codes

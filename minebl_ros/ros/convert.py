@@ -1,0 +1,233 @@
+"""Conversions between sensor/minebl messages and the core's numpy types (no cv_bridge needed)."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, PoseStamped, PoseWithCovarianceStamped
+from minebl_msgs.msg import (
+    Anchor,
+    AnchorMap,
+    NodeDetection,
+    NodeDetectionArray,
+    NodePoint,
+    NodeRange,
+    RangeArray,
+    Target,
+    TargetArray,
+)
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header
+
+from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
+from minebl_ros.core.camera_model import CameraIntrinsics, CameraModelError
+from minebl_ros.core.transforms import Transform
+
+
+class ConversionError(ValueError):
+    """A message whose content cannot be turned into the core's types."""
+
+
+_ENCODINGS = {
+    "rgb8": (np.uint8, 3),
+    "bgr8": (np.uint8, 3),
+    "mono8": (np.uint8, 1),
+    "16UC1": (np.uint16, 1),
+    "mono16": (np.uint16, 1),
+    "32FC1": (np.float32, 1),
+}
+
+
+def stamp_to_sec(stamp: Time) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def sec_to_stamp(t: float) -> Time:
+    ns = int(round(t * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def image_to_numpy(msg: Image) -> np.ndarray:
+    """View an Image as (H, W) or (H, W, C), honouring step padding and endianness."""
+    if msg.encoding not in _ENCODINGS:
+        raise ConversionError(f"unsupported image encoding '{msg.encoding}' (accepted: {', '.join(_ENCODINGS)})")
+    dtype, channels = _ENCODINGS[msg.encoding]
+    dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
+    h, w = msg.height, msg.width
+    if h == 0 or w == 0:
+        raise ConversionError(f"image is empty ({w}x{h})")
+    row_bytes = w * channels * dt.itemsize
+    if msg.step < row_bytes:
+        raise ConversionError(f"image step {msg.step} is shorter than a {w}-pixel {msg.encoding} row ({row_bytes} B)")
+    data = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, (bytes, bytearray)) else msg.data, np.uint8)
+    if data.size < msg.step * h:
+        raise ConversionError(f"image data has {data.size} bytes, expected step*height = {msg.step * h}")
+    rows = data[: msg.step * h].reshape(h, msg.step)[:, :row_bytes]
+    arr = np.ascontiguousarray(rows).view(dt).reshape((h, w, channels) if channels > 1 else (h, w))
+    return arr.astype(arr.dtype.newbyteorder("="), copy=False)
+
+
+def image_to_rgb(msg: Image) -> np.ndarray:
+    """Colour image as RGB uint8 (H, W, 3); mono8 is replicated to three channels."""
+    arr = image_to_numpy(msg)
+    if msg.encoding == "rgb8":
+        return arr
+    if msg.encoding == "bgr8":
+        return arr[:, :, ::-1]
+    if msg.encoding == "mono8":
+        return np.repeat(arr[:, :, None], 3, axis=2)
+    raise ConversionError(f"colour image must be rgb8, bgr8 or mono8, got '{msg.encoding}'")
+
+
+def image_to_depth_m(msg: Image) -> np.ndarray:
+    """Depth in metres as float32 (H, W), NaN where there is no reading (16UC1 mm or 32FC1 m)."""
+    arr = image_to_numpy(msg)
+    if msg.encoding in ("16UC1", "mono16"):
+        depth = arr.astype(np.float32) * 0.001
+        depth[arr == 0] = np.nan
+        return depth
+    if msg.encoding == "32FC1":
+        depth = arr.astype(np.float32, copy=True)
+        depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
+        return depth
+    raise ConversionError(f"depth image must be 16UC1 (mm) or 32FC1 (m), got '{msg.encoding}'")
+
+
+def numpy_to_image(arr: np.ndarray, encoding: str, header: Header) -> Image:
+    dtype, channels = _ENCODINGS[encoding]
+    a = np.ascontiguousarray(arr, dtype=dtype)
+    msg = Image()
+    msg.header = header
+    msg.height, msg.width = int(a.shape[0]), int(a.shape[1])
+    msg.encoding = encoding
+    msg.is_bigendian = 0
+    msg.step = msg.width * channels * a.dtype.itemsize
+    msg.data = a.tobytes()
+    return msg
+
+
+def camera_info_to_intrinsics(msg: CameraInfo) -> CameraIntrinsics:
+    k = np.asarray(msg.k, dtype=float)
+    if msg.width == 0 or msg.height == 0 or not np.any(k):
+        raise ConversionError("camera_info is empty (zero size or all-zero K)")
+    dist = tuple(float(d) for d in msg.d[:5]) if len(msg.d) >= 5 else (0.0,) * 5
+    try:
+        return CameraIntrinsics(int(msg.width), int(msg.height), k[0], k[4], k[2], k[5], dist)
+    except CameraModelError as exc:
+        raise ConversionError(f"camera_info is invalid: {exc}") from exc
+
+
+def intrinsics_to_camera_info(intr: CameraIntrinsics, header: Header) -> CameraInfo:
+    msg = CameraInfo()
+    msg.header = header
+    msg.width, msg.height = intr.width, intr.height
+    msg.distortion_model = "plumb_bob"
+    msg.d = [float(x) for x in intr.distortion]
+    msg.k = [intr.fx, 0.0, intr.cx, 0.0, intr.fy, intr.cy, 0.0, 0.0, 1.0]
+    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    msg.p = [intr.fx, 0.0, intr.cx, 0.0, 0.0, intr.fy, intr.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+    return msg
+
+
+def point_msg(p: Sequence[float]) -> Point:
+    return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+def point_to_numpy(p: Point) -> np.ndarray:
+    return np.array([p.x, p.y, p.z])
+
+
+def transform_to_pose(t: Transform) -> Pose:
+    pose = Pose()
+    pose.position = point_msg(t.translation)
+    q = t.quaternion()
+    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (float(x) for x in q)
+    return pose
+
+
+def pose_to_transform(pose: Pose) -> Transform:
+    o = pose.orientation
+    return Transform.from_xyzquat([pose.position.x, pose.position.y, pose.position.z, o.x, o.y, o.z, o.w])
+
+
+def pose_stamped(t: Transform, header: Header) -> PoseStamped:
+    return PoseStamped(header=header, pose=transform_to_pose(t))
+
+
+def pose_with_covariance(t: Transform, cov6: np.ndarray, header: Header) -> PoseWithCovarianceStamped:
+    msg = PoseWithCovarianceStamped()
+    msg.header = header
+    msg.pose.pose = transform_to_pose(t)
+    msg.pose.covariance = [float(x) for x in np.asarray(cov6, dtype=float).reshape(36)]
+    return msg
+
+
+def detections_msg(dets: Sequence, header: Header) -> NodeDetectionArray:
+    msg = NodeDetectionArray(header=header)
+    msg.detections = [
+        NodeDetection(u=float(d.u), v=float(d.v), radius=float(d.radius), score=float(d.score), label=str(d.label))
+        for d in dets
+    ]
+    return msg
+
+
+def detections_to_numpy(msg: NodeDetectionArray) -> np.ndarray:
+    """(N, 4) array of u, v, radius, score."""
+    if not msg.detections:
+        return np.zeros((0, 4))
+    return np.array([[d.u, d.v, d.radius, d.score] for d in msg.detections], dtype=float)
+
+
+def node_point_msg(node_id: str, m) -> NodePoint:
+    return NodePoint(
+        id=node_id,
+        position=point_msg(m.position),
+        covariance=[float(x) for x in np.asarray(m.covariance).reshape(9)],
+        u=float(m.u),
+        v=float(m.v),
+        num_pixels=int(m.num_pixels),
+    )
+
+
+def node_range_msg(anchor_id: str, target_id: str, rng: float, var: float) -> NodeRange:
+    return NodeRange(anchor_id=anchor_id, target_id=target_id, range=float(rng), variance=float(var))
+
+
+def range_array(nodes: list[NodePoint], ranges: list[NodeRange], header: Header) -> RangeArray:
+    return RangeArray(header=header, nodes=nodes, ranges=ranges)
+
+
+def anchor_map_msg(amap: CoreAnchorMap, header: Header) -> AnchorMap:
+    msg = AnchorMap(header=header)
+    msg.anchors = [
+        Anchor(id=i, position=point_msg(p), radius=float(amap.radius))
+        for i, p in zip(amap.ids, amap.positions, strict=True)
+    ]
+    return msg
+
+
+def anchor_map_from_msg(msg: AnchorMap) -> CoreAnchorMap:
+    ids = [a.id for a in msg.anchors]
+    flat = [c for a in msg.anchors for c in (a.position.x, a.position.y, a.position.z)]
+    radius = msg.anchors[0].radius if msg.anchors else 0.035
+    return CoreAnchorMap.from_flat(ids, flat, radius=radius if radius > 0 else 0.035)
+
+
+def target_msg(target_id: str, position, cov3, residual: float, num_anchors: int) -> Target:
+    return Target(
+        id=target_id,
+        position=point_msg(position),
+        covariance=[float(x) for x in np.asarray(cov3, dtype=float).reshape(9)],
+        residual=float(residual),
+        num_anchors=int(num_anchors),
+    )
+
+
+def target_array(targets: list[Target], header: Header) -> TargetArray:
+    return TargetArray(header=header, targets=targets)

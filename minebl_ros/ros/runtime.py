@@ -1,0 +1,31 @@
+"""Process entry point shared by the nodes: init, spin, clean shutdown on SIGINT or external shutdown."""
+
+from __future__ import annotations
+
+import sys
+from typing import Callable, Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+
+def spin_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+    """Create the node after rclpy.init, spin it, and shut down without a traceback."""
+    rclpy.init(args=list(args) if args is not None else sys.argv)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        # A parameter file that fails validation at start-up: say why, exit non-zero.
+        print(f"error: {exc}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

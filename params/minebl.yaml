@@ -1,0 +1,30 @@
+# Pipeline parameters shared by the nodes (ros__parameters under the /** wildcard, so one file
+# serves all four). Pass with: --ros-args --params-file params/anchors.yaml --params-file params/minebl.yaml
+/**:
+  ros__parameters:
+    # Pose of the camera optical frame in base_link: x y z qx qy qz qw.
+    # 0.2 m forward, 0.5 m up, looking along base x and pitched 10 degrees up.
+    camera_in_base: [0.2, 0.0, 0.5, -0.454519, 0.454519, -0.541675, 0.541675]
+    map_frame: map
+
+camera_node:
+  ros__parameters:
+    scenario: default
+    loop: true
+
+detector_node:
+  ros__parameters:
+    detector: classical
+    min_score: 0.2
+
+ranging_node:
+  ros__parameters:
+    # base_link in map before the first pose: the robot's dock at the tunnel mouth.
+    initial_pose: [0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    ball_radius: 0.035
+    association_gate: 0.6
+
+pose_solver_node:
+  ros__parameters:
+    solver_method: wls
+    min_anchors: 4

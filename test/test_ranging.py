@@ -1,0 +1,98 @@
+"""Ball-centre estimation on synthetic depth of a sphere, and range variance propagation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from minebl_ros.core.camera_model import CameraIntrinsics, project
+from minebl_ros.core.ranging import RangingError, RangingParams, measure_node, measure_nodes, point_range
+
+INTR = CameraIntrinsics.d455(848, 480)
+R = 0.035
+
+
+def sphere_depth(centre: np.ndarray, wall_z: float, rng: np.random.Generator | None, params: RangingParams, hole=0.4):
+    """Depth image of a sphere in front of a wall, with stereo noise and a saturated centre hole."""
+    us = (np.arange(INTR.width) - INTR.cx) / INTR.fx
+    vs = (np.arange(INTR.height) - INTR.cy) / INTR.fy
+    dx, dy = np.meshgrid(us, vs)
+    d = np.stack([dx, dy, np.ones_like(dx)], axis=-1)
+    dn = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    b = dn @ centre
+    disc = b * b - (centre @ centre - R * R)
+    hit = disc > 0
+    t = b - np.sqrt(np.where(hit, disc, 0))
+    z = np.where(hit, t * dn[..., 2], wall_z)
+    if rng is not None:
+        sigma = z**2 * params.disparity_sigma_px / (INTR.fx * params.baseline)
+        z = z + rng.normal(size=z.shape) * sigma
+    uv = project(centre[None], INTR)[0]
+    r_px = INTR.fx * R / centre[2]
+    vv, uu = np.mgrid[0 : INTR.height, 0 : INTR.width]
+    z[np.hypot(uu - uv[0], vv - uv[1]) < hole * r_px] = np.nan
+    return z.astype(np.float32), uv, r_px
+
+
+@pytest.mark.parametrize("dist", [1.0, 3.0, 6.0])
+def test_noiseless_sphere_centre_recovered(dist: float) -> None:
+    params = RangingParams(ball_radius=R)
+    centre = np.array([0.3, -0.2, dist])
+    depth, uv, r_px = sphere_depth(centre, dist + 2.0, None, params)
+    m = measure_node(uv[0], uv[1], r_px, depth, INTR, params)
+    assert m is not None
+    # The surface is R in front of the centre; the estimate must remove that bias.
+    assert np.linalg.norm(m.position - centre) < 0.15 * R
+
+
+def test_background_pixels_rejected_when_window_too_large() -> None:
+    params = RangingParams(ball_radius=R)
+    centre = np.array([0.0, 0.0, 2.0])
+    depth, uv, r_px = sphere_depth(centre, 2.5, None, params, hole=0.0)
+    m = measure_node(uv[0], uv[1], 1.5 * r_px, depth, INTR, params)
+    assert m is not None and abs(m.position[2] - centre[2]) < 0.2 * R
+
+
+def test_covariance_is_calibrated_under_stereo_noise() -> None:
+    params = RangingParams(ball_radius=R)
+    rng = np.random.default_rng(7)
+    nees = []
+    for _ in range(80):
+        centre = np.array([rng.uniform(-1, 1), rng.uniform(-0.5, 0.5), rng.uniform(1.5, 6.0)])
+        depth, uv, r_px = sphere_depth(centre, centre[2] + 3.0, rng, params)
+        uv_noisy = uv + rng.normal(scale=params.centre_sigma_px, size=2)
+        m = measure_node(uv_noisy[0], uv_noisy[1], r_px, depth, INTR, params)
+        assert m is not None
+        e = m.position - centre
+        nees.append(e @ np.linalg.solve(m.covariance, e) / 3.0)
+    # Independent pixel noise here, so the correlated-noise model is conservative: NEES <= ~1.
+    assert 0.05 < np.mean(nees) < 2.0
+
+
+def test_too_few_pixels_gives_none() -> None:
+    depth = np.full((INTR.height, INTR.width), np.nan, dtype=np.float32)
+    assert measure_node(100.0, 100.0, 3.0, depth, INTR) is None
+
+
+def test_bad_detections_raise_named_errors() -> None:
+    depth = np.ones((INTR.height, INTR.width), dtype=np.float32)
+    with pytest.raises(RangingError, match="outside"):
+        measure_node(5000.0, 10.0, 3.0, depth, INTR)
+    with pytest.raises(RangingError, match="positive radius"):
+        measure_node(10.0, 10.0, 0.0, depth, INTR)
+    with pytest.raises(RangingError, match="camera_info says"):
+        measure_nodes([(1.0, 1.0, 2.0)], np.ones((10, 10)), INTR)
+
+
+def test_point_range_variance_matches_monte_carlo() -> None:
+    rng = np.random.default_rng(3)
+    p, q = np.array([1.0, 0.5, 4.0]), np.array([-0.5, 0.2, 3.0])
+    cp, cq = np.diag([1e-4, 2e-4, 4e-3]), np.diag([3e-4, 1e-4, 2e-3])
+    r = point_range(p, cp, q, cq)
+    assert r.range == pytest.approx(np.linalg.norm(p - q))
+    samples = np.linalg.norm(
+        rng.multivariate_normal(p, cp, 20000) - rng.multivariate_normal(q, cq, 20000), axis=1
+    )
+    assert r.variance == pytest.approx(np.var(samples), rel=0.1)
+    cam = point_range(p, cp)
+    assert cam.range == pytest.approx(np.linalg.norm(p))
