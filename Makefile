@@ -59,8 +59,8 @@ $(VENV_STAMP): requirements.txt constraints.txt
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(APT_PKGS); \
 	fi
 	test -x $(VENV)/bin/python3 || $(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/python3 -m pip install -q -c constraints.txt pip setuptools
-	$(VENV)/bin/python3 -m pip install -q -r requirements.txt -c constraints.txt
+	$(VENV)/bin/python3 -m pip install -q --disable-pip-version-check -c constraints.txt pip setuptools
+	$(VENV)/bin/python3 -m pip install -q --disable-pip-version-check -r requirements.txt -c constraints.txt
 	touch $@
 
 build: $(BUILD_STAMP)
