@@ -75,7 +75,7 @@ lint: $(VENV_STAMP)
 	$(VENV)/bin/ruff format --check .
 
 test: build lint
-	$(ENV) ROS_DOMAIN_ID=$(TEST_ROS_DOMAIN_ID) python -m pytest -q test $(PYTEST_ARGS)
+	$(ENV) MINEBL_REQUIRE_ROS=1 ROS_DOMAIN_ID=$(TEST_ROS_DOMAIN_ID) python -m pytest -q test $(PYTEST_ARGS)
 
 demo: build
 	$(ENV) ROS_DOMAIN_ID=$(DEMO_ROS_DOMAIN_ID) python -m minebl_ros.cli demo $(DEMO_ARGS)

@@ -11,11 +11,23 @@ import pytest
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", "42")
 
+# `make test` sets this: there a missing rclpy or minebl_msgs is a failure, not a skip.
+REQUIRE_ROS = os.environ.get("MINEBL_REQUIRE_ROS") == "1"
+
+
+def ros_import(name: str):
+    """Import a ROS module, skipping the test module when ROS is absent (unless required)."""
+    if REQUIRE_ROS:
+        import importlib
+
+        return importlib.import_module(name)
+    return pytest.importorskip(name)
+
 
 @pytest.fixture
 def ros() -> Iterator[RosHarness]:
-    rclpy = pytest.importorskip("rclpy")
-    pytest.importorskip("minebl_msgs.msg")
+    rclpy = ros_import("rclpy")
+    ros_import("minebl_msgs.msg")
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
-pytest.importorskip("minebl_msgs.msg")
+from conftest import ros_import  # noqa: E402
+
+ros_import("rclpy")
+ros_import("minebl_msgs.msg")
 
 from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402

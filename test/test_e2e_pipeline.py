@@ -8,8 +8,10 @@ import time
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
-pytest.importorskip("minebl_msgs.msg")
+from conftest import ros_import  # noqa: E402
+
+ros_import("rclpy")
+ros_import("minebl_msgs.msg")
 
 import rclpy  # noqa: E402
 from rclpy.context import Context  # noqa: E402

@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy")
-pytest.importorskip("minebl_msgs.msg")
+from conftest import ros_import  # noqa: E402
+
+ros_import("rclpy")
+ros_import("minebl_msgs.msg")
 
 from geometry_msgs.msg import PoseWithCovarianceStamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
