@@ -1,0 +1,191 @@
+"""Classical detector of retroreflective balls: bright, compact, round blobs on a darker surround.
+
+Pipeline: grey image -> adaptive global threshold (between a high background percentile and the
+image maximum) -> 8-connected components -> shape tests (area, bbox aspect and fill, second-moment
+elongation and ellipse fill) -> local-contrast test against a ring around the blob -> sub-pixel
+centre by background-subtracted intensity-weighted centroid, radius from the blob's flux.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+
+class DetectionError(ValueError):
+    """The image or the parameters given to the detector are unusable."""
+
+
+class Detection(NamedTuple):
+    """A detected ball: centre (u, v) in px (pixel centres at integers), radius in px, score in [0, 1]."""
+
+    u: float
+    v: float
+    radius: float
+    score: float
+    label: str = "node"
+
+
+@dataclass(frozen=True)
+class ClassicalParams:
+    """Tuning of :func:`detect_nodes`; grey levels are 0..255."""
+
+    background_percentile: float = 90.0  # "background" level of the scene ...
+    background_cap: float = 60.0  # ... but at most this far above the median (a huge ball can pass p90)
+    threshold_fraction: float = 0.45  # threshold = bg + fraction * (max - bg) ...
+    min_threshold: float = 110.0  # ... but never below this level
+    min_contrast: float = 45.0  # blob mean minus the median of its surrounding ring
+    min_area: int = 3  # px; a 2 px radius ball covers about 12 px
+    max_area: int = 6500  # px; a 45 px radius disc
+    max_aspect: float = 2.2  # bounding-box long side / short side
+    min_fill: float = 0.45  # area / bounding-box area (a disc is 0.785)
+    max_fill: float = 0.9  # rejects squares ...
+    max_fill_min_area: int = 40  # ... from this area up (small discs threshold to near-squares)
+    max_elongation: float = 1.9  # sqrt of the ratio of the second-moment eigenvalues
+    ellipse_fill_range: tuple[float, float] = (0.75, 1.25)  # area / area of the moment ellipse
+    shape_min_area: int = 16  # moment-based shape tests only from this area up (tiny blobs are blocky)
+    ring_gap_px: float = 2.0  # gap between the blob radius and the inner edge of the ring
+    ring_width_px: float = 3.0
+    max_ring_bright_fraction: float = 0.25  # ring pixels above threshold: a blob must be isolated
+    max_components: int = 2000  # only the largest blobs are examined beyond this
+    min_score: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.background_percentile <= 100.0:
+            raise DetectionError(
+                f"background_percentile must be in [0, 100], got {self.background_percentile}"
+            )
+        if not 0.0 < self.threshold_fraction < 1.0:
+            raise DetectionError(f"threshold_fraction must be in (0, 1), got {self.threshold_fraction}")
+        if self.min_area < 1 or self.max_area < self.min_area:
+            raise DetectionError(f"need 1 <= min_area <= max_area, got {self.min_area}, {self.max_area}")
+        lo, hi = self.ellipse_fill_range
+        if not 0.0 < lo <= hi:
+            raise DetectionError(f"ellipse_fill_range must be 0 < lo <= hi, got {self.ellipse_fill_range}")
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """Validate an RGB (H, W, 3) or grey (H, W) uint8 image and return its grey version."""
+    if not isinstance(image, np.ndarray):
+        raise DetectionError(f"image must be a numpy array, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise DetectionError(f"image dtype must be uint8, got {image.dtype}")
+    if image.ndim == 2:
+        grey = image
+    elif image.ndim == 3 and image.shape[2] == 3:
+        grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+    else:
+        raise DetectionError(f"image shape must be (H, W, 3) RGB or (H, W) grey, got {image.shape}")
+    if grey.shape[0] < 3 or grey.shape[1] < 3:
+        raise DetectionError(f"image shape {image.shape} is too small")
+    return grey
+
+
+def adaptive_threshold(grey: np.ndarray, params: ClassicalParams) -> float:
+    """Global brightness threshold between the background percentile and the image maximum."""
+    step = max(1, min(grey.shape) // 120)
+    p_med, p_hi = np.percentile(grey[::step, ::step], [50.0, params.background_percentile])
+    bg = min(float(p_hi), float(p_med) + params.background_cap)
+    peak = float(grey.max())
+    return max(params.min_threshold, bg + params.threshold_fraction * (peak - bg))
+
+
+def detect_nodes(rgb: np.ndarray, params: ClassicalParams = ClassicalParams()) -> list[Detection]:
+    """Detect retroreflective balls (radius about 2 to 40 px) in an RGB uint8 image, best score first."""
+    grey = to_grey(rgb)
+    thr = adaptive_threshold(grey, params)
+    if thr >= 255.0:
+        return []
+    mask = (grey > thr).view(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return []
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    cand = 1 + np.flatnonzero((areas >= params.min_area) & (areas <= params.max_area))
+    if len(cand) > params.max_components:
+        cand = cand[np.argsort(-stats[cand, cv2.CC_STAT_AREA], kind="stable")[: params.max_components]]
+    out = []
+    for lab in cand:
+        det = _examine(grey, labels, int(lab), stats[lab], thr, params)
+        if det is not None and det.score >= params.min_score:
+            out.append(det)
+    out.sort(key=lambda d: (-d.score, d.v, d.u))
+    return out
+
+
+def _examine(
+    grey: np.ndarray,
+    labels: np.ndarray,
+    lab: int,
+    stat: np.ndarray,
+    thr: float,
+    params: ClassicalParams,
+) -> Detection | None:
+    """Shape and contrast tests of one component; its refined detection or None."""
+    x, y, w, h, area = (int(v) for v in stat[:5])
+    aspect = max(w, h) / min(w, h)
+    fill = area / float(w * h)
+    if aspect > params.max_aspect or fill < params.min_fill:
+        return None
+    r_est = math.sqrt(area / math.pi)
+    margin = int(math.ceil(params.ring_gap_px + params.ring_width_px)) + 1
+    hh, ww = grey.shape
+    x0, y0 = max(x - margin, 0), max(y - margin, 0)
+    x1, y1 = min(x + w + margin, ww), min(y + h + margin, hh)
+    g = grey[y0:y1, x0:x1].astype(np.float32)
+    lab_crop = labels[y0:y1, x0:x1]
+    own = lab_crop == lab
+
+    ys, xs = np.nonzero(own)
+    mx, my = xs.mean(), ys.mean()
+    elong = 1.0
+    if area >= params.shape_min_area:
+        cxx, cyy = np.mean((xs - mx) ** 2), np.mean((ys - my) ** 2)
+        cxy = np.mean((xs - mx) * (ys - my))
+        tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+        disc = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
+        l1, l2 = tr / 2.0 + disc, tr / 2.0 - disc
+        if l2 <= 0.0:
+            return None
+        elong = math.sqrt(l1 / l2)
+        ell_fill = area / (4.0 * math.pi * math.sqrt(det))  # 1 for a filled ellipse
+        lo, hi = params.ellipse_fill_range
+        if elong > params.max_elongation or not lo <= ell_fill <= hi:
+            return None
+        if area >= params.max_fill_min_area and fill > params.max_fill:
+            return None
+
+    gy, gx = np.mgrid[0 : y1 - y0, 0 : x1 - x0]
+    dist = np.hypot(gx - mx, gy - my)
+    r_in = r_est + params.ring_gap_px
+    ring = (dist >= r_in) & (dist < r_in + params.ring_width_px) & ~own
+    if ring.sum() < 4:
+        return None
+    ring_vals = g[ring]
+    if np.mean(ring_vals > thr) > params.max_ring_bright_fraction:
+        return None
+    bg = float(np.median(ring_vals))
+    vals = g[own]
+    contrast = float(vals.mean()) - bg
+    if contrast < params.min_contrast:
+        return None
+
+    # Background-subtracted intensity-weighted centroid over the blob and its soft edge.
+    others = (lab_crop != 0) & ~own
+    weights = np.where((dist < r_in) & ~others, np.maximum(g - bg, 0.0), 0.0)
+    total = float(weights.sum())
+    if total <= 0.0:
+        return None
+    u = x0 + float((weights * gx).sum()) / total
+    v = y0 + float((weights * gy).sum()) / total
+    k = max(1, area // 4)
+    peak = float(np.mean(np.partition(vals, len(vals) - k)[-k:])) - bg
+    radius = math.sqrt(total / max(peak, 1.0) / math.pi)
+
+    roundness = min(fill / (math.pi / 4.0), 1.0) / elong
+    score = min(contrast / 128.0, 1.0) * roundness
+    return Detection(u, v, radius, float(score))
