@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from minebl_ros.pipeline import NODES, Pipeline, default_param_files
+from minebl_ros.pipeline import NODES, Pipeline, apply_local_dds_defaults, default_param_files
 
 
 class CliError(Exception):
@@ -56,7 +56,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(collector)
     pipe.start()
-    print(f"demo: {len(NODES)} nodes as processes, scenario '{args.scenario or 'default'}', {args.duration:.0f} s")
+    scenario = args.scenario or "default"
+    print(f"demo: {len(NODES)} nodes as processes, scenario '{scenario}', {args.duration:.0f} s")
     try:
         deadline = time.monotonic() + args.duration
         while time.monotonic() < deadline:
@@ -77,7 +78,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
             f"{len(collector.truths)} ground-truth poses; node logs in {args.log_dir})"
         ) from exc
     print(f"localization error vs ground truth: {summary.format()}")
-    print(f"availability: {summary.count} poses for {len(collector.truths)} frames; node exit codes {codes}")
+    lat = sorted(collector.latencies)
+    print(
+        f"availability: {summary.count} poses for {len(collector.truths)} frames; "
+        f"latency median {1000 * lat[len(lat) // 2]:.0f} ms; node exit codes {codes}"
+    )
     return 0
 
 
@@ -86,14 +91,20 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--params", action="append", help="parameter file (repeatable; default: the bundled ones)")
+        sp.add_argument(
+            "--params", action="append", help="parameter file (repeatable; default: the bundled ones)"
+        )
         sp.add_argument("--scenario", default=None, help="simulator scenario name or YAML path")
         sp.add_argument("--log-dir", default="log/minebl", help="directory for the node logs")
 
     run = sub.add_parser("run", help="run the pipeline, one process per node")
     common(run)
-    run.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: until Ctrl-C)")
-    run.add_argument("--no-camera", action="store_true", help="leave out camera_node (a real RealSense driver feeds it)")
+    run.add_argument(
+        "--duration", type=float, default=0.0, help="stop after this many seconds (0: until Ctrl-C)"
+    )
+    run.add_argument(
+        "--no-camera", action="store_true", help="leave out camera_node (a real RealSense driver feeds it)"
+    )
     run.set_defaults(func=cmd_run)
 
     demo = sub.add_parser("demo", help="run the pipeline on the simulator and print the localization error")
@@ -104,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    apply_local_dds_defaults(os.environ)
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

@@ -6,9 +6,9 @@ import os
 import signal
 import subprocess
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 from minebl_ros.resources import params_dir
 
@@ -20,17 +20,28 @@ def default_param_files() -> list[Path]:
     return [d / "anchors.yaml", d / "minebl.yaml"]
 
 
-def ros_env(domain_id: int | None = None) -> dict[str, str]:
-    """The current environment with DDS kept on loopback and an optional domain id."""
-    env = dict(os.environ)
+def apply_local_dds_defaults(env: dict[str, str] | os._Environ) -> None:
+    """Keep discovery on loopback and, unless the user has a profile of their own, use the
+    bundled Fast DDS profile whose shared-memory segment carries whole camera frames."""
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") == "rmw_fastrtps_cpp":
+        if "FASTRTPS_DEFAULT_PROFILES_FILE" not in env and "FASTDDS_DEFAULT_PROFILES_FILE" not in env:
+            env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(params_dir() / "fastdds_localhost.xml")
+
+
+def ros_env(domain_id: int | None = None) -> dict[str, str]:
+    """The current environment with DDS kept on this machine and an optional domain id."""
+    env = dict(os.environ)
+    apply_local_dds_defaults(env)
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
 
 
-def node_command(node: str, param_files: Sequence[Path], overrides: dict[str, str] | None = None) -> list[str]:
+def node_command(
+    node: str, param_files: Sequence[Path], overrides: dict[str, str] | None = None
+) -> list[str]:
     cmd = [sys.executable, "-m", f"minebl_ros.nodes.{node}", "--ros-args"]
     for f in param_files:
         cmd += ["--params-file", str(f)]

@@ -3,8 +3,8 @@
 /**:
   ros__parameters:
     # Pose of the camera optical frame in base_link: x y z qx qy qz qw.
-    # 0.2 m forward, 0.5 m up, looking along base x and pitched 10 degrees up.
-    camera_in_base: [0.2, 0.0, 0.5, -0.454519, 0.454519, -0.541675, 0.541675]
+    # 0.2 m forward, 0.5 m up, looking along base x and pitched 5 degrees up.
+    camera_in_base: [0.2, 0.0, 0.5, -0.4777144, 0.4777144, -0.5213338, 0.5213338]
     map_frame: map
 
 camera_node:
@@ -20,11 +20,12 @@ detector_node:
 ranging_node:
   ros__parameters:
     # base_link in map before the first pose: the robot's dock at the tunnel mouth.
-    initial_pose: [0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    initial_pose: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
     ball_radius: 0.035
     association_gate: 0.6
 
 pose_solver_node:
   ros__parameters:
     solver_method: wls
+    pose_method: rigid
     min_anchors: 4

@@ -4,30 +4,39 @@ from __future__ import annotations
 
 import os
 import time
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 import pytest
 
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+from minebl_ros.pipeline import apply_local_dds_defaults
+
+apply_local_dds_defaults(os.environ)
 os.environ.setdefault("ROS_DOMAIN_ID", "42")
 
 # `make test` sets this: there a missing rclpy or minebl_msgs is a failure, not a skip.
 REQUIRE_ROS = os.environ.get("MINEBL_REQUIRE_ROS") == "1"
 
 
-def ros_import(name: str):
-    """Import a ROS module, skipping the test module when ROS is absent (unless required)."""
-    if REQUIRE_ROS:
-        import importlib
+ROS_TESTS = ["test_ros_*.py", "test_nodes_*.py", "test_e2e_*.py"]
 
-        return importlib.import_module(name)
-    return pytest.importorskip(name)
+
+def _ros_available() -> bool:
+    try:
+        import rclpy  # noqa: F401
+
+        import minebl_msgs.msg  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+# Without a ROS environment the pure-algorithm tests still run with plain pytest.
+collect_ignore_glob = [] if REQUIRE_ROS or _ros_available() else ROS_TESTS
 
 
 @pytest.fixture
 def ros() -> Iterator[RosHarness]:
-    rclpy = ros_import("rclpy")
-    ros_import("minebl_msgs.msg")
+    import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
 

@@ -130,7 +130,7 @@ def test_detector_on_simulated_frames() -> None:
     intr = sim.intrinsics
     tp = fn = fp = n_det = 0
     errors = []
-    for k in range(0, sim.num_frames, 50):
+    for k in range(0, sim.num_frames, 40):
         f = sim.frame(k)
         dets = detect_nodes(f.color)
         n_det += len(dets)

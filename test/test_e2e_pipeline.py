@@ -6,19 +6,12 @@ import os
 import time
 
 import numpy as np
-import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
 
-from conftest import ros_import  # noqa: E402
-
-ros_import("rclpy")
-ros_import("minebl_msgs.msg")
-
-import rclpy  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-
-from minebl_ros.pipeline import Pipeline, ros_env  # noqa: E402
-from minebl_ros.ros.collector import PoseCollector  # noqa: E402
+from minebl_ros.pipeline import Pipeline, ros_env
+from minebl_ros.ros.collector import PoseCollector
 
 # A domain of its own, so in-process node tests running alongside are not heard.
 DOMAIN = (int(os.environ.get("ROS_DOMAIN_ID", "42")) + 100) % 200

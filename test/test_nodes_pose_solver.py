@@ -4,28 +4,21 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.parameter import Parameter
+from std_msgs.msg import Header
 
-from conftest import ros_import  # noqa: E402
-
-ros_import("rclpy")
-ros_import("minebl_msgs.msg")
-
-from geometry_msgs.msg import PoseWithCovarianceStamped  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from std_msgs.msg import Header  # noqa: E402
-
-from minebl_msgs.msg import AnchorMap, RangeArray, TargetArray  # noqa: E402
-from minebl_ros.core.ranging import point_range  # noqa: E402
-from minebl_ros.core.transforms import Transform, yaw_to_rotation  # noqa: E402
-from minebl_ros.nodes.pose_solver_node import PoseSolverNode  # noqa: E402
-from minebl_ros.ros import qos  # noqa: E402
-from minebl_ros.ros.convert import (  # noqa: E402
+from minebl_msgs.msg import AnchorMap, RangeArray, TargetArray
+from minebl_ros.core.ranging import NodeMeasurement, point_range
+from minebl_ros.core.transforms import Transform, yaw_to_rotation
+from minebl_ros.nodes.pose_solver_node import PoseSolverNode
+from minebl_ros.ros import qos
+from minebl_ros.ros.convert import (
     node_point_msg,
     node_range_msg,
     pose_to_transform,
     sec_to_stamp,
 )
-from minebl_ros.core.ranging import NodeMeasurement  # noqa: E402
 
 IDS = ["A1", "A2", "A3", "A4", "A5", "A6"]
 POS = [3, 2.4, 1.0, 5, -2.4, 2.0, 7, 2.4, 2.5, 9, -2.4, 0.8, 6, 0, 2.9, 8, 1.0, 2.9]
@@ -123,7 +116,9 @@ def test_pose_and_target_from_ranges(ros) -> None:
     assert np.all(np.linalg.eigvalsh(cov) > 0)
     t = targets[0].targets[0]
     assert t.id == "target_1" and t.num_anchors == 6
-    assert np.linalg.norm([t.position.x - target[0], t.position.y - target[1], t.position.z - target[2]]) < 0.08
+    assert (
+        np.linalg.norm([t.position.x - target[0], t.position.y - target[1], t.position.z - target[2]]) < 0.08
+    )
 
 
 def test_too_few_anchors_publishes_nothing(ros) -> None:

@@ -12,7 +12,9 @@ INTR = CameraIntrinsics.d455(848, 480)
 R = 0.035
 
 
-def sphere_depth(centre: np.ndarray, wall_z: float, rng: np.random.Generator | None, params: RangingParams, hole=0.4):
+def sphere_depth(
+    centre: np.ndarray, wall_z: float, rng: np.random.Generator | None, params: RangingParams, hole=0.4
+):
     """Depth image of a sphere in front of a wall, with stereo noise and a saturated centre hole."""
     us = (np.arange(INTR.width) - INTR.cx) / INTR.fx
     vs = (np.arange(INTR.height) - INTR.cy) / INTR.fy

@@ -4,18 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header
 
-from conftest import ros_import  # noqa: E402
-
-ros_import("rclpy")
-ros_import("minebl_msgs.msg")
-
-from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
-from std_msgs.msg import Header  # noqa: E402
-
-from minebl_ros.core.camera_model import CameraIntrinsics  # noqa: E402
-from minebl_ros.core.transforms import Transform, yaw_to_rotation  # noqa: E402
-from minebl_ros.ros.convert import (  # noqa: E402
+from minebl_ros.core.camera_model import CameraIntrinsics
+from minebl_ros.core.transforms import Transform, yaw_to_rotation
+from minebl_ros.ros.convert import (
     ConversionError,
     camera_info_to_intrinsics,
     image_to_depth_m,

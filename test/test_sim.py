@@ -99,7 +99,7 @@ def test_bad_scenarios_are_named(patch: dict, needle: str) -> None:
 def test_robot_trajectory_is_tangent() -> None:
     robot = Scenario.from_dict(default_dict()).robot
     dt = 1e-4
-    for t in (0.3, 2.0, 5.5):
+    for t in robot.dwell_s + np.array([0.3, 2.0, 5.5]):
         x0, y0, _ = robot.pose_at(t - dt)
         x1, y1, _ = robot.pose_at(t + dt)
         assert np.arctan2(y1 - y0, x1 - x0) == pytest.approx(robot.pose_at(t)[2], abs=1e-6)
@@ -107,6 +107,13 @@ def test_robot_trajectory_is_tangent() -> None:
 
 # ---------------------------------------------------------------------------------------------
 # Frames and determinism
+
+
+def test_robot_stands_still_while_dwelling() -> None:
+    robot = Scenario.from_dict(default_dict()).robot
+    assert robot.dwell_s > 0
+    assert robot.pose_at(0.0) == robot.pose_at(0.999 * robot.dwell_s)
+    assert robot.pose_at(robot.dwell_s + 1.0)[0] == pytest.approx(robot.start_x + robot.speed)
 
 
 def test_frame_fields(default_sim: TunnelSimulator) -> None:

@@ -28,7 +28,9 @@ class CameraIntrinsics:
             raise CameraModelError(f"image size must be positive, got {self.width}x{self.height}")
         vals = (self.fx, self.fy, self.cx, self.cy)
         if not all(np.isfinite(vals)) or self.fx <= 0 or self.fy <= 0:
-            raise CameraModelError(f"focal lengths must be finite and positive, got fx={self.fx} fy={self.fy}")
+            raise CameraModelError(
+                f"focal lengths must be finite and positive, got fx={self.fx} fy={self.fy}"
+            )
 
     @classmethod
     def d455(cls, width: int = 848, height: int = 480, hfov_deg: float = 90.0) -> CameraIntrinsics:

@@ -8,8 +8,9 @@ centre depth z_c per pixel; a robust median over the pixels rejects background a
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -69,7 +70,9 @@ def measure_node(
     """Estimate the centre of the ball detected at (u, v); None when too few valid depth pixels."""
     h, w = depth_m.shape
     if not (np.isfinite(u) and np.isfinite(v) and np.isfinite(radius_px)) or radius_px <= 0:
-        raise RangingError(f"detection must have finite centre and positive radius, got ({u}, {v}, {radius_px})")
+        raise RangingError(
+            f"detection must have finite centre and positive radius, got ({u}, {v}, {radius_px})"
+        )
     if not (0 <= u < w and 0 <= v < h):
         raise RangingError(f"detection centre ({u:.1f}, {v:.1f}) lies outside the {w}x{h} depth image")
     rwin = max(1.0, radius_px * params.window_scale)
@@ -147,16 +150,19 @@ def measure_nodes(
     if depth_m.ndim != 2:
         raise RangingError(f"depth must be a 2-D image, got shape {depth_m.shape}")
     if depth_m.shape != (intr.height, intr.width):
-        raise RangingError(
-            f"depth image is {depth_m.shape[1]}x{depth_m.shape[0]} but camera_info says {intr.width}x{intr.height}"
-        )
+        h, w = depth_m.shape
+        raise RangingError(f"depth image is {w}x{h} but camera_info says {intr.width}x{intr.height}")
     return [measure_node(u, v, r, depth_m, intr, params) for (u, v, r) in detections]
 
 
-def point_range(p: np.ndarray, cov_p: np.ndarray, q: np.ndarray | None = None, cov_q: np.ndarray | None = None) -> Range:
+def point_range(
+    p: np.ndarray, cov_p: np.ndarray, q: np.ndarray | None = None, cov_q: np.ndarray | None = None
+) -> Range:
     """Eq. 7 distance between two points (or a point and the camera origin) with propagated variance."""
     q = np.zeros(3) if q is None else np.asarray(q, dtype=float)
-    cov = np.asarray(cov_p, dtype=float) + (np.zeros((3, 3)) if cov_q is None else np.asarray(cov_q, dtype=float))
+    cov = np.asarray(cov_p, dtype=float) + (
+        np.zeros((3, 3)) if cov_q is None else np.asarray(cov_q, dtype=float)
+    )
     diff = np.asarray(p, dtype=float) - q
     dist = float(np.linalg.norm(diff))
     if dist < 1e-9:

@@ -33,7 +33,7 @@ from minebl_ros.ros.convert import (
     target_array,
     target_msg,
 )
-from minebl_ros.ros.params import ParamBinding, ParamSpec, TypedEmpty
+from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty
 from minebl_ros.ros.runtime import spin_node
 
 COLOR_NS = "/camera/camera/color"
@@ -44,10 +44,14 @@ SPECS = [
     ParamSpec("seed", -1, "Random seed; -1 keeps the scenario's.", (-1, 2**31 - 1)),
     ParamSpec("rate_hz", 0.0, "Frame rate; 0 keeps the scenario's.", (0.0, 90.0)),
     ParamSpec("loop", True, "Start the scenario again when it ends."),
-    ParamSpec("anchor_ids", TypedEmpty(Parameter.Type.STRING_ARRAY), "Ids of the anchor balls placed in the scene."),
-    ParamSpec("anchor_positions", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Flat x, y, z per anchor, map frame (m)."),
+    ParamSpec(
+        "anchor_ids", TypedEmpty(Parameter.Type.STRING_ARRAY), "Ids of the anchor balls placed in the scene."
+    ),
+    ParamSpec(
+        "anchor_positions", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Flat x, y, z per anchor, map frame (m)."
+    ),
     ParamSpec("anchor_radius", 0.035, "Radius of the anchor balls (m).", (0.005, 0.2)),
-    ParamSpec("camera_in_base", [0.2, 0.0, 0.5, -0.5, 0.5, -0.5, 0.5], "Camera optical frame in base_link: x y z qx qy qz qw."),
+    CAMERA_IN_BASE_SPEC,
     ParamSpec("frame_id", "camera_color_optical_frame", "Frame of the images and camera_info."),
     ParamSpec("map_frame", "map", "Frame of the ground truth."),
 ]
@@ -63,7 +67,9 @@ class CameraConfig:
 
     @classmethod
     def build(cls, v: dict[str, Any]) -> CameraConfig:
-        anchors = CoreAnchorMap.from_flat(v["anchor_ids"], v["anchor_positions"], radius=float(v["anchor_radius"]))
+        anchors = CoreAnchorMap.from_flat(
+            v["anchor_ids"], v["anchor_positions"], radius=float(v["anchor_radius"])
+        )
         Transform.from_xyzquat(v["camera_in_base"])
         path = scenario_path(v["scenario"])
         try:
@@ -90,7 +96,9 @@ class CameraNode(Node):
         self._depth_pub = self.create_publisher(Image, f"{DEPTH_NS}/image_raw", qos.SENSOR)
         self._depth_info_pub = self.create_publisher(CameraInfo, f"{DEPTH_NS}/camera_info", qos.SENSOR)
         self._gt_pose_pub = self.create_publisher(PoseStamped, "/minebl/ground_truth/pose", qos.RELIABLE)
-        self._gt_targets_pub = self.create_publisher(TargetArray, "/minebl/ground_truth/targets", qos.RELIABLE)
+        self._gt_targets_pub = self.create_publisher(
+            TargetArray, "/minebl/ground_truth/targets", qos.RELIABLE
+        )
         self._timer = None
         self._params = ParamBinding(self, SPECS, CameraConfig.build, self._on_config)
         self._on_config(self._params.snapshot)
@@ -127,7 +135,7 @@ class CameraNode(Node):
         self._depth_info_pub.publish(info)
         gt_header = Header(frame_id=cfg.map_frame, stamp=stamp)
         self._gt_pose_pub.publish(pose_stamped(frame.base_in_map, gt_header))
-        targets = [target_msg(tid, p, [0.0] * 9, 0.0, 0) for tid, p in frame.targets]
+        targets = [target_msg(str(t.id), t.position, [0.0] * 9, 0.0, 0) for t in frame.targets]
         self._gt_targets_pub.publish(target_array(targets, gt_header))
 
 

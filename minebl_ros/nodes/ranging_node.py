@@ -10,15 +10,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 
 from minebl_msgs.msg import AnchorMap, NodeDetectionArray, RangeArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
-from minebl_ros.core.association import TargetTracker, associate_anchors
-from minebl_ros.core.ranging import RangingParams, measure_nodes, point_range
+from minebl_ros.core.association import TargetTracker
+from minebl_ros.core.localizer import label_nodes, node_ranges
+from minebl_ros.core.ranging import RangingParams, measure_nodes
 from minebl_ros.core.transforms import Transform
 from minebl_ros.ros import qos
 from minebl_ros.ros.convert import (
@@ -27,29 +27,41 @@ from minebl_ros.ros.convert import (
     camera_info_to_intrinsics,
     detections_to_numpy,
     image_to_depth_m,
-    node_point_msg,
-    node_range_msg,
     pose_to_transform,
-    range_array,
+    range_array_msg,
     stamp_to_ns,
-    stamp_to_sec,
 )
-from minebl_ros.ros.params import ParamBinding, ParamSpec
+from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec
 from minebl_ros.ros.runtime import spin_node
 from minebl_ros.ros.sync import StampSynchronizer
 
-CAMERA_ID = "camera"
-
 SPECS = [
-    ParamSpec("camera_in_base", [0.2, 0.0, 0.5, -0.5, 0.5, -0.5, 0.5], "Camera optical frame in base_link: x y z qx qy qz qw."),
-    ParamSpec("initial_pose", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], "base_link in map before the first /minebl/pose."),
+    CAMERA_IN_BASE_SPEC,
+    ParamSpec(
+        "initial_pose", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], "base_link in map before the first /minebl/pose."
+    ),
     ParamSpec("ball_radius", 0.035, "Radius of the reflective balls (m).", (0.005, 0.2)),
-    ParamSpec("disparity_sigma_px", 0.08, "Sub-pixel disparity noise of the stereo matcher (px).", (0.001, 2.0)),
+    ParamSpec(
+        "disparity_sigma_px", 0.08, "Sub-pixel disparity noise of the stereo matcher (px).", (0.001, 2.0)
+    ),
     ParamSpec("baseline", 0.095, "Stereo baseline (m); D455: 0.095.", (0.01, 1.0)),
     ParamSpec("max_depth", 10.0, "Depth readings beyond this are ignored (m).", (0.5, 50.0)),
-    ParamSpec("association_gate", 0.6, "Max distance from a predicted anchor to accept a match (m).", (0.05, 5.0)),
+    ParamSpec(
+        "association_gate", 0.6, "Max distance from a predicted anchor to accept a match (m).", (0.05, 5.0)
+    ),
+    ParamSpec(
+        "max_speed", 1.0, "Fastest the robot moves; widens the gate as the pose ages (m/s).", (0.0, 10.0)
+    ),
     ParamSpec("target_gate", 0.6, "Max frame-to-frame motion of a target keeping its id (m).", (0.05, 5.0)),
-    ParamSpec("sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)),
+    ParamSpec(
+        "reinit_after_s",
+        2.0,
+        "With no /minebl/pose this long (or time going back), predict from initial_pose again (s).",
+        (0.1, 3600.0),
+    ),
+    ParamSpec(
+        "sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)
+    ),
 ]
 
 
@@ -59,7 +71,9 @@ class RangingConfig:
     initial_pose: Transform
     ranging: RangingParams
     association_gate: float
+    max_speed: float
     target_gate: float
+    reinit_after_ns: int
     sync_slop_ns: int
 
     @classmethod
@@ -74,7 +88,9 @@ class RangingConfig:
                 max_depth=float(v["max_depth"]),
             ),
             association_gate=float(v["association_gate"]),
+            max_speed=float(v["max_speed"]),
             target_gate=float(v["target_gate"]),
+            reinit_after_ns=int(float(v["reinit_after_s"]) * 1e9),
             sync_slop_ns=int(float(v["sync_slop_ms"]) * 1e6),
         )
 
@@ -85,7 +101,8 @@ class RangingNode(Node):
         self._params = ParamBinding(self, SPECS, RangingConfig.build, self._on_config)
         cfg = self._params.snapshot
         self._anchors: CoreAnchorMap | None = None
-        self._base_in_map: Transform = cfg.initial_pose
+        self._base_in_map: Transform | None = None
+        self._pose_stamp_ns = 0
         self._tracker = TargetTracker(gate=cfg.target_gate, prefix="target_")
         self._sync = StampSynchronizer(["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns)
         self._pub = self.create_publisher(RangeArray, "/minebl/ranges", qos.RELIABLE)
@@ -112,6 +129,7 @@ class RangingNode(Node):
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         try:
             self._base_in_map = pose_to_transform(msg.pose.pose)
+            self._pose_stamp_ns = stamp_to_ns(msg.header.stamp)
         except ValueError as exc:
             self.get_logger().warning(f"/minebl/pose ignored: {exc}", throttle_duration_sec=5.0)
 
@@ -121,10 +139,26 @@ class RangingNode(Node):
         except ValueError as exc:
             self.get_logger().error(f"anchor map on /minebl/anchors rejected: {exc}")
 
+    def _predicted_base(self, cfg: RangingConfig, stamp_ns: int) -> tuple[Transform, float]:
+        """Latest pose and its age (s), or initial_pose once the pose is stale or time went back."""
+        age = stamp_ns - self._pose_stamp_ns
+        if self._base_in_map is not None and 0 <= age <= cfg.reinit_after_ns:
+            return self._base_in_map, age * 1e-9
+        if self._base_in_map is not None:
+            self.get_logger().warning(
+                f"last pose is {age * 1e-9:.1f} s from this frame: predicting anchors from initial_pose",
+                throttle_duration_sec=5.0,
+            )
+            self._base_in_map = None
+            self._tracker.reset()
+        return cfg.initial_pose, 0.0
+
     def _on_frame(self, det: NodeDetectionArray, depth: Image, info: CameraInfo) -> None:
         cfg = self._params.snapshot
         if self._anchors is None:
-            self.get_logger().warning("no anchor map received on /minebl/anchors yet", throttle_duration_sec=5.0)
+            self.get_logger().warning(
+                "no anchor map received on /minebl/anchors yet", throttle_duration_sec=5.0
+            )
             return
         try:
             intr = camera_info_to_intrinsics(info)
@@ -134,27 +168,15 @@ class RangingNode(Node):
         except (ConversionError, ValueError) as exc:
             self.get_logger().warning(f"frame skipped: {exc}", throttle_duration_sec=5.0)
             return
-        nodes = [m for m in measured if m is not None]
-        out = range_array([], [], det.header)
-        if nodes:
-            points = np.array([m.position for m in nodes])
-            camera_in_map = self._base_in_map @ cfg.camera_in_base
-            labels = associate_anchors(points, camera_in_map, self._anchors, cfg.association_gate).anchor_ids
-            free = [i for i, lab in enumerate(labels) if lab is None]
-            if free:
-                ids = self._tracker.update(camera_in_map.apply(points[free]), stamp_to_sec(det.header.stamp))
-                for i, tid in zip(free, ids, strict=True):
-                    labels[i] = tid
-            anchor_idx = [i for i, lab in enumerate(labels) if lab in self._anchors.ids]
-            out.nodes = [node_point_msg(lab, m) for lab, m in zip(labels, nodes, strict=True)]
-            for a in anchor_idx:
-                r = point_range(nodes[a].position, nodes[a].covariance)
-                out.ranges.append(node_range_msg(labels[a], CAMERA_ID, r.range, r.variance))
-            for t in free:
-                for a in anchor_idx:
-                    r = point_range(nodes[a].position, nodes[a].covariance, nodes[t].position, nodes[t].covariance)
-                    out.ranges.append(node_range_msg(labels[a], labels[t], r.range, r.variance))
-        self._pub.publish(out)
+        measured = [m for m in measured if m is not None]
+        stamp_ns = stamp_to_ns(det.header.stamp)
+        base, age_s = self._predicted_base(cfg, stamp_ns)
+        # The robot may have moved up to max_speed * age since the pose the prediction comes from.
+        gate = cfg.association_gate + cfg.max_speed * age_s
+        camera_in_map = base @ cfg.camera_in_base
+        nodes = label_nodes(measured, camera_in_map, self._anchors, gate, self._tracker, stamp_ns * 1e-9)
+        ranges = node_ranges(nodes, set(self._anchors.ids))
+        self._pub.publish(range_array_msg(nodes, ranges, det.header))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -22,6 +22,7 @@ class PoseCollector(Node):
         self.estimates: list[tuple[int, np.ndarray, float, np.ndarray]] = []
         self.truths: list[tuple[int, np.ndarray, float]] = []
         self.range_frames = 0
+        self.latencies: list[float] = []
         self.create_subscription(PoseWithCovarianceStamped, "/minebl/pose", self._on_pose, qos.RELIABLE)
         self.create_subscription(PoseStamped, "/minebl/ground_truth/pose", self._on_truth, qos.RELIABLE)
         self.create_subscription(RangeArray, "/minebl/ranges", self._on_ranges, qos.RELIABLE)
@@ -29,7 +30,9 @@ class PoseCollector(Node):
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         t = pose_to_transform(msg.pose.pose)
         cov = np.reshape(np.asarray(msg.pose.covariance, dtype=float), (6, 6))
-        self.estimates.append((stamp_to_ns(msg.header.stamp), t.translation, t.yaw(), cov))
+        stamp = stamp_to_ns(msg.header.stamp)
+        self.estimates.append((stamp, t.translation, t.yaw(), cov))
+        self.latencies.append((self.get_clock().now().nanoseconds - stamp) * 1e-9)
 
     def _on_truth(self, msg: PoseStamped) -> None:
         t = pose_to_transform(msg.pose)
@@ -46,7 +49,10 @@ class PoseCollector(Node):
         diffs = np.array([self.estimates[i][1] - self.truths[j][1] for i, j in pairs])
         yaw = np.abs(wrap_angle([self.estimates[i][2] - self.truths[j][2] for i, j in pairs]))
         nees = np.array(
-            [d @ np.linalg.solve(self.estimates[i][3][:3, :3], d) for d, (i, _) in zip(diffs, pairs, strict=True)]
+            [
+                d @ np.linalg.solve(self.estimates[i][3][:3, :3], d)
+                for d, (i, _) in zip(diffs, pairs, strict=True)
+            ]
         )
         return np.linalg.norm(diffs, axis=1), yaw, nees
 

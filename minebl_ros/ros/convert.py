@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, PoseStamped, PoseWithCovarianceStamped
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header
+
 from minebl_msgs.msg import (
     Anchor,
     AnchorMap,
@@ -18,11 +21,10 @@ from minebl_msgs.msg import (
     Target,
     TargetArray,
 )
-from sensor_msgs.msg import CameraInfo, Image
-from std_msgs.msg import Header
-
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.camera_model import CameraIntrinsics, CameraModelError
+from minebl_ros.core.localizer import LabelledNode, RangeRecord
+from minebl_ros.core.ranging import NodeMeasurement
 from minebl_ros.core.transforms import Transform
 
 
@@ -56,7 +58,9 @@ def sec_to_stamp(t: float) -> Time:
 def image_to_numpy(msg: Image) -> np.ndarray:
     """View an Image as (H, W) or (H, W, C), honouring step padding and endianness."""
     if msg.encoding not in _ENCODINGS:
-        raise ConversionError(f"unsupported image encoding '{msg.encoding}' (accepted: {', '.join(_ENCODINGS)})")
+        raise ConversionError(
+            f"unsupported image encoding '{msg.encoding}' (accepted: {', '.join(_ENCODINGS)})"
+        )
     dtype, channels = _ENCODINGS[msg.encoding]
     dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
     h, w = msg.height, msg.width
@@ -64,8 +68,12 @@ def image_to_numpy(msg: Image) -> np.ndarray:
         raise ConversionError(f"image is empty ({w}x{h})")
     row_bytes = w * channels * dt.itemsize
     if msg.step < row_bytes:
-        raise ConversionError(f"image step {msg.step} is shorter than a {w}-pixel {msg.encoding} row ({row_bytes} B)")
-    data = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, (bytes, bytearray)) else msg.data, np.uint8)
+        raise ConversionError(
+            f"image step {msg.step} is shorter than a {w}-pixel {msg.encoding} row ({row_bytes} B)"
+        )
+    data = np.frombuffer(
+        bytes(msg.data) if not isinstance(msg.data, (bytes, bytearray)) else msg.data, np.uint8
+    )
     if data.size < msg.step * h:
         raise ConversionError(f"image data has {data.size} bytes, expected step*height = {msg.step * h}")
     rows = data[: msg.step * h].reshape(h, msg.step)[:, :row_bytes]
@@ -171,7 +179,9 @@ def pose_with_covariance(t: Transform, cov6: np.ndarray, header: Header) -> Pose
 def detections_msg(dets: Sequence, header: Header) -> NodeDetectionArray:
     msg = NodeDetectionArray(header=header)
     msg.detections = [
-        NodeDetection(u=float(d.u), v=float(d.v), radius=float(d.radius), score=float(d.score), label=str(d.label))
+        NodeDetection(
+            u=float(d.u), v=float(d.v), radius=float(d.radius), score=float(d.score), label=str(d.label)
+        )
         for d in dets
     ]
     return msg
@@ -199,8 +209,27 @@ def node_range_msg(anchor_id: str, target_id: str, rng: float, var: float) -> No
     return NodeRange(anchor_id=anchor_id, target_id=target_id, range=float(rng), variance=float(var))
 
 
-def range_array(nodes: list[NodePoint], ranges: list[NodeRange], header: Header) -> RangeArray:
-    return RangeArray(header=header, nodes=nodes, ranges=ranges)
+def range_array_msg(
+    nodes: Sequence[LabelledNode], ranges: Sequence[RangeRecord], header: Header
+) -> RangeArray:
+    return RangeArray(
+        header=header,
+        nodes=[node_point_msg(n.id, n.measurement) for n in nodes],
+        ranges=[node_range_msg(*r) for r in ranges],
+    )
+
+
+def range_array_from_msg(msg: RangeArray) -> tuple[list[LabelledNode], list[RangeRecord]]:
+    """Labelled nodes and ranges of a RangeArray; raises ConversionError on NaN or bad covariance."""
+    nodes = []
+    for n in msg.nodes:
+        p = point_to_numpy(n.position)
+        cov = np.reshape(np.asarray(n.covariance, dtype=float), (3, 3))
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(cov))):
+            raise ConversionError(f"node '{n.id}' has a NaN or inf position or covariance")
+        nodes.append(LabelledNode(n.id, NodeMeasurement(n.u, n.v, p, cov, int(n.num_pixels))))
+    ranges = [RangeRecord(r.anchor_id, r.target_id, float(r.range), float(r.variance)) for r in msg.ranges]
+    return nodes, ranges
 
 
 def anchor_map_msg(amap: CoreAnchorMap, header: Header) -> AnchorMap:

@@ -8,8 +8,9 @@ hands the node the new snapshot, so nothing else calls get_parameter.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Generic, Sequence, TypeVar
+from typing import Any, Generic, TypeVar
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
@@ -37,7 +38,9 @@ class ParamSpec:
             elif isinstance(self.default, int):
                 d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
             elif isinstance(self.default, float):
-                d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+                d.floating_point_range = [
+                    FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)
+                ]
         return d
 
     def param_type(self) -> Parameter.Type:
@@ -103,3 +106,11 @@ class ParamBinding(Generic[S]):
         self.snapshot = snapshot
         if self._on_change is not None:
             self._on_change(snapshot)
+
+
+DEFAULT_CAMERA_IN_BASE = [0.2, 0.0, 0.5, -0.4777144, 0.4777144, -0.5213338, 0.5213338]
+"""Camera optical frame in base_link: 0.2 m forward, 0.5 m up, looking along x pitched up 5 degrees."""
+
+CAMERA_IN_BASE_SPEC = ParamSpec(
+    "camera_in_base", DEFAULT_CAMERA_IN_BASE, "Camera optical frame in base_link: x y z qx qy qz qw."
+)

@@ -8,7 +8,8 @@ older messages are dropped, so stale inputs are never paired with new ones.
 from __future__ import annotations
 
 from collections import deque
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 
 class SyncError(ValueError):

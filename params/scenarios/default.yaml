@@ -23,6 +23,7 @@ robot:                  # drives along +x on the floor, weaving gently
   speed: 0.5            # m/s
   yaw_amplitude_deg: 4.0
   yaw_period_s: 8.0
+  dwell_s: 3.0          # stands at its dock first, while the localization starts
 
 # Pose of the camera OPTICAL frame in base_link: x, y, z, qx, qy, qz, qw.
 # 0.2 m forward, 0.5 m up, optical axis along base x pitched up 5 degrees.

@@ -123,9 +123,11 @@ class RobotTrajectory:
     speed: float = 0.5
     yaw_amplitude_deg: float = 4.0
     yaw_period_s: float = 8.0
+    dwell_s: float = 0.0
 
     def pose_at(self, t: float) -> tuple[float, float, float]:
-        """(x, y, yaw) of base_link in map at time t (s)."""
+        """(x, y, yaw) of base_link in map at time t (s); standing at the start for dwell_s first."""
+        t = max(0.0, t - self.dwell_s)
         amp = math.radians(self.yaw_amplitude_deg)
         w = 2.0 * math.pi / self.yaw_period_s
         x = self.start_x + self.speed * t
@@ -136,13 +138,14 @@ class RobotTrajectory:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> RobotTrajectory:
         w = "robot"
-        _check_keys(d, {"start_x", "start_y", "speed", "yaw_amplitude_deg", "yaw_period_s"}, w)
+        _check_keys(d, {"start_x", "start_y", "speed", "yaw_amplitude_deg", "yaw_period_s", "dwell_s"}, w)
         return cls(
             start_x=_num(d, "start_x", cls.start_x, w),
             start_y=_num(d, "start_y", cls.start_y, w),
             speed=_num(d, "speed", cls.speed, w, lo=0.0, hi=5.0),
             yaw_amplitude_deg=_num(d, "yaw_amplitude_deg", cls.yaw_amplitude_deg, w, lo=0.0, hi=45.0),
             yaw_period_s=_num(d, "yaw_period_s", cls.yaw_period_s, w, lo=0.1, lo_open=True),
+            dwell_s=_num(d, "dwell_s", cls.dwell_s, w, lo=0.0),
         )
 
 

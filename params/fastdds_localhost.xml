@@ -1,0 +1,34 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<!--
+  Fast DDS profile for running the pipeline on one machine: camera frames (1-2 MB each, several
+  per burst) go through a shared-memory segment large enough to hold them whole, instead of being
+  fragmented into UDP datagrams that overflow the default socket buffers and get dropped.
+  UDP is kept, bound to loopback only, for discovery and anything SHM cannot carry.
+  Used by `minebl run`, `minebl demo` and the tests via FASTRTPS_DEFAULT_PROFILES_FILE.
+-->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>minebl_shm</transport_id>
+      <type>SHM</type>
+      <segment_size>33554432</segment_size>
+      <maxMessageSize>16777216</maxMessageSize>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>minebl_udp_loopback</transport_id>
+      <type>UDPv4</type>
+      <interfaceWhiteList>
+        <address>127.0.0.1</address>
+      </interfaceWhiteList>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="minebl_localhost" is_default_profile="true">
+    <rtps>
+      <useBuiltinTransports>false</useBuiltinTransports>
+      <userTransports>
+        <transport_id>minebl_shm</transport_id>
+        <transport_id>minebl_udp_loopback</transport_id>
+      </userTransports>
+    </rtps>
+  </participant>
+</profiles>
