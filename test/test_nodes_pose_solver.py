@@ -41,6 +41,9 @@ def make_node(ros):
         (IDS, POS[:-1], "multiple of 3"),
         (IDS, POS[:-1] + [float("nan")], "NaN"),
         (["A1", "A1", "A3", "A4", "A5", "A6"], POS, "duplicate"),
+        (IDS, POS[:-1] + [float("inf")], "inf"),
+        (IDS, POS[:3] + POS[:3] + POS[6:], "A1"),
+        (IDS[:5] + [""], POS, "empty"),
         (IDS[:3], POS[:9], "4"),
     ],
 )

@@ -91,3 +91,30 @@ class TargetTracker:
 
     def reset(self) -> None:
         self._tracks.clear()
+
+
+class PosePredictor:
+    """Where the robot is expected at a frame's stamp, for predicting anchors into the camera.
+
+    Holds the latest pose; at start-up, once it is older than ``reinit_after`` seconds, or when
+    time goes back (a bag looping), it falls back to the initial pose. ``predict`` also returns the
+    pose's age, by which the association gate is widened (the robot moves while no pose arrives).
+    """
+
+    def __init__(self, initial: Transform, reinit_after: float) -> None:
+        self.initial = initial
+        self.reinit_after = reinit_after
+        self._pose: Transform | None = None
+        self._stamp = 0.0
+
+    def update(self, pose: Transform, stamp: float) -> None:
+        self._pose, self._stamp = pose, stamp
+
+    def predict(self, stamp: float) -> tuple[Transform, float, bool]:
+        """(pose, age in s, reinitialised): reinitialised is True when a held pose was just dropped."""
+        age = stamp - self._stamp
+        if self._pose is not None and 0.0 <= age <= self.reinit_after:
+            return self._pose, age, False
+        dropped = self._pose is not None
+        self._pose = None
+        return self.initial, 0.0, dropped

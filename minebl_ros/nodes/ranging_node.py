@@ -16,7 +16,7 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from minebl_msgs.msg import AnchorMap, NodeDetectionArray, RangeArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
-from minebl_ros.core.association import TargetTracker
+from minebl_ros.core.association import PosePredictor, TargetTracker
 from minebl_ros.core.localizer import label_nodes, node_ranges
 from minebl_ros.core.ranging import RangingParams, measure_nodes
 from minebl_ros.core.transforms import Transform
@@ -73,7 +73,7 @@ class RangingConfig:
     association_gate: float
     max_speed: float
     target_gate: float
-    reinit_after_ns: int
+    reinit_after_s: float
     sync_slop_ns: int
 
     @classmethod
@@ -90,7 +90,7 @@ class RangingConfig:
             association_gate=float(v["association_gate"]),
             max_speed=float(v["max_speed"]),
             target_gate=float(v["target_gate"]),
-            reinit_after_ns=int(float(v["reinit_after_s"]) * 1e9),
+            reinit_after_s=float(v["reinit_after_s"]),
             sync_slop_ns=int(float(v["sync_slop_ms"]) * 1e6),
         )
 
@@ -101,8 +101,7 @@ class RangingNode(Node):
         self._params = ParamBinding(self, SPECS, RangingConfig.build, self._on_config)
         cfg = self._params.snapshot
         self._anchors: CoreAnchorMap | None = None
-        self._base_in_map: Transform | None = None
-        self._pose_stamp_ns = 0
+        self._predictor = PosePredictor(cfg.initial_pose, cfg.reinit_after_s)
         self._tracker = TargetTracker(gate=cfg.target_gate, prefix="target_")
         self._sync = StampSynchronizer(["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns)
         self._pub = self.create_publisher(RangeArray, "/minebl/ranges", qos.RELIABLE)
@@ -115,6 +114,8 @@ class RangingNode(Node):
 
     def _on_config(self, cfg: RangingConfig) -> None:
         self._tracker.gate = cfg.target_gate
+        self._predictor.initial = cfg.initial_pose
+        self._predictor.reinit_after = cfg.reinit_after_s
         self._sync = StampSynchronizer(["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns)
 
     def _on_det(self, msg: NodeDetectionArray) -> None:
@@ -128,8 +129,7 @@ class RangingNode(Node):
 
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         try:
-            self._base_in_map = pose_to_transform(msg.pose.pose)
-            self._pose_stamp_ns = stamp_to_ns(msg.header.stamp)
+            self._predictor.update(pose_to_transform(msg.pose.pose), stamp_to_ns(msg.header.stamp) * 1e-9)
         except ValueError as exc:
             self.get_logger().warning(f"/minebl/pose ignored: {exc}", throttle_duration_sec=5.0)
 
@@ -138,20 +138,6 @@ class RangingNode(Node):
             self._anchors = anchor_map_from_msg(msg)
         except ValueError as exc:
             self.get_logger().error(f"anchor map on /minebl/anchors rejected: {exc}")
-
-    def _predicted_base(self, cfg: RangingConfig, stamp_ns: int) -> tuple[Transform, float]:
-        """Latest pose and its age (s), or initial_pose once the pose is stale or time went back."""
-        age = stamp_ns - self._pose_stamp_ns
-        if self._base_in_map is not None and 0 <= age <= cfg.reinit_after_ns:
-            return self._base_in_map, age * 1e-9
-        if self._base_in_map is not None:
-            self.get_logger().warning(
-                f"last pose is {age * 1e-9:.1f} s from this frame: predicting anchors from initial_pose",
-                throttle_duration_sec=5.0,
-            )
-            self._base_in_map = None
-            self._tracker.reset()
-        return cfg.initial_pose, 0.0
 
     def _on_frame(self, det: NodeDetectionArray, depth: Image, info: CameraInfo) -> None:
         cfg = self._params.snapshot
@@ -170,7 +156,12 @@ class RangingNode(Node):
             return
         measured = [m for m in measured if m is not None]
         stamp_ns = stamp_to_ns(det.header.stamp)
-        base, age_s = self._predicted_base(cfg, stamp_ns)
+        base, age_s, dropped = self._predictor.predict(stamp_ns * 1e-9)
+        if dropped:
+            self.get_logger().warning(
+                "no recent pose: predicting anchors from initial_pose again", throttle_duration_sec=5.0
+            )
+            self._tracker.reset()
         # The robot may have moved up to max_speed * age since the pose the prediction comes from.
         gate = cfg.association_gate + cfg.max_speed * age_s
         camera_in_map = base @ cfg.camera_in_base

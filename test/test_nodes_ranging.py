@@ -1,0 +1,89 @@
+"""detector_node and ranging_node in-process on a simulated frame: detections, labels and ranges."""
+
+from __future__ import annotations
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import CameraInfo, Image
+from simdata import bundled_anchors, default_simulator
+from std_msgs.msg import Header
+
+from minebl_msgs.msg import AnchorMap, NodeDetection, NodeDetectionArray, RangeArray
+from minebl_ros.nodes.detector_node import DetectorNode
+from minebl_ros.nodes.ranging_node import RangingNode
+from minebl_ros.ros import qos
+from minebl_ros.ros.convert import anchor_map_msg, intrinsics_to_camera_info, numpy_to_image, sec_to_stamp
+
+DEPTH = "/camera/camera/aligned_depth_to_color"
+
+
+def frame_messages(k: int):
+    sim = default_simulator()
+    f = sim.frame(k)
+    header = Header(frame_id="camera_color_optical_frame", stamp=sec_to_stamp(100.0 + f.stamp))
+    info = intrinsics_to_camera_info(sim.intrinsics, header)
+    return f, numpy_to_image(f.color, "rgb8", header), numpy_to_image(f.depth_mm, "16UC1", header), info
+
+
+def test_detector_node_finds_the_visible_balls(ros) -> None:
+    ros.add(DetectorNode(context=ros.context))
+    probe = ros.add(Node("probe_det", context=ros.context))
+    got: list[NodeDetectionArray] = []
+    probe.create_subscription(NodeDetectionArray, "/minebl/detections", got.append, qos.RELIABLE)
+    pub = probe.create_publisher(Image, "/camera/camera/color/image_raw", qos.SENSOR)
+    f, color, _, _ = frame_messages(30)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    pub.publish(color)
+    assert ros.spin_until(lambda: bool(got))
+    assert got[0].header.stamp == color.header.stamp
+    dets = np.array([[d.u, d.v] for d in got[0].detections])
+    near = [n for n in f.visible if n.range_m < 8.0]
+    assert near
+    for n in near:
+        assert np.min(np.hypot(dets[:, 0] - n.u, dets[:, 1] - n.v)) < 1.5
+
+
+def test_ranging_node_labels_anchors_and_ranges_them(ros) -> None:
+    sim = default_simulator()
+    f, _, depth, info = frame_messages(45)
+    start = f.base_in_map.to_xyzquat().tolist()
+    overrides = [
+        Parameter("initial_pose", value=start),
+        Parameter("camera_in_base", value=list(sim.scenario.camera_in_base)),
+    ]
+    node = ros.add(RangingNode(context=ros.context, parameter_overrides=overrides))
+    probe = ros.add(Node("probe_rng", context=ros.context))
+    got: list[RangeArray] = []
+    probe.create_subscription(RangeArray, "/minebl/ranges", got.append, qos.RELIABLE)
+    anchors_pub = probe.create_publisher(AnchorMap, "/minebl/anchors", qos.LATCHED)
+    det_pub = probe.create_publisher(NodeDetectionArray, "/minebl/detections", qos.RELIABLE)
+    depth_pub = probe.create_publisher(Image, f"{DEPTH}/image_raw", qos.SENSOR)
+    info_pub = probe.create_publisher(CameraInfo, f"{DEPTH}/camera_info", qos.SENSOR)
+    anchors_pub.publish(anchor_map_msg(bundled_anchors(), Header(frame_id="map")))
+    pubs = (det_pub, depth_pub, info_pub)
+    assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs))
+    assert ros.spin_until(lambda: node._anchors is not None)
+    # Detections straight from the simulator's truth: this test is about ranging and labelling.
+    dets = NodeDetectionArray(header=depth.header)
+    dets.detections = [
+        NodeDetection(u=n.u, v=n.v, radius=n.radius_px, score=1.0, label="node") for n in f.visible
+    ]
+    depth_pub.publish(depth)
+    info_pub.publish(info)
+    det_pub.publish(dets)
+    assert ros.spin_until(lambda: bool(got))
+    msg = got[0]
+    assert msg.header.stamp == depth.header.stamp
+    truth = {str(n.id): n for n in f.visible}
+    anchors = [n for n in msg.nodes if n.id in bundled_anchors().ids]
+    assert len(anchors) >= 4
+    for n in anchors:
+        p = np.array([n.position.x, n.position.y, n.position.z])
+        assert np.linalg.norm(p - truth[n.id].position_cam) < 0.1
+    cam_ranges = {r.anchor_id: r for r in msg.ranges if r.target_id == "camera"}
+    assert set(cam_ranges) == {n.id for n in anchors}
+    for aid, r in cam_ranges.items():
+        assert abs(r.range - truth[aid].range_m) < 0.1 and r.variance > 0
+    targets = [n for n in msg.nodes if n.id.startswith("target_")]
+    assert len(targets) == sum(1 for n in f.visible if n.kind == "target")
