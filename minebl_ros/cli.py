@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from minebl_ros.pipeline import NODES, Pipeline, apply_local_dds_defaults, default_param_files
 
 
@@ -44,46 +46,36 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from minebl_ros.core.metrics import MetricsError, summarize
+    from minebl_ros.ros.live import LiveRunError, run_live
 
-    from minebl_ros.core.metrics import MetricsError
-    from minebl_ros.ros.collector import PoseCollector
-
-    pipe = _pipeline(args)
-    rclpy.init(args=[])
-    collector = PoseCollector()
-    executor = SingleThreadedExecutor()
-    executor.add_node(collector)
-    pipe.start()
     scenario = args.scenario or "default"
-    print(f"demo: {len(NODES)} nodes as processes, scenario '{scenario}', {args.duration:.0f} s")
+    print(f"demo: {len(NODES)} nodes as processes over DDS, scenario '{scenario}', {args.duration:.0f} s")
     try:
-        deadline = time.monotonic() + args.duration
-        while time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.1)
-            dead = pipe.dead()
-            if dead:
-                raise CliError(f"node exited early: {dead} (logs in {args.log_dir})")
-    finally:
-        codes = pipe.stop()
-        executor.remove_node(collector)
-        collector.destroy_node()
-        rclpy.try_shutdown()
+        run = run_live(_pipeline(args), args.duration)
+    except LiveRunError as exc:
+        raise CliError(str(exc)) from exc
     try:
-        summary = collector.summary()
+        summary = summarize(run.errors, run.yaw_errors)
     except MetricsError as exc:
         raise CliError(
-            f"no localization to score: {exc} ({len(collector.estimates)} poses, "
-            f"{len(collector.truths)} ground-truth poses; node logs in {args.log_dir})"
+            f"no localization to score: {exc} ({run.poses} poses, {run.frames} ground-truth poses; "
+            f"node logs in {args.log_dir})"
         ) from exc
     print(f"localization error vs ground truth: {summary.format()}")
-    lat = sorted(collector.latencies)
     print(
-        f"availability: {summary.count} poses for {len(collector.truths)} frames; "
-        f"latency median {1000 * lat[len(lat) // 2]:.0f} ms; node exit codes {codes}"
+        f"availability: {summary.count} poses for {run.frames} frames "
+        f"({summary.count / max(run.frames, 1):.0%}); "
+        f"latency camera-to-pose median {1000 * np.median(run.latencies):.0f} ms; "
+        f"mean position NEES {np.mean(run.nees) / 3:.2f}; node exit codes {run.exit_codes}"
     )
     return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from minebl_ros.bench import run
+
+    return run(Path(args.out))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -111,6 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
     common(demo)
     demo.add_argument("--duration", type=float, default=20.0, help="seconds to run")
     demo.set_defaults(func=cmd_demo)
+
+    bench = sub.add_parser("bench", help="benchmarks -> BENCHMARKS.md and bench/results.json")
+    bench.add_argument("--out", default=".", help="directory to write BENCHMARKS.md and bench/ into")
+    bench.set_defaults(func=cmd_bench)
     return p
 
 

@@ -1,0 +1,255 @@
+"""`minebl bench`: solver, pose-method and per-stage latency benchmarks -> BENCHMARKS.md, bench/results.json.
+
+Peers, each reported as a ratio in the same run: the paper's linear least squares (Eq. 11) for the
+solvers; multilateration of the camera-to-anchor ranges for the pose; the paper's 85 ms per
+localization for latency. Medians throughout; the machine is shared and noisy.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from minebl_ros.core.anchors import AnchorMap
+from minebl_ros.core.offline import OfflineConfig, run_offline
+from minebl_ros.core.sim.render import TunnelSimulator
+from minebl_ros.core.sim.scenario import Scenario
+from minebl_ros.core.solver import METHODS, locate
+from minebl_ros.core.transforms import Transform
+from minebl_ros.resources import params_dir, scenario_path
+
+PAPER_LOCALIZATION_MS = 85.0
+
+
+def _machine() -> dict[str, str]:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "cores": str(os.cpu_count()),
+        "python": platform.python_version(),
+        "os": platform.platform(),
+    }
+
+
+def bench_solvers(trials: int = 400, seed: int = 1) -> dict[str, dict[str, float]]:
+    """Camera-to-anchor multilateration in tunnel geometry with stereo range noise."""
+    rng = np.random.default_rng(seed)
+    fb = 424.0 * 0.095 / 0.08
+    errors: dict[str, list[float]] = {m: [] for m in METHODS}
+    times: dict[str, list[float]] = {m: [] for m in METHODS}
+    for _ in range(trials):
+        n = int(rng.integers(5, 9))
+        cam = np.array([rng.uniform(0, 30), rng.uniform(-0.5, 0.5), 0.5])
+        anchors = np.c_[
+            cam[0] + rng.uniform(1.0, 9.0, n),
+            rng.choice([-2.45, 2.45], n) * rng.uniform(0.3, 1.0, n),
+            rng.uniform(0.8, 2.95, n),
+        ]
+        true_r = np.linalg.norm(anchors - cam, axis=1)
+        sigma = np.maximum(true_r**2 / fb / 3.0, 0.005)
+        ranges = true_r + rng.normal(size=n) * sigma
+        for m in METHODS:
+            t0 = time.perf_counter()
+            fix = locate(anchors, ranges, sigma**2, method=m)
+            times[m].append(time.perf_counter() - t0)
+            errors[m].append(float(np.linalg.norm(fix.position - cam)))
+    out = {}
+    ref = np.median(errors["ls"])
+    ref_t = np.median(times["ls"])
+    for m in METHODS:
+        e = np.array(errors[m])
+        out[m] = {
+            "median_error_m": float(np.median(e)),
+            "p95_error_m": float(np.percentile(e, 95)),
+            "median_time_us": float(np.median(times[m]) * 1e6),
+            "error_ratio_vs_ls": float(np.median(e) / ref),
+            "time_ratio_vs_ls": float(np.median(times[m]) / ref_t),
+        }
+    return out
+
+
+def _offline_errors(results) -> np.ndarray:
+    return np.array(
+        [
+            np.linalg.norm(r.pose.base_in_map.translation - r.frame.base_in_map.translation)
+            for r in results
+            if r.pose
+        ]
+    )
+
+
+def bench_pipeline(frames: range = range(0, 600, 3)) -> tuple[dict, dict]:
+    """Pose methods and per-stage latency on the default scenario, in process."""
+
+    p = yaml.safe_load((params_dir() / "anchors.yaml").read_text())["/**"]["ros__parameters"]
+    amap = AnchorMap.from_flat(p["anchor_ids"], p["anchor_positions"], radius=p["anchor_radius"])
+    sc = Scenario.from_dict(yaml.safe_load(scenario_path("default").read_text()))
+    sim = TunnelSimulator(sc, list(amap.ids), amap.positions)
+    start = sim.base_pose(0.0)
+    variants = {
+        "rigid (default)": OfflineConfig(pose_method="rigid"),
+        "multilateration wls": OfflineConfig(pose_method="multilateration", method="wls"),
+        "multilateration ls (paper Eq. 11)": OfflineConfig(pose_method="multilateration", method="ls"),
+    }
+    poses = {}
+    timings = None
+    for name, cfg in variants.items():
+        res = run_offline(sim, amap, Transform(start.rotation, start.translation), cfg, frames)
+        e = _offline_errors(res)
+        poses[name] = {
+            "frames": len(res),
+            "availability": float(len(e) / len(res)),
+            "median_error_m": float(np.median(e)) if e.size else float("nan"),
+            "p90_error_m": float(np.percentile(e, 90)) if e.size else float("nan"),
+            "p95_error_m": float(np.percentile(e, 95)) if e.size else float("nan"),
+        }
+        if timings is None:
+            timings = {k: np.array([r.timings[k] for r in res]) for k in res[0].timings}
+    ref = poses["multilateration ls (paper Eq. 11)"]["median_error_m"]
+    for v in poses.values():
+        v["error_ratio_vs_ls"] = v["median_error_m"] / ref
+    stages = {
+        k: {"median_ms": float(np.median(v) * 1e3), "p99_ms": float(np.percentile(v, 99) * 1e3)}
+        for k, v in timings.items()
+    }
+    loc = timings["detect"] + timings["range"] + timings["solve"]
+    stages["localization (detect+range+solve)"] = {
+        **_ms(loc),
+        "ratio_vs_paper_85ms": float(np.median(loc) * 1e3 / PAPER_LOCALIZATION_MS),
+    }
+    return poses, stages
+
+
+def bench_live(duration: float = 20.0) -> dict[str, float]:
+    """The four nodes as processes over DDS on the default scenario, as `make demo` runs them."""
+    from minebl_ros.pipeline import Pipeline  # noqa: PLC0415 - rclpy only for this benchmark
+    from minebl_ros.ros.live import run_live  # noqa: PLC0415
+
+    run = run_live(Pipeline(), duration)
+    lat = run.latencies * 1e3
+
+    def stat(fn, a: np.ndarray) -> float:
+        return float(fn(a)) if a.size else float("nan")
+
+    return {
+        "duration_s": run.duration,
+        "ground_truth_hz": run.frames / run.duration,
+        "poses_hz": run.poses / run.duration,
+        "availability": len(run.errors) / max(run.frames, 1),
+        "median_error_m": stat(np.median, run.errors),
+        "p95_error_m": stat(lambda a: np.percentile(a, 95), run.errors),
+        "latency_median_ms": stat(np.median, lat),
+        "latency_p99_ms": stat(lambda a: np.percentile(a, 99), lat),
+        "latency_ratio_vs_paper_85ms": stat(np.median, lat) / PAPER_LOCALIZATION_MS,
+        "mean_nees_per_axis": stat(np.mean, run.nees) / 3.0,
+    }
+
+
+def _ms(seconds: np.ndarray) -> dict[str, float]:
+    return {"median_ms": float(np.median(seconds) * 1e3), "p99_ms": float(np.percentile(seconds, 99) * 1e3)}
+
+
+def _table(rows: dict[str, dict[str, float]], cols: list[str]) -> str:
+    head = "| | " + " | ".join(cols) + " |\n|---|" + "---|" * len(cols) + "\n"
+    body = ""
+    for name, r in rows.items():
+        body += f"| {name} | " + " | ".join(f"{r[c]:.4g}" if c in r else "" for c in cols) + " |\n"
+    return head + body
+
+
+def run(out_root: Path) -> int:
+    cv2.setNumThreads(1)
+    started = datetime.now(UTC)
+    solvers = bench_solvers()
+    poses, stages = bench_pipeline()
+    live = bench_live()
+    machine = _machine()
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=out_root, check=False
+        ).stdout.strip()
+    except OSError:
+        commit = ""
+    results = {
+        "meta": {
+            "date": started.isoformat(timespec="seconds"),
+            "command": "make bench",
+            "commit": commit,
+            "machine": machine,
+        },
+        "solver_multilateration": solvers,
+        "pose_method_default_scenario": poses,
+        "stage_latency_848x480": stages,
+        "live_pipeline_dds": live,
+    }
+    (out_root / "bench").mkdir(exist_ok=True)
+    (out_root / "bench" / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    md = [
+        "# Benchmarks",
+        "",
+        f"Written by `make bench` on {started:%Y-%m-%d %H:%M} UTC, commit `{commit}`; "
+        f"{machine['cpu']}, {machine['cores']} cores, Python {machine['python']}. "
+        "Medians; single-threaded OpenCV. Figures also in `bench/results.json`.",
+        "",
+        "## Multilateration solvers (`minebl_ros.core.solver.locate`)",
+        "",
+        "400 random camera positions in a 5 m x 3 m tunnel, 5 to 8 anchors 1 to 9 m ahead on walls and",
+        "roof, range noise from the stereo model (sigma grows with z^2).",
+        "Peer: the paper's linear least squares (Eq. 11).",
+        "",
+        _table(
+            solvers,
+            ["median_error_m", "p95_error_m", "median_time_us", "error_ratio_vs_ls", "time_ratio_vs_ls"],
+        ),
+        "## Robot pose on the default scenario (in process, every 3rd frame)",
+        "",
+        "Peer: camera position by the paper's Eq. 11 multilateration of the camera-to-anchor ranges.",
+        "",
+        _table(
+            poses,
+            ["availability", "median_error_m", "p90_error_m", "p95_error_m", "error_ratio_vs_ls"],
+        ),
+        "## Per-frame latency, 848x480, one process",
+        "",
+        f"Peer: the paper's {PAPER_LOCALIZATION_MS:.0f} ms per localization (Intel Core i5, 2.3 GHz).",
+        "",
+        _table(stages, ["median_ms", "p99_ms", "ratio_vs_paper_85ms"]),
+        "## Live pipeline: four processes over DDS, 848x480 at 30 Hz, 20 s",
+        "",
+        "Latency is from the camera frame's stamp to the pose's arrival in a subscriber; the simulator's",
+        "rendering shares the 2 cores with the nodes, so the camera runs below 30 Hz.",
+        "",
+        _table({"default scenario": live}, list(live)),
+        "The simulator (issue 3 deepens it) has no distractors or systematic depth bias yet, so the",
+        "accuracy figures here flatter every method alike; the ratios are what carry over.",
+        "",
+    ]
+    (out_root / "BENCHMARKS.md").write_text("\n".join(md))
+    print("\n".join(md))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    root = Path(argv[0]) if argv else Path.cwd()
+    return run(root)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
