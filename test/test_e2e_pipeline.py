@@ -26,3 +26,4 @@ def test_pipeline_localizes_on_default_scenario(tmp_path) -> None:
     assert np.mean(run.nees) / 3.0 < 3.0
     # Clean SIGINT shutdown: every node exits 0 (no traceback path).
     assert all(c == 0 for c in run.exit_codes.values()), f"exit codes {run.exit_codes}; logs: {logs}"
+    assert not any("Traceback" in text for text in logs.values()), logs

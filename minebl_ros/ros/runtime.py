@@ -20,6 +20,11 @@ def spin_node(factory: Callable[[], Node], args: Sequence[str] | None = None) ->
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # SIGINT shuts the context down from the signal handler; a message being taken at that
+        # instant fails inside rclpy (ros/joint_state_publisher#117). Only then is it a clean exit.
+        if rclpy.ok():
+            raise
     except ValueError as exc:
         # A parameter file that fails validation at start-up: say why, exit non-zero.
         print(f"error: {exc}", file=sys.stderr)
