@@ -40,6 +40,10 @@ COLCON_ARGS ?=
 # Build tools colcon/CMake need from Debian when the machine lacks them.
 APT_TOOLS := cmake make g++
 APT_PKGS := cmake make g++
+# Shared libraries wheels load at run time, as soname=Debian package (pyrealsense2 needs libusb).
+# Checked in ldconfig's cache, so no tool of the package has to be in PATH.
+APT_LIBS := libusb-1.0.so.0=libusb-1.0-0
+LDCONFIG := $(shell command -v ldconfig || echo /sbin/ldconfig)
 
 # colcon inputs.  minebl_ros is built with --symlink-install, so edits to
 # Python sources under minebl_ros/ need no rebuild; new/removed params files,
@@ -53,10 +57,15 @@ BUILD_INPUTS := $(wildcard minebl_msgs/msg/*.msg) minebl_msgs/CMakeLists.txt min
 venv: $(VENV_STAMP)
 
 $(VENV_STAMP): requirements.txt constraints.txt
-	@missing=""; for t in $(APT_TOOLS); do command -v $$t >/dev/null || missing="$$missing $$t"; done; \
+	@missing=""; pkgs=""; for t in $(APT_TOOLS); do command -v $$t >/dev/null || missing="$$missing $$t"; done; \
+	if [ -n "$$missing" ]; then pkgs="$(APT_PKGS)"; fi; \
+	libs="$$($(LDCONFIG) -p 2>/dev/null || true)"; \
+	for l in $(APT_LIBS); do \
+	  case "$$libs" in *"$${l%%=*}"*) ;; *) missing="$$missing $${l%%=*}"; pkgs="$$pkgs $${l#*=}" ;; esac; \
+	done; \
 	if [ -n "$$missing" ]; then \
-	  echo "make venv: installing build tools from apt ($$missing)"; \
-	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(APT_PKGS); \
+	  echo "make venv: installing from apt ($$missing)"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$pkgs; \
 	fi
 	test -x $(VENV)/bin/python3 || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python3 -m pip install -q --disable-pip-version-check -c constraints.txt pip setuptools
