@@ -87,11 +87,7 @@ def bench_solvers(trials: int = 400, seed: int = 1) -> dict[str, dict[str, float
 
 def _offline_errors(results) -> np.ndarray:
     return np.array(
-        [
-            np.linalg.norm(r.pose.base_in_map.translation - r.frame.base_in_map.translation)
-            for r in results
-            if r.pose
-        ]
+        [np.linalg.norm(r.pose.base_in_map.translation - r.frame.base_in_map.translation) for r in results if r.pose]
     )
 
 

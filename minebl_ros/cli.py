@@ -83,17 +83,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument(
-            "--params", action="append", help="parameter file (repeatable; default: the bundled ones)"
-        )
+        sp.add_argument("--params", action="append", help="parameter file (repeatable; default: the bundled ones)")
         sp.add_argument("--scenario", default=None, help="simulator scenario name or YAML path")
         sp.add_argument("--log-dir", default="log/minebl", help="directory for the node logs")
 
     run = sub.add_parser("run", help="run the pipeline, one process per node")
     common(run)
-    run.add_argument(
-        "--duration", type=float, default=0.0, help="stop after this many seconds (0: until Ctrl-C)"
-    )
+    run.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: until Ctrl-C)")
     run.add_argument(
         "--no-camera", action="store_true", help="leave out camera_node (a real RealSense driver feeds it)"
     )

@@ -39,9 +39,7 @@ def ros_env(domain_id: int | None = None) -> dict[str, str]:
     return env
 
 
-def node_command(
-    node: str, param_files: Sequence[Path], overrides: dict[str, str] | None = None
-) -> list[str]:
+def node_command(node: str, param_files: Sequence[Path], overrides: dict[str, str] | None = None) -> list[str]:
     cmd = [sys.executable, "-m", f"minebl_ros.nodes.{node}", "--ros-args"]
     for f in param_files:
         cmd += ["--params-file", str(f)]

@@ -112,9 +112,7 @@ def _visible(positions: np.ndarray, camera_in_map: Transform, intr: CameraIntrin
     pc = camera_in_map.inverse().apply(positions)
     uv = project(pc, intr)
     dist = np.linalg.norm(pc, axis=1)
-    in_image = (
-        (uv[:, 0] >= 0) & (uv[:, 0] <= intr.width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= intr.height - 1)
-    )
+    in_image = (uv[:, 0] >= 0) & (uv[:, 0] <= intr.width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= intr.height - 1)
     return (pc[:, 2] > 0) & in_image & (dist >= 0.5) & (dist <= 9.0)
 
 
@@ -124,9 +122,7 @@ def test_bundled_map_keeps_five_non_coplanar_anchors_in_view(pitch_deg: float) -
     ids, flat, radius = load_bundled()
     positions = AnchorMap.from_flat(ids, flat, radius).positions
     intr = CameraIntrinsics.d455()
-    camera_in_base = Transform(
-        yaw_to_rotation(0.0, np.radians(-pitch_deg)) @ OPTICAL_IN_BODY, np.array([0.2, 0, 0.5])
-    )
+    camera_in_base = Transform(yaw_to_rotation(0.0, np.radians(-pitch_deg)) @ OPTICAL_IN_BODY, np.array([0.2, 0, 0.5]))
     worst = (np.inf, None)
     for y in (-0.3, 0.0, 0.3):
         for yaw in np.radians([-4.0, 0.0, 4.0]):

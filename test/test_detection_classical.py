@@ -139,9 +139,7 @@ def test_detector_on_simulated_frames() -> None:
         idx = _match(dets, uv, np.array([max(3.0, n.radius_px) for n in near]))
         tp += int(np.sum(idx >= 0))
         fn += int(np.sum(idx < 0))
-        errors += [
-            np.hypot(dets[j].u - n.u, dets[j].v - n.v) for j, n in zip(idx, near, strict=True) if j >= 0
-        ]
+        errors += [np.hypot(dets[j].u - n.u, dets[j].v - n.v) for j, n in zip(idx, near, strict=True) if j >= 0]
         # Precision: a detection is right if it lies on any ball in front of the camera (any range).
         world = np.vstack([sim.anchor_positions, *(t.position[None] for t in f.targets)])
         pc = f.camera_in_map.inverse().apply(world)

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, Image
 from simdata import bundled_anchors
 
-from minebl_msgs.msg import TargetArray
+from minebl_msgs.msg import NodeDetectionArray, TargetArray
 from minebl_ros.nodes.camera_node import CameraNode
 from minebl_ros.ros import qos
 
@@ -38,6 +39,8 @@ def test_publishes_realsense_topics_and_ground_truth(ros) -> None:
     sub(CameraInfo, "/camera/camera/aligned_depth_to_color/camera_info", qos.SENSOR)
     sub(PoseStamped, "/minebl/ground_truth/pose", qos.RELIABLE)
     sub(TargetArray, "/minebl/ground_truth/targets", qos.RELIABLE)
+    sub(NodeDetectionArray, "/minebl/ground_truth/detections", qos.RELIABLE)
+    sub(DiagnosticArray, "/diagnostics", qos.RELIABLE)
     assert ros.spin_until(lambda: all(got.values()), timeout=10.0)
     color = got["/camera/camera/color/image_raw"][0]
     depth = got["/camera/camera/aligned_depth_to_color/image_raw"][0]
@@ -48,6 +51,10 @@ def test_publishes_realsense_topics_and_ground_truth(ros) -> None:
     assert np.any(mm == 0) and 400 <= np.median(mm[mm > 0]) <= 10_000
     assert got["/minebl/ground_truth/pose"][0].header.frame_id == "map"
     assert {t.id for t in got["/minebl/ground_truth/targets"][0].targets} == {"101", "102"}
+    labels = [d.label for d in got["/minebl/ground_truth/detections"][0].detections]
+    assert labels and all(lab.split(":")[0] in ("anchor", "target") for lab in labels)
+    camera = got["/diagnostics"][-1].status[0]
+    assert "camera" in camera.name and {kv.key for kv in camera.values} >= {"rate_hz", "configured_rate_hz"}
 
 
 def test_bad_scenario_or_anchors_rejected_with_reason(ros) -> None:

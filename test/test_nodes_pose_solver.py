@@ -119,9 +119,7 @@ def test_pose_and_target_from_ranges(ros) -> None:
     assert np.all(np.linalg.eigvalsh(cov) > 0)
     t = targets[0].targets[0]
     assert t.id == "target_1" and t.num_anchors == 6
-    assert (
-        np.linalg.norm([t.position.x - target[0], t.position.y - target[1], t.position.z - target[2]]) < 0.08
-    )
+    assert np.linalg.norm([t.position.x - target[0], t.position.y - target[1], t.position.z - target[2]]) < 0.08
 
 
 def test_too_few_anchors_publishes_nothing(ros) -> None:

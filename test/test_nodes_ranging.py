@@ -66,9 +66,7 @@ def test_ranging_node_labels_anchors_and_ranges_them(ros) -> None:
     assert ros.spin_until(lambda: node._anchors is not None)
     # Detections straight from the simulator's truth: this test is about ranging and labelling.
     dets = NodeDetectionArray(header=depth.header)
-    dets.detections = [
-        NodeDetection(u=n.u, v=n.v, radius=n.radius_px, score=1.0, label="node") for n in f.visible
-    ]
+    dets.detections = [NodeDetection(u=n.u, v=n.v, radius=n.radius_px, score=1.0, label="node") for n in f.visible]
     depth_pub.publish(depth)
     info_pub.publish(info)
     det_pub.publish(dets)

@@ -33,9 +33,7 @@ def depth_covariances(points_cam: np.ndarray, lateral: float = 0.01, depth_frac:
 def camera_scene(rng: np.random.Generator, n: int) -> tuple[Transform, np.ndarray, np.ndarray]:
     """A camera in the tunnel looking along +x, and n anchors 2..8 m ahead in its view."""
     cam = Transform(yaw_to_rotation(0.05, -0.17) @ OPTICAL_IN_BODY, np.array([10.2, 0.1, 0.5]))
-    pts_cam = np.column_stack(
-        [rng.uniform(-2.0, 2.0, n), rng.uniform(-1.0, 1.0, n), rng.uniform(2.0, 8.0, n)]
-    )
+    pts_cam = np.column_stack([rng.uniform(-2.0, 2.0, n), rng.uniform(-1.0, 1.0, n), rng.uniform(2.0, 8.0, n)])
     return cam, pts_cam, cam.apply(pts_cam)
 
 
@@ -147,9 +145,7 @@ def test_weighted_refinement_beats_plain_alignment_with_depth_noise() -> None:
     for _ in range(200):
         noisy = pts + sample(rng, covs)
         plain.append(np.linalg.norm(pose_error(estimate_camera_pose(noisy, anchors).transform, cam)[:3]))
-        weighted.append(
-            np.linalg.norm(pose_error(estimate_camera_pose(noisy, anchors, covs).transform, cam)[:3])
-        )
+        weighted.append(np.linalg.norm(pose_error(estimate_camera_pose(noisy, anchors, covs).transform, cam)[:3]))
     assert np.mean(weighted) < 0.9 * np.mean(plain)
 
 

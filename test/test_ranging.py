@@ -12,9 +12,7 @@ INTR = CameraIntrinsics.d455(848, 480)
 R = 0.035
 
 
-def sphere_depth(
-    centre: np.ndarray, wall_z: float, rng: np.random.Generator | None, params: RangingParams, hole=0.4
-):
+def sphere_depth(centre: np.ndarray, wall_z: float, rng: np.random.Generator | None, params: RangingParams, hole=0.4):
     """Depth image of a sphere in front of a wall, with stereo noise and a saturated centre hole."""
     us = (np.arange(INTR.width) - INTR.cx) / INTR.fx
     vs = (np.arange(INTR.height) - INTR.cy) / INTR.fy
@@ -92,9 +90,7 @@ def test_point_range_variance_matches_monte_carlo() -> None:
     cp, cq = np.diag([1e-4, 2e-4, 4e-3]), np.diag([3e-4, 1e-4, 2e-3])
     r = point_range(p, cp, q, cq)
     assert r.range == pytest.approx(np.linalg.norm(p - q))
-    samples = np.linalg.norm(
-        rng.multivariate_normal(p, cp, 20000) - rng.multivariate_normal(q, cq, 20000), axis=1
-    )
+    samples = np.linalg.norm(rng.multivariate_normal(p, cp, 20000) - rng.multivariate_normal(q, cq, 20000), axis=1)
     assert r.variance == pytest.approx(np.var(samples), rel=0.1)
     cam = point_range(p, cp)
     assert cam.range == pytest.approx(np.linalg.norm(p))

@@ -151,9 +151,7 @@ def test_estimated_variance_without_variances() -> None:
 
 
 def roof_anchors() -> np.ndarray:
-    return np.array(
-        [[3.0, -1.0, 2.95], [5.0, 1.0, 2.95], [7.0, 0.0, 2.95], [9.0, -1.5, 2.95], [4.0, 2.0, 2.95]]
-    )
+    return np.array([[3.0, -1.0, 2.95], [5.0, 1.0, 2.95], [7.0, 0.0, 2.95], [9.0, -1.5, 2.95], [4.0, 2.0, 2.95]])
 
 
 def test_coplanar_anchors_give_ls_a_huge_variance_normal_to_their_plane() -> None:

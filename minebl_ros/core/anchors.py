@@ -86,9 +86,7 @@ class AnchorMap:
         object.__setattr__(self, "radius", float(self.radius))
 
     @classmethod
-    def from_flat(
-        cls, ids: Sequence[str], flat: Sequence[float], radius: float = DEFAULT_RADIUS
-    ) -> AnchorMap:
+    def from_flat(cls, ids: Sequence[str], flat: Sequence[float], radius: float = DEFAULT_RADIUS) -> AnchorMap:
         """Build from ROS parameters: ids and a flat [x0, y0, z0, x1, ...] list; raises AnchorMapError."""
         ids = tuple(ids)
         try:
@@ -96,9 +94,7 @@ class AnchorMap:
         except (TypeError, ValueError) as exc:
             raise AnchorMapError(f"anchor_positions must be numbers: {exc}") from None
         if values.size % 3 != 0:
-            raise AnchorMapError(
-                f"anchor_positions has {values.size} values, not a multiple of 3 (x, y, z per anchor)"
-            )
+            raise AnchorMapError(f"anchor_positions has {values.size} values, not a multiple of 3 (x, y, z per anchor)")
         n = values.size // 3
         if n != len(ids):
             raise AnchorMapError(
@@ -112,11 +108,7 @@ class AnchorMap:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, AnchorMap):
             return NotImplemented
-        return (
-            self.ids == other.ids
-            and self.radius == other.radius
-            and np.array_equal(self.positions, other.positions)
-        )
+        return self.ids == other.ids and self.radius == other.radius and np.array_equal(self.positions, other.positions)
 
     def __hash__(self) -> int:
         return hash((self.ids, self.positions.tobytes(), self.radius))

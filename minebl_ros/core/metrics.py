@@ -62,11 +62,7 @@ def summarize(errors: np.ndarray, yaw_errors: np.ndarray | None = None) -> Error
         raise MetricsError("no paired poses to summarise")
     if not np.all(np.isfinite(e)):
         raise MetricsError("position errors contain NaN or inf")
-    yaw = (
-        np.abs(np.asarray(yaw_errors, dtype=float))
-        if yaw_errors is not None and len(yaw_errors)
-        else np.zeros(1)
-    )
+    yaw = np.abs(np.asarray(yaw_errors, dtype=float)) if yaw_errors is not None and len(yaw_errors) else np.zeros(1)
     return ErrorSummary(
         count=int(e.size),
         median=float(np.median(e)),

@@ -82,9 +82,7 @@ def run_offline(
         t1 = time.perf_counter()
         dets = detect_nodes(f.color, config.detector)
         t2 = time.perf_counter()
-        measured = measure_nodes(
-            [(d.u, d.v, d.radius) for d in dets], depth_mm_to_m(f.depth_mm), intr, config.ranging
-        )
+        measured = measure_nodes([(d.u, d.v, d.radius) for d in dets], depth_mm_to_m(f.depth_mm), intr, config.ranging)
         measured = [m for m in measured if m is not None]
         base, age, dropped = predictor.predict(f.stamp)
         if dropped:

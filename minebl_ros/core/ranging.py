@@ -70,9 +70,7 @@ def measure_node(
     """Estimate the centre of the ball detected at (u, v); None when too few valid depth pixels."""
     h, w = depth_m.shape
     if not (np.isfinite(u) and np.isfinite(v) and np.isfinite(radius_px)) or radius_px <= 0:
-        raise RangingError(
-            f"detection must have finite centre and positive radius, got ({u}, {v}, {radius_px})"
-        )
+        raise RangingError(f"detection must have finite centre and positive radius, got ({u}, {v}, {radius_px})")
     if not (0 <= u < w and 0 <= v < h):
         raise RangingError(f"detection centre ({u:.1f}, {v:.1f}) lies outside the {w}x{h} depth image")
     rwin = max(1.0, radius_px * params.window_scale)
@@ -160,9 +158,7 @@ def point_range(
 ) -> Range:
     """Eq. 7 distance between two points (or a point and the camera origin) with propagated variance."""
     q = np.zeros(3) if q is None else np.asarray(q, dtype=float)
-    cov = np.asarray(cov_p, dtype=float) + (
-        np.zeros((3, 3)) if cov_q is None else np.asarray(cov_q, dtype=float)
-    )
+    cov = np.asarray(cov_p, dtype=float) + (np.zeros((3, 3)) if cov_q is None else np.asarray(cov_q, dtype=float))
     diff = np.asarray(p, dtype=float) - q
     dist = float(np.linalg.norm(diff))
     if dist < 1e-9:

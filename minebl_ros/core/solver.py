@@ -107,9 +107,7 @@ def locate(
     position = x + centroid
     in_ws = True
     if box is not None:
-        in_ws = bool(
-            np.all(position >= box[0] - WORKSPACE_MARGIN) and np.all(position <= box[1] + WORKSPACE_MARGIN)
-        )
+        in_ws = bool(np.all(position >= box[0] - WORKSPACE_MARGIN) and np.all(position <= box[1] + WORKSPACE_MARGIN))
     residual = float(np.sqrt(np.mean(_range_residuals(x, ac, rho) ** 2)))
     return LocateResult(
         position=position,
@@ -179,9 +177,7 @@ def _validate_workspace(workspace: tuple[np.ndarray, np.ndarray] | None) -> np.n
     if not np.all(np.isfinite(box)):
         raise SolverError(f"workspace must be finite, got lo={box[0].tolist()} hi={box[1].tolist()}")
     if not np.all(box[0] < box[1]):
-        raise SolverError(
-            f"workspace lo must be below hi on every axis, got lo={box[0].tolist()} hi={box[1].tolist()}"
-        )
+        raise SolverError(f"workspace lo must be below hi on every axis, got lo={box[0].tolist()} hi={box[1].tolist()}")
     return box
 
 
@@ -338,9 +334,7 @@ def _subsets(n: int) -> np.ndarray:
     return draws[np.sort(first)[:MAX_SUBSETS]]
 
 
-def _solve_wcentroid(
-    a: np.ndarray, rho: np.ndarray, var: np.ndarray | None
-) -> tuple[np.ndarray, np.ndarray, int]:
+def _solve_wcentroid(a: np.ndarray, rho: np.ndarray, var: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, int]:
     """Weighted centroid (Eq. 12 to 14) of the Eq. 11 solutions of 4-anchor subsets.
 
     A 4-anchor subset gives 3 linear equations in 3 unknowns, so its own A_i x_i - b_i is zero; the

@@ -1,55 +1,65 @@
-"""camera_node: publishes what realsense-ros 4.x publishes, from the built-in mine simulator.
+"""camera_node: publishes what realsense-ros 4.x publishes, from the simulator or a RealSense.
 
-Topics: colour (rgb8) and aligned depth (16UC1, mm, 0 = no reading) with their camera_info, plus
-the simulator's ground truth on /minebl/ground_truth/pose and /minebl/ground_truth/targets.
-Frames follow the wall clock: when rendering falls behind the rate, frames are skipped, not slowed.
+Topics: colour (rgb8) and aligned depth (16UC1, mm, 0 = no reading) with their camera_info,
+optionally the left infrared image (mono8); with the simulator also the ground truth on
+/minebl/ground_truth/{pose,targets,detections}. Frames come from a FrameSource read on a thread
+of its own, so a slow renderer or a blocking device never stalls the executor; /diagnostics says
+whether the configured rate is met.
 """
 
 from __future__ import annotations
 
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
 
-from minebl_msgs.msg import TargetArray
+from minebl_msgs.msg import NodeDetectionArray, TargetArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
-from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
+from minebl_ros.core.sim.render import TunnelSimulator
 from minebl_ros.core.sim.scenario import Scenario
 from minebl_ros.core.transforms import Transform
 from minebl_ros.resources import scenario_path
+from minebl_ros.ros import diagnostics as diag
 from minebl_ros.ros import qos
 from minebl_ros.ros.convert import (
     intrinsics_to_camera_info,
+    ns_to_stamp,
     numpy_to_image,
     pose_stamped,
-    sec_to_stamp,
     target_array,
     target_msg,
+    truth_detections_msg,
 )
 from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty
 from minebl_ros.ros.runtime import spin_node
+from minebl_ros.sources.base import CameraFrame, FrameSource, SourceError
+from minebl_ros.sources.sim import SimSource
 
 COLOR_NS = "/camera/camera/color"
 DEPTH_NS = "/camera/camera/aligned_depth_to_color"
+INFRA_TOPIC = "/camera/camera/infra1/image_rect_raw"
+SOURCES = ("sim",)
 
 SPECS = [
+    ParamSpec("source", "sim", f"Frame source: {', '.join(SOURCES)}."),
     ParamSpec("scenario", "default", "Scenario name in params/scenarios or a path to a scenario YAML file."),
     ParamSpec("seed", -1, "Random seed; -1 keeps the scenario's.", (-1, 2**31 - 1)),
     ParamSpec("rate_hz", 0.0, "Frame rate; 0 keeps the scenario's.", (0.0, 90.0)),
     ParamSpec("loop", True, "Start the scenario again when it ends."),
-    ParamSpec(
-        "anchor_ids", TypedEmpty(Parameter.Type.STRING_ARRAY), "Ids of the anchor balls placed in the scene."
-    ),
-    ParamSpec(
-        "anchor_positions", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Flat x, y, z per anchor, map frame (m)."
-    ),
+    ParamSpec("publish_infra", False, "Also publish the left infrared image (mono8) when the source has one."),
+    ParamSpec("anchor_ids", TypedEmpty(Parameter.Type.STRING_ARRAY), "Ids of the anchor balls placed in the scene."),
+    ParamSpec("anchor_positions", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Flat x, y, z per anchor, map frame (m)."),
     ParamSpec("anchor_radius", 0.035, "Radius of the anchor balls (m).", (0.005, 0.2)),
     CAMERA_IN_BASE_SPEC,
     ParamSpec("frame_id", "camera_color_optical_frame", "Frame of the images and camera_info."),
@@ -59,33 +69,36 @@ SPECS = [
 
 @dataclass(frozen=True)
 class CameraConfig:
-    simulator: TunnelSimulator
-    rate_hz: float
+    source: str
+    simulator: TunnelSimulator | None
     loop: bool
+    publish_infra: bool
     frame_id: str
     map_frame: str
 
     @classmethod
     def build(cls, v: dict[str, Any]) -> CameraConfig:
-        anchors = CoreAnchorMap.from_flat(
-            v["anchor_ids"], v["anchor_positions"], radius=float(v["anchor_radius"])
-        )
+        if v["source"] not in SOURCES:
+            raise ValueError(f"source '{v['source']}' is unknown (known: {', '.join(SOURCES)})")
         Transform.from_xyzquat(v["camera_in_base"])
-        path = scenario_path(v["scenario"])
-        try:
-            raw = yaml.safe_load(Path(path).read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise ValueError(f"scenario file '{path}' is not valid YAML: {exc}") from exc
-        raw = dict(raw)
-        raw["camera_in_base"] = list(v["camera_in_base"])
-        raw["ball_radius"] = float(v["anchor_radius"])
-        if int(v["seed"]) >= 0:
-            raw["seed"] = int(v["seed"])
-        if float(v["rate_hz"]) > 0:
-            raw["rate_hz"] = float(v["rate_hz"])
-        scenario = Scenario.from_dict(raw)
-        sim = TunnelSimulator(scenario, list(anchors.ids), anchors.positions)
-        return cls(sim, scenario.rate_hz, bool(v["loop"]), v["frame_id"], v["map_frame"])
+        sim = _simulator(v) if v["source"] == "sim" else None
+        return cls(v["source"], sim, bool(v["loop"]), bool(v["publish_infra"]), v["frame_id"], v["map_frame"])
+
+
+def _simulator(v: dict[str, Any]) -> TunnelSimulator:
+    anchors = CoreAnchorMap.from_flat(v["anchor_ids"], v["anchor_positions"], radius=float(v["anchor_radius"]))
+    path = scenario_path(v["scenario"])
+    try:
+        raw = dict(yaml.safe_load(Path(path).read_text()) or {})
+    except yaml.YAMLError as exc:
+        raise ValueError(f"scenario file '{path}' is not valid YAML: {exc}") from exc
+    raw["camera_in_base"] = list(v["camera_in_base"])
+    raw["ball_radius"] = float(v["anchor_radius"])
+    if int(v["seed"]) >= 0:
+        raw["seed"] = int(v["seed"])
+    if float(v["rate_hz"]) > 0:
+        raw["rate_hz"] = float(v["rate_hz"])
+    return TunnelSimulator(Scenario.from_dict(raw), list(anchors.ids), anchors.positions)
 
 
 class CameraNode(Node):
@@ -95,48 +108,115 @@ class CameraNode(Node):
         self._color_info_pub = self.create_publisher(CameraInfo, f"{COLOR_NS}/camera_info", qos.SENSOR)
         self._depth_pub = self.create_publisher(Image, f"{DEPTH_NS}/image_raw", qos.SENSOR)
         self._depth_info_pub = self.create_publisher(CameraInfo, f"{DEPTH_NS}/camera_info", qos.SENSOR)
+        self._infra_pub = self.create_publisher(Image, INFRA_TOPIC, qos.SENSOR)
         self._gt_pose_pub = self.create_publisher(PoseStamped, "/minebl/ground_truth/pose", qos.RELIABLE)
-        self._gt_targets_pub = self.create_publisher(
-            TargetArray, "/minebl/ground_truth/targets", qos.RELIABLE
-        )
-        self._timer = None
-        self._params = ParamBinding(self, SPECS, CameraConfig.build, self._on_config)
-        self._on_config(self._params.snapshot)
+        self._gt_targets_pub = self.create_publisher(TargetArray, "/minebl/ground_truth/targets", qos.RELIABLE)
+        self._gt_det_pub = self.create_publisher(NodeDetectionArray, "/minebl/ground_truth/detections", qos.RELIABLE)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
+        self._rate = diag.RateMeter()
+        self._read_times: list[float] = []
+        self._error = ""
+        self._lock = threading.Lock()
+        self._source: FrameSource | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._params = ParamBinding(self, SPECS, CameraConfig.build, self._restart)
+        self._restart(self._params.snapshot)
+        self.create_timer(1.0, self._publish_diagnostics)
 
-    def _on_config(self, cfg: CameraConfig) -> None:
-        self._t0 = self.get_clock().now().nanoseconds
-        self._last_index = -1
-        if self._timer is not None:
-            self.destroy_timer(self._timer)
-        self._timer = self.create_timer(1.0 / cfg.rate_hz, self._tick)
+    def _make_source(self, cfg: CameraConfig) -> FrameSource:
+        return SimSource(cfg.simulator, loop=cfg.loop)
 
-    def _tick(self) -> None:
-        cfg = self._params.snapshot
-        sim = cfg.simulator
-        now = self.get_clock().now().nanoseconds
-        k = int((now - self._t0) * 1e-9 * cfg.rate_hz)
-        if k >= sim.num_frames:
-            if not cfg.loop:
-                return
-            self._t0, k = now, 0
-            self._last_index = -1
-        if k <= self._last_index:
+    def _restart(self, cfg: CameraConfig) -> None:
+        self._stop_worker()
+        self._source = self._make_source(cfg)
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, args=(self._source, cfg), daemon=True)
+        self._thread.start()
+
+    def _stop_worker(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if self._source is not None:
+            self._source.stop()
+
+    def _run(self, source: FrameSource, cfg: CameraConfig) -> None:
+        try:
+            source.start()
+        except SourceError as exc:
+            self._error = str(exc)
+            self.get_logger().error(f"camera source failed to start: {exc}")
             return
-        self._last_index = k
-        self._publish(sim.frame(k), now, cfg)
+        while not self._stop.is_set():
+            t0 = time.perf_counter()
+            try:
+                frame = source.read(timeout=0.5)
+            except SourceError as exc:
+                self._error = str(exc)
+                self.get_logger().warning(f"camera source: {exc}", throttle_duration_sec=5.0)
+                continue
+            if frame is None:
+                continue
+            self._error = ""
+            with self._lock:
+                self._read_times.append(time.perf_counter() - t0)
+            if not self.context.ok():
+                return
+            try:
+                self._publish(frame, cfg)
+            except Exception:  # noqa: BLE001 - publishers fail once SIGINT has shut the context
+                if not self.context.ok():
+                    return
+                raise
+            self._rate.tick()
 
-    def _publish(self, frame: SimFrame, now_ns: int, cfg: CameraConfig) -> None:
-        stamp = sec_to_stamp(now_ns * 1e-9)
+    def _publish(self, frame: CameraFrame, cfg: CameraConfig) -> None:
+        stamp = ns_to_stamp(frame.stamp_ns)
         header = Header(frame_id=cfg.frame_id, stamp=stamp)
-        info = intrinsics_to_camera_info(cfg.simulator.intrinsics, header)
+        info = intrinsics_to_camera_info(frame.intrinsics, header)
         self._color_pub.publish(numpy_to_image(frame.color, "rgb8", header))
         self._color_info_pub.publish(info)
         self._depth_pub.publish(numpy_to_image(frame.depth_mm, "16UC1", header))
         self._depth_info_pub.publish(info)
+        if cfg.publish_infra and frame.infra is not None:
+            self._infra_pub.publish(numpy_to_image(frame.infra, "mono8", header))
+        truth = frame.truth
+        if truth is None:
+            return
         gt_header = Header(frame_id=cfg.map_frame, stamp=stamp)
-        self._gt_pose_pub.publish(pose_stamped(frame.base_in_map, gt_header))
-        targets = [target_msg(str(t.id), t.position, [0.0] * 9, 0.0, 0) for t in frame.targets]
+        self._gt_pose_pub.publish(pose_stamped(truth.base_in_map, gt_header))
+        targets = [target_msg(str(t.id), t.position, [0.0] * 9, 0.0, 0) for t in truth.targets]
         self._gt_targets_pub.publish(target_array(targets, gt_header))
+        self._gt_det_pub.publish(truth_detections_msg(truth.visible, header))
+
+    def _publish_diagnostics(self) -> None:
+        src = self._source
+        if src is None:
+            return
+        with self._lock:
+            times, self._read_times = self._read_times, []
+        rate, target = self._rate.rate(), src.rate_hz
+        name = f"{self.get_name()}: camera"
+        values = {"source": self._params.snapshot.source, "configured_rate_hz": target, "rate_hz": rate}
+        if times:
+            values["read_ms_median"] = 1000.0 * float(np.median(times))
+        if isinstance(src, SimSource):
+            values["frames_skipped"] = src.skipped
+        if self._error:
+            level, msg = diag.ERROR, self._error
+        elif rate == 0.0:
+            level, msg = diag.STALE, "no frames yet"
+        elif rate < 0.9 * target:
+            level, msg = diag.WARN, f"cannot keep {target:.0f} Hz: publishing {rate:.1f} Hz"
+        else:
+            level, msg = diag.OK, f"publishing {rate:.1f} Hz"
+        self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), diag.status(name, level, msg, **values)))
+
+    def destroy_node(self) -> None:
+        self._stop_worker()
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -37,15 +37,11 @@ from minebl_ros.ros.runtime import spin_node
 
 SPECS = [
     ParamSpec("anchor_ids", TypedEmpty(Parameter.Type.STRING_ARRAY), "Anchor ids, one per anchor."),
-    ParamSpec(
-        "anchor_positions", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Flat x, y, z per anchor, map frame (m)."
-    ),
+    ParamSpec("anchor_positions", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Flat x, y, z per anchor, map frame (m)."),
     ParamSpec("anchor_radius", 0.035, "Radius of the anchor balls (m).", (0.005, 0.2)),
     CAMERA_IN_BASE_SPEC,
     ParamSpec("solver_method", "wls", "Multilateration method of minebl_ros.core.solver.locate."),
-    ParamSpec(
-        "pose_method", "rigid", "Camera pose: 'rigid' (point alignment) or 'multilateration' (ranges)."
-    ),
+    ParamSpec("pose_method", "rigid", "Camera pose: 'rigid' (point alignment) or 'multilateration' (ranges)."),
     ParamSpec("min_anchors", 4, "Anchors needed before a pose is published.", (4, 64)),
     ParamSpec("map_frame", "map", "Frame of the published pose, targets and anchors."),
 ]
@@ -63,17 +59,11 @@ class SolverConfig:
     @classmethod
     def build(cls, v: dict[str, Any]) -> SolverConfig:
         ids, flat = list(v["anchor_ids"]), list(v["anchor_positions"])
-        anchors = (
-            None
-            if not ids and not flat
-            else CoreAnchorMap.from_flat(ids, flat, radius=float(v["anchor_radius"]))
-        )
+        anchors = None if not ids and not flat else CoreAnchorMap.from_flat(ids, flat, radius=float(v["anchor_radius"]))
         if v["solver_method"] not in METHODS:
             raise ValueError(f"solver_method '{v['solver_method']}' is unknown (known: {', '.join(METHODS)})")
         if v["pose_method"] not in POSE_METHODS:
-            raise ValueError(
-                f"pose_method '{v['pose_method']}' is unknown (known: {', '.join(POSE_METHODS)})"
-            )
+            raise ValueError(f"pose_method '{v['pose_method']}' is unknown (known: {', '.join(POSE_METHODS)})")
         if not v["map_frame"]:
             raise ValueError("map_frame must not be empty")
         return cls(

@@ -37,21 +37,13 @@ from minebl_ros.ros.sync import StampSynchronizer
 
 SPECS = [
     CAMERA_IN_BASE_SPEC,
-    ParamSpec(
-        "initial_pose", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], "base_link in map before the first /minebl/pose."
-    ),
+    ParamSpec("initial_pose", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], "base_link in map before the first /minebl/pose."),
     ParamSpec("ball_radius", 0.035, "Radius of the reflective balls (m).", (0.005, 0.2)),
-    ParamSpec(
-        "disparity_sigma_px", 0.08, "Sub-pixel disparity noise of the stereo matcher (px).", (0.001, 2.0)
-    ),
+    ParamSpec("disparity_sigma_px", 0.08, "Sub-pixel disparity noise of the stereo matcher (px).", (0.001, 2.0)),
     ParamSpec("baseline", 0.095, "Stereo baseline (m); D455: 0.095.", (0.01, 1.0)),
     ParamSpec("max_depth", 10.0, "Depth readings beyond this are ignored (m).", (0.5, 50.0)),
-    ParamSpec(
-        "association_gate", 0.6, "Max distance from a predicted anchor to accept a match (m).", (0.05, 5.0)
-    ),
-    ParamSpec(
-        "max_speed", 1.0, "Fastest the robot moves; widens the gate as the pose ages (m/s).", (0.0, 10.0)
-    ),
+    ParamSpec("association_gate", 0.6, "Max distance from a predicted anchor to accept a match (m).", (0.05, 5.0)),
+    ParamSpec("max_speed", 1.0, "Fastest the robot moves; widens the gate as the pose ages (m/s).", (0.0, 10.0)),
     ParamSpec("target_gate", 0.6, "Max frame-to-frame motion of a target keeping its id (m).", (0.05, 5.0)),
     ParamSpec(
         "reinit_after_s",
@@ -59,9 +51,7 @@ SPECS = [
         "With no /minebl/pose this long (or time going back), predict from initial_pose again (s).",
         (0.1, 3600.0),
     ),
-    ParamSpec(
-        "sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)
-    ),
+    ParamSpec("sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)),
 ]
 
 
@@ -142,9 +132,7 @@ class RangingNode(Node):
     def _on_frame(self, det: NodeDetectionArray, depth: Image, info: CameraInfo) -> None:
         cfg = self._params.snapshot
         if self._anchors is None:
-            self.get_logger().warning(
-                "no anchor map received on /minebl/anchors yet", throttle_duration_sec=5.0
-            )
+            self.get_logger().warning("no anchor map received on /minebl/anchors yet", throttle_duration_sec=5.0)
             return
         try:
             intr = camera_info_to_intrinsics(info)

@@ -49,10 +49,7 @@ class PoseCollector(Node):
         diffs = np.array([self.estimates[i][1] - self.truths[j][1] for i, j in pairs])
         yaw = np.abs(wrap_angle([self.estimates[i][2] - self.truths[j][2] for i, j in pairs]))
         nees = np.array(
-            [
-                d @ np.linalg.solve(self.estimates[i][3][:3, :3], d)
-                for d, (i, _) in zip(diffs, pairs, strict=True)
-            ]
+            [d @ np.linalg.solve(self.estimates[i][3][:3, :3], d) for d, (i, _) in zip(diffs, pairs, strict=True)]
         )
         return np.linalg.norm(diffs, axis=1), yaw, nees
 

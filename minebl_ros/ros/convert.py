@@ -50,17 +50,18 @@ def stamp_to_ns(stamp: Time) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
+def ns_to_stamp(ns: int) -> Time:
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
 def sec_to_stamp(t: float) -> Time:
-    ns = int(round(t * 1e9))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return ns_to_stamp(int(round(t * 1e9)))
 
 
 def image_to_numpy(msg: Image) -> np.ndarray:
     """View an Image as (H, W) or (H, W, C), honouring step padding and endianness."""
     if msg.encoding not in _ENCODINGS:
-        raise ConversionError(
-            f"unsupported image encoding '{msg.encoding}' (accepted: {', '.join(_ENCODINGS)})"
-        )
+        raise ConversionError(f"unsupported image encoding '{msg.encoding}' (accepted: {', '.join(_ENCODINGS)})")
     dtype, channels = _ENCODINGS[msg.encoding]
     dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
     h, w = msg.height, msg.width
@@ -68,12 +69,8 @@ def image_to_numpy(msg: Image) -> np.ndarray:
         raise ConversionError(f"image is empty ({w}x{h})")
     row_bytes = w * channels * dt.itemsize
     if msg.step < row_bytes:
-        raise ConversionError(
-            f"image step {msg.step} is shorter than a {w}-pixel {msg.encoding} row ({row_bytes} B)"
-        )
-    data = np.frombuffer(
-        bytes(msg.data) if not isinstance(msg.data, (bytes, bytearray)) else msg.data, np.uint8
-    )
+        raise ConversionError(f"image step {msg.step} is shorter than a {w}-pixel {msg.encoding} row ({row_bytes} B)")
+    data = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, (bytes, bytearray)) else msg.data, np.uint8)
     if data.size < msg.step * h:
         raise ConversionError(f"image data has {data.size} bytes, expected step*height = {msg.step * h}")
     rows = data[: msg.step * h].reshape(h, msg.step)[:, :row_bytes]
@@ -179,10 +176,23 @@ def pose_with_covariance(t: Transform, cov6: np.ndarray, header: Header) -> Pose
 def detections_msg(dets: Sequence, header: Header) -> NodeDetectionArray:
     msg = NodeDetectionArray(header=header)
     msg.detections = [
-        NodeDetection(
-            u=float(d.u), v=float(d.v), radius=float(d.radius), score=float(d.score), label=str(d.label)
-        )
+        NodeDetection(u=float(d.u), v=float(d.v), radius=float(d.radius), score=float(d.score), label=str(d.label))
         for d in dets
+    ]
+    return msg
+
+
+def truth_label(kind: str, node_id: object) -> str:
+    """Label of a ground-truth detection: 'anchor:<id>' or 'target:<id>'."""
+    return f"{kind}:{node_id}"
+
+
+def truth_detections_msg(visible: Sequence, header: Header) -> NodeDetectionArray:
+    """Every visible ball's true pixel centre and radius, labelled by kind and id."""
+    msg = NodeDetectionArray(header=header)
+    msg.detections = [
+        NodeDetection(u=float(n.u), v=float(n.v), radius=float(n.radius_px), score=1.0, label=truth_label(n.kind, n.id))
+        for n in visible
     ]
     return msg
 
@@ -209,9 +219,7 @@ def node_range_msg(anchor_id: str, target_id: str, rng: float, var: float) -> No
     return NodeRange(anchor_id=anchor_id, target_id=target_id, range=float(rng), variance=float(var))
 
 
-def range_array_msg(
-    nodes: Sequence[LabelledNode], ranges: Sequence[RangeRecord], header: Header
-) -> RangeArray:
+def range_array_msg(nodes: Sequence[LabelledNode], ranges: Sequence[RangeRecord], header: Header) -> RangeArray:
     return RangeArray(
         header=header,
         nodes=[node_point_msg(n.id, n.measurement) for n in nodes],

@@ -38,9 +38,7 @@ class ParamSpec:
             elif isinstance(self.default, int):
                 d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
             elif isinstance(self.default, float):
-                d.floating_point_range = [
-                    FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)
-                ]
+                d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
         return d
 
     def param_type(self) -> Parameter.Type:

@@ -56,9 +56,7 @@ class ClassicalParams:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.background_percentile <= 100.0:
-            raise DetectionError(
-                f"background_percentile must be in [0, 100], got {self.background_percentile}"
-            )
+            raise DetectionError(f"background_percentile must be in [0, 100], got {self.background_percentile}")
         if not 0.0 < self.threshold_fraction < 1.0:
             raise DetectionError(f"threshold_fraction must be in (0, 1), got {self.threshold_fraction}")
         if self.min_area < 1 or self.max_area < self.min_area:
