@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -23,11 +24,13 @@ class PoseCollector(Node):
         self.truths: list[tuple[int, np.ndarray, float]] = []
         self.range_frames = 0
         self.latencies: list[float] = []
+        self.last_message = time.monotonic()
         self.create_subscription(PoseWithCovarianceStamped, "/minebl/pose", self._on_pose, qos.RELIABLE)
         self.create_subscription(PoseStamped, "/minebl/ground_truth/pose", self._on_truth, qos.RELIABLE)
         self.create_subscription(RangeArray, "/minebl/ranges", self._on_ranges, qos.RELIABLE)
 
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        self.last_message = time.monotonic()
         t = pose_to_transform(msg.pose.pose)
         cov = np.reshape(np.asarray(msg.pose.covariance, dtype=float), (6, 6))
         stamp = stamp_to_ns(msg.header.stamp)
@@ -39,6 +42,7 @@ class PoseCollector(Node):
         self.truths.append((stamp_to_ns(msg.header.stamp), t.translation, t.yaw()))
 
     def _on_ranges(self, msg: RangeArray) -> None:
+        self.last_message = time.monotonic()
         self.range_frames += 1
 
     def errors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

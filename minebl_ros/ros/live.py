@@ -13,6 +13,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 from minebl_ros.pipeline import Pipeline
 from minebl_ros.ros.collector import PoseCollector
+from minebl_ros.ros.player import BagPlayer
 
 
 class LiveRunError(RuntimeError):
@@ -33,33 +34,53 @@ class LiveRun:
     duration: float
 
 
+QUIET_S = 0.5
+"""After a bag has been played, outputs still in flight are awaited until none arrives for this long."""
+
+
 def run_live(
     pipe: Pipeline,
     duration: float,
     domain_id: int | None = None,
     stop_when: Callable[[PoseCollector], bool] | None = None,
+    player_factory: Callable[[Context], BagPlayer] | None = None,
 ) -> LiveRun:
-    """Start the pipeline, spin a collector for up to duration seconds (or until stop_when), stop."""
+    """Start the pipeline, spin a collector for up to duration seconds (or until stop_when), stop.
+
+    With a player_factory, the bag it plays stands in for the camera: it starts once the
+    pipeline subscribes to its camera topics, and the run ends when it is played out and the
+    pipeline's outputs have gone quiet.
+    """
     ctx = Context()
     rclpy.init(args=[], context=ctx, domain_id=domain_id)
     executor = SingleThreadedExecutor(context=ctx)
     collector = PoseCollector(context=ctx)
     executor.add_node(collector)
+    player = None
     t0 = time.monotonic()
     pipe.start()
     try:
+        if player_factory is not None:
+            player = player_factory(ctx)
+            executor.add_node(player)
+            while not player.subscribed() and time.monotonic() - t0 < duration:
+                _spin_checked(executor, pipe)
+            player.start()
         while time.monotonic() - t0 < duration and not (stop_when and stop_when(collector)):
-            executor.spin_once(timeout_sec=0.1)
-            dead = pipe.dead()
-            if dead:
-                raise LiveRunError(f"node exited early: {dead} (logs in {pipe.log_dir})")
+            _spin_checked(executor, pipe)
+            if player is not None and player.done.is_set() and time.monotonic() - collector.last_message > QUIET_S:
+                break
     finally:
         codes = pipe.stop()
-        executor.remove_node(collector)
-        collector.destroy_node()
+        for node in (collector, player):
+            if node is not None:
+                executor.remove_node(node)
+                node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown(context=ctx)
     err, yaw, nees = collector.errors()
+    if player is not None and not player.done.is_set():
+        raise LiveRunError(f"the bag was not played out within {duration:.0f} s")
     return LiveRun(
         errors=err,
         yaw_errors=yaw,
@@ -70,3 +91,10 @@ def run_live(
         exit_codes=codes,
         duration=time.monotonic() - t0,
     )
+
+
+def _spin_checked(executor: SingleThreadedExecutor, pipe: Pipeline) -> None:
+    executor.spin_once(timeout_sec=0.1)
+    dead = pipe.dead()
+    if dead:
+        raise LiveRunError(f"node exited early: {dead} (logs in {pipe.log_dir})")
