@@ -1,0 +1,370 @@
+"""Write a simulated scenario as a rosbag2 MCAP bag: what camera_node publishes, plus the anchor map.
+
+    python -m minebl_ros.bag.simbag OUT --scenario NAME --seconds S --seed N [--rate HZ] ...
+
+(``minebl sim-bag`` calls :func:`write_sim_bag`, the same function.) The bag holds, per frame,
+exactly the topics, encodings, frame ids and QoS of camera_node (realsense-ros 4.x names):
+
+=================================================  ==============================  ========  =================
+topic                                              type                            frame     QoS recorded
+=================================================  ==============================  ========  =================
+/camera/camera/color/image_raw                     sensor_msgs/Image rgb8          camera    best effort
+/camera/camera/color/camera_info                   sensor_msgs/CameraInfo          camera    best effort
+/camera/camera/aligned_depth_to_color/image_raw    sensor_msgs/Image 16UC1 (mm)    camera    best effort
+/camera/camera/aligned_depth_to_color/camera_info  sensor_msgs/CameraInfo          camera    best effort
+/camera/camera/infra1/image_rect_raw               sensor_msgs/Image mono8 [1]     camera    best effort
+/minebl/ground_truth/pose                          geometry_msgs/PoseStamped       map       reliable
+/minebl/ground_truth/targets                       minebl_msgs/TargetArray         map       reliable
+/minebl/ground_truth/detections                    minebl_msgs/NodeDetectionArray  camera    reliable
+/minebl/anchors (one message, at the start)        minebl_msgs/AnchorMap           map       reliable, latched
+=================================================  ==============================  ========  =================
+
+"camera" is camera_color_optical_frame. [1] only when the simulator's frames have an ``infra``
+image. Ground-truth detections are every visible ball (the simulator's ``visible``): u, v,
+radius_px, score 1 and label ``anchor:<anchor id>`` or ``target:<target id>`` (as camera_node's
+truth_label). Header stamps are ``start_time_ns`` plus the frame's time since the bag's first
+frame, and each message's log time equals its header stamp, so the same arguments give
+byte-identical message payloads and timestamps. MCAP chunks are zstd-compressed. The scenario
+and the generation arguments are stored in the bag's ``custom_data`` (keys ``minebl.*``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shutil
+import sys
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import yaml
+from rosbags.rosbag2 import Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
+
+from minebl_ros.bag import topics as T
+from minebl_ros.bag.convert import MessageFactory
+from minebl_ros.bag.reader import BagSummary, bag_info
+from minebl_ros.bag.types import BagError, typestore
+from minebl_ros.core.anchors import AnchorMap, AnchorMapError
+from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
+from minebl_ros.core.sim.scenario import Scenario
+from minebl_ros.resources import params_dir, scenario_path
+
+if sys.version_info >= (3, 14):  # pragma: no cover - same choice as rosbags
+    from compression import zstd
+else:
+    from backports import zstd
+
+DEFAULT_START_NS = 1_735_689_600 * 1_000_000_000
+"""Header stamp of the first frame by default: 2025-01-01T00:00:00Z (fixed, so bags are reproducible)."""
+
+
+def load_anchor_map(path: Path | None = None) -> AnchorMap:
+    """Anchor map of a ROS parameter file like params/anchors.yaml (``/**: ros__parameters:``) or a
+    plain mapping with ``anchor_ids``, ``anchor_positions`` (flat x, y, z) and ``anchor_radius``."""
+    p = Path(path) if path is not None else params_dir() / "anchors.yaml"
+    if not p.is_file():
+        raise AnchorMapError(f"anchor map file '{p}' does not exist")
+    try:
+        doc = yaml.safe_load(p.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise AnchorMapError(f"anchor map file '{p}' is not valid YAML: {' '.join(str(exc).split())}") from exc
+    candidates = [doc] if isinstance(doc, Mapping) else []
+    if isinstance(doc, Mapping):
+        for v in doc.values():
+            if isinstance(v, Mapping) and isinstance(v.get("ros__parameters"), Mapping):
+                candidates.append(v["ros__parameters"])
+    for c in candidates:
+        if "anchor_ids" in c and "anchor_positions" in c:
+            radius = c.get("anchor_radius", 0.035)
+            return AnchorMap.from_flat(c["anchor_ids"], c["anchor_positions"], radius=float(radius))
+    raise AnchorMapError(f"anchor map file '{p}' has no anchor_ids and anchor_positions")
+
+
+def _scenario_dict(
+    scenario: str | Path, seed: int | None, rate_hz: float | None, overrides: Mapping[str, Any] | None
+) -> tuple[dict[str, Any], Path]:
+    path = scenario_path(str(scenario))
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ValueError(f"scenario file '{path}' is not valid YAML: {' '.join(str(exc).split())}") from exc
+    if not isinstance(raw, Mapping):
+        raise ValueError(f"scenario file '{path}' must hold a mapping, got {type(raw).__name__}")
+    raw = dict(raw)
+    raw.update(dict(overrides or {}))
+    if seed is not None:
+        raw["seed"] = seed
+    if rate_hz is not None:
+        raw["rate_hz"] = rate_hz
+    return raw, path
+
+
+@dataclass(frozen=True)
+class SimSetup:
+    """The simulator a bag is rendered from and which of its frames the bag holds."""
+
+    simulator: TunnelSimulator
+    anchors: AnchorMap
+    first_frame: int  # simulator frame index of the bag's first frame
+    frames: int  # number of frames in the bag
+    rate_hz: float
+    scenario_dict: dict[str, Any]  # the scenario as rendered (file + overrides), for the record
+    scenario_file: Path
+
+    @property
+    def frame_indices(self) -> range:
+        return range(self.first_frame, self.first_frame + self.frames)
+
+
+def sim_setup(
+    scenario: str | Path,
+    seconds: float,
+    seed: int | None = None,
+    anchors_file: Path | None = None,
+    *,
+    rate_hz: float | None = None,
+    start_s: float = 0.0,
+    overrides: Mapping[str, Any] | None = None,
+) -> SimSetup:
+    """The simulator and frame range :func:`write_sim_bag` renders for these arguments."""
+    if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"seconds must be a positive number, got {seconds!r}")
+    if not (isinstance(start_s, (int, float)) and math.isfinite(start_s) and start_s >= 0):
+        raise ValueError(f"start_s must be a non-negative number, got {start_s!r}")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+    amap = load_anchor_map(anchors_file)
+    raw, scenario_file = _scenario_dict(scenario, seed, rate_hz, overrides)
+    if overrides is None or "ball_radius" not in overrides:
+        raw["ball_radius"] = amap.radius  # as camera_node: the balls are the anchor map's
+    rate = raw.get("rate_hz", Scenario.rate_hz)
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (math.isfinite(rate) and rate > 0):
+        raise ValueError(f"rate_hz must be a positive number, got {rate!r}")
+    rate = float(rate)
+    k0 = int(round(start_s * rate))
+    n = max(1, int(round(seconds * rate)))
+    raw["duration_s"] = (k0 + n) / rate  # the simulator renders frames [0, k0 + n)
+    sim = TunnelSimulator(Scenario.from_dict(raw), list(amap.ids), amap.positions)
+    if sim.num_frames < k0 + n:  # float rounding of duration_s * rate
+        raise ValueError(f"scenario renders {sim.num_frames} frames, {k0 + n} needed")
+    return SimSetup(sim, amap, k0, n, sim.scenario.rate_hz, raw, scenario_file)
+
+
+def write_sim_bag(
+    out: Path | str,
+    scenario: str | Path,
+    seconds: float,
+    seed: int | None,
+    anchors_file: Path | None = None,
+    *,
+    rate_hz: float | None = None,
+    start_s: float = 0.0,
+    start_time_ns: int = DEFAULT_START_NS,
+    overrides: Mapping[str, Any] | None = None,
+    storage: str = "mcap",
+    compression_level: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> BagSummary:
+    """Render ``seconds`` of ``scenario`` and write it as a rosbag2 bag directory ``out``.
+
+    scenario: name in params/scenarios or a path to a scenario YAML file. seed: the simulator's
+    seed (None keeps the scenario's). anchors_file: anchor map (default params/anchors.yaml); its
+    radius is the balls' radius, as camera_node does. rate_hz: frame rate (None keeps the
+    scenario's). start_s: scenario time of the first frame, rounded to the frame grid (the robot
+    stands at its dock for the scenario's ``robot.dwell_s``; the bag's stamps still start at
+    ``start_time_ns``). The bag holds round(seconds * rate) frames. overrides: top-level scenario
+    keys to replace (e.g. ``{"width": 320, "height": 180}``). storage: "mcap" (zstd chunks,
+    default) or "sqlite3" (uncompressed). compression_level: zstd level of the MCAP chunks (None:
+    rosbags' default, 3; 19 gives about 10 % smaller bags at 0.4 s per frame). progress: called
+    with (frames written, total).
+
+    Returns the written bag's :class:`BagSummary`. Raises BagError when ``out`` exists or cannot
+    be written, ValueError subclasses (ScenarioError, ResourceError, AnchorMapError) naming a bad
+    scenario, anchor map or argument. Nothing is left at ``out`` after a failure.
+    """
+    out = Path(out)
+    if out.exists():
+        raise BagError(f"output '{out}' exists already; remove it or choose another path")
+    if storage not in ("mcap", "sqlite3"):
+        raise ValueError(f"storage must be 'mcap' or 'sqlite3', got {storage!r}")
+    if compression_level is not None and not -7 <= int(compression_level) <= 22:
+        raise ValueError(f"compression_level must be a zstd level in [-7, 22], got {compression_level!r}")
+    if int(start_time_ns) < 0:
+        raise ValueError(f"start_time_ns must be >= 0, got {start_time_ns!r}")
+
+    setup = sim_setup(scenario, seconds, seed, anchors_file, rate_hz=rate_hz, start_s=start_s, overrides=overrides)
+    sim, amap, k0, n, rate = setup.simulator, setup.anchors, setup.first_frame, setup.frames, setup.rate_hz
+
+    store = typestore()
+    fac = MessageFactory(store)
+    first = sim.frame(k0)
+    has_infra = getattr(first, "infra", None) is not None
+
+    writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
+    if storage == "mcap":
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    for key, value in _custom_data(setup, scenario, anchors_file, start_time_ns).items():
+        writer.set_custom_data(key, value)
+    created = False
+    try:
+        try:
+            writer.open()
+        except Exception as exc:
+            raise BagError(f"cannot create bag '{out}': {exc}") from exc
+        created = True
+        if compression_level is not None:
+            _set_chunk_level(writer, int(compression_level))
+        conns = {}
+        for topic, (msgtype, qos) in T.SIM_TOPICS.items():
+            if topic == T.INFRA_IMAGE and not has_infra:
+                continue
+            conns[topic] = writer.add_connection(topic, msgtype, typestore=store, offered_qos_profiles=[qos])
+
+        def put(topic: str, msg: Any, ts: int) -> None:
+            msgtype = T.SIM_TOPICS[topic][0]
+            writer.write(conns[topic], ts, fac.serialize(msg, msgtype))
+
+        put(T.ANCHORS, fac.anchor_map(amap, fac.header(start_time_ns, T.MAP_FRAME)), start_time_ns)
+        intr = sim.intrinsics
+        for i in range(n):
+            frame = first if i == 0 else sim.frame(k0 + i)
+            ts = int(start_time_ns) + int(round(i * 1e9 / rate))
+            for topic, msg in frame_messages(fac, frame, intr, ts, has_infra):
+                put(topic, msg, ts)
+            if progress is not None:
+                progress(i + 1, n)
+        writer.close()
+    except BaseException:
+        try:
+            writer.abort()
+        except Exception:  # noqa: BLE001 - the original error matters
+            pass
+        if created:
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+    return bag_info(out)
+
+
+def frame_messages(
+    fac: MessageFactory, frame: SimFrame, intr, ts: int, has_infra: bool = False
+) -> list[tuple[str, Any]]:
+    """(topic, message) of one simulated frame stamped ``ts`` ns, in camera_node's publishing order."""
+    cam = fac.header(ts, T.COLOR_FRAME)
+    info = fac.camera_info(intr, cam)
+    msgs: list[tuple[str, Any]] = [
+        (T.COLOR_IMAGE, fac.image(frame.color, T.COLOR_ENCODING, cam)),
+        (T.COLOR_INFO, info),
+        (T.DEPTH_IMAGE, fac.image(frame.depth_mm, T.DEPTH_ENCODING, cam)),
+        (T.DEPTH_INFO, info),
+    ]
+    if has_infra:
+        infra = getattr(frame, "infra", None)
+        if infra is None:
+            raise BagError(f"frame {frame.index} has no infrared image although the first frame had one")
+        msgs.append((T.INFRA_IMAGE, fac.image(infra, T.INFRA_ENCODING, cam)))
+    gt = fac.header(ts, T.MAP_FRAME)
+    msgs.append((T.GT_POSE, fac.pose_stamped(frame.base_in_map, gt)))
+    msgs.append((T.GT_TARGETS, fac.target_array([(str(t.id), t.position) for t in frame.targets], gt)))
+    nodes = [
+        (
+            (T.ANCHOR_LABEL_PREFIX if n.kind == "anchor" else T.TARGET_LABEL_PREFIX) + str(n.id),
+            n.u,
+            n.v,
+            n.radius_px,
+            1.0,
+        )
+        for n in frame.visible
+    ]
+    msgs.append((T.GT_DETECTIONS, fac.detection_array(nodes, cam)))
+    return msgs
+
+
+def _set_chunk_level(writer: Writer, level: int) -> None:
+    """Compress MCAP chunks at ``level``: rosbags 0.11 calls ``storage.compressor(bytes)`` per chunk."""
+    st = writer.storage
+    if st is None or not hasattr(st, "compressor") or getattr(st, "compression", "") != "zstd":
+        raise BagError("this rosbags version does not expose the MCAP chunk compressor; omit compression_level")
+    st.compressor = partial(zstd.compress, level=level)
+
+
+def _custom_data(
+    setup: SimSetup, scenario: str | Path, anchors_file: Path | None, start_time_ns: int
+) -> dict[str, str]:
+    sc = setup.simulator.scenario
+    return {
+        "minebl.generator": "minebl_ros.bag.simbag",
+        "minebl.scenario": str(scenario),
+        "minebl.scenario_name": sc.name,
+        "minebl.scenario_file": setup.scenario_file.name,
+        "minebl.seed": str(sc.seed),
+        "minebl.rate_hz": repr(sc.rate_hz),
+        "minebl.first_frame": str(setup.first_frame),
+        "minebl.start_s": repr(setup.first_frame / sc.rate_hz),
+        "minebl.frames": str(setup.frames),
+        "minebl.start_time_ns": str(int(start_time_ns)),
+        "minebl.anchors_file": Path(anchors_file).name if anchors_file else "anchors.yaml",
+        "minebl.camera_in_base": " ".join(repr(float(v)) for v in sc.camera_in_base),
+        "minebl.scenario_yaml": yaml.safe_dump(dict(setup.scenario_dict), sort_keys=True),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="python -m minebl_ros.bag.simbag",
+        description="Write a simulated scenario as a rosbag2 MCAP bag (camera, ground truth, anchor map).",
+    )
+    ap.add_argument("out", type=Path, help="bag directory to create (must not exist)")
+    ap.add_argument("--scenario", default="default", help="name in params/scenarios or a YAML path")
+    ap.add_argument("--seconds", type=float, required=True, help="length of the bag (s)")
+    ap.add_argument("--seed", type=int, default=None, help="simulator seed (default: the scenario's)")
+    ap.add_argument("--anchors", type=Path, default=None, help="anchor map (default params/anchors.yaml)")
+    ap.add_argument("--rate", type=float, default=None, help="frame rate (Hz; default: the scenario's)")
+    ap.add_argument("--start", type=float, default=0.0, help="scenario time of the first frame (s)")
+    ap.add_argument("--width", type=int, default=None, help="image width (default: the scenario's)")
+    ap.add_argument("--height", type=int, default=None, help="image height (default: the scenario's)")
+    ap.add_argument("--start-time-ns", type=int, default=DEFAULT_START_NS, help="header stamp of frame 0")
+    ap.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    ap.add_argument("--zstd-level", type=int, default=None, help="zstd level of the MCAP chunks (default 3)")
+    ap.add_argument("--quiet", action="store_true", help="print only the summary")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    overrides = {k: v for k, v in (("width", args.width), ("height", args.height)) if v is not None}
+
+    def progress(done: int, total: int) -> None:
+        if not args.quiet and (done == total or done % 10 == 0):
+            print(f"\r{done}/{total} frames", end="\n" if done == total else "", file=sys.stderr, flush=True)
+
+    try:
+        summary = write_sim_bag(
+            args.out,
+            args.scenario,
+            args.seconds,
+            args.seed,
+            args.anchors,
+            rate_hz=args.rate,
+            start_s=args.start,
+            start_time_ns=args.start_time_ns,
+            overrides=overrides or None,
+            storage=args.storage,
+            compression_level=args.zstd_level,
+            progress=progress,
+        )
+    except (ValueError, OSError) as exc:
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 1
+    print(summary)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
