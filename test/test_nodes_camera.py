@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -64,3 +64,24 @@ def test_bad_scenario_or_anchors_rejected_with_reason(ros) -> None:
     res = node.set_parameters([Parameter("anchor_positions", value=[1.0, 2.0])])[0]
     assert not res.successful and "anchor" in res.reason
     assert node.get_parameter("scenario").value == "default"
+
+
+def test_realsense_source_without_device_reports_error_and_stays_up(ros) -> None:
+    node = ros.add(
+        CameraNode(
+            context=ros.context,
+            parameter_overrides=[
+                Parameter("source", value="realsense"),
+                Parameter("realsense.wait_for_device", value=False),
+                Parameter("realsense.serial", value="000000000000"),
+            ],
+        )
+    )
+    probe = ros.add(Node("probe_rs", context=ros.context))
+    got: list[DiagnosticArray] = []
+    probe.create_subscription(DiagnosticArray, "/diagnostics", got.append, qos.RELIABLE)
+    assert ros.spin_until(lambda: any(a.status[0].level == DiagnosticStatus.ERROR for a in got), timeout=10.0)
+    err = next(a.status[0] for a in got if a.status[0].level == DiagnosticStatus.ERROR)
+    assert "000000000000" in err.message
+    res = node.set_parameters([Parameter("realsense.fps", value=7)])[0]
+    assert not res.successful and "fps" in res.reason

@@ -49,7 +49,7 @@ from minebl_ros.sources.sim import SimSource
 COLOR_NS = "/camera/camera/color"
 DEPTH_NS = "/camera/camera/aligned_depth_to_color"
 INFRA_TOPIC = "/camera/camera/infra1/image_rect_raw"
-SOURCES = ("sim",)
+SOURCES = ("sim", "realsense")
 
 SPECS = [
     ParamSpec("source", "sim", f"Frame source: {', '.join(SOURCES)}."),
@@ -62,6 +62,15 @@ SPECS = [
     ParamSpec("anchor_positions", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Flat x, y, z per anchor, map frame (m)."),
     ParamSpec("anchor_radius", 0.035, "Radius of the anchor balls (m).", (0.005, 0.2)),
     CAMERA_IN_BASE_SPEC,
+    ParamSpec("realsense.serial", "", "RealSense serial number; empty: the first device found."),
+    ParamSpec("realsense.width", 848, "RealSense colour and depth width (px).", (424, 1280)),
+    ParamSpec("realsense.height", 480, "RealSense colour and depth height (px).", (240, 720)),
+    ParamSpec("realsense.fps", 30, "RealSense frame rate (5, 15, 30 or 60).", (5, 60)),
+    ParamSpec("realsense.emitter_enabled", True, "IR dot projector on."),
+    ParamSpec("realsense.laser_power", -1.0, "Projector power (mW); -1 keeps the device's.", (-1.0, 360.0)),
+    ParamSpec("realsense.exposure_us", 0, "Depth/IR exposure (us); 0 = auto.", (0, 200000)),
+    ParamSpec("realsense.color_exposure_us", 0, "Colour exposure (us); 0 = auto.", (0, 1000000)),
+    ParamSpec("realsense.wait_for_device", True, "Keep trying when no device is attached instead of failing."),
     ParamSpec("frame_id", "camera_color_optical_frame", "Frame of the images and camera_info."),
     ParamSpec("map_frame", "map", "Frame of the ground truth."),
 ]
@@ -71,6 +80,7 @@ SPECS = [
 class CameraConfig:
     source: str
     simulator: TunnelSimulator | None
+    realsense: Any
     loop: bool
     publish_infra: bool
     frame_id: str
@@ -82,7 +92,26 @@ class CameraConfig:
             raise ValueError(f"source '{v['source']}' is unknown (known: {', '.join(SOURCES)})")
         Transform.from_xyzquat(v["camera_in_base"])
         sim = _simulator(v) if v["source"] == "sim" else None
-        return cls(v["source"], sim, bool(v["loop"]), bool(v["publish_infra"]), v["frame_id"], v["map_frame"])
+        rs = _realsense_config(v) if v["source"] == "realsense" else None
+        return cls(v["source"], sim, rs, bool(v["loop"]), bool(v["publish_infra"]), v["frame_id"], v["map_frame"])
+
+
+def _realsense_config(v: dict[str, Any]):
+    from minebl_ros.sources.realsense import RealSenseConfig  # pyrealsense2 only when asked for
+
+    power = float(v["realsense.laser_power"])
+    return RealSenseConfig(
+        serial=v["realsense.serial"],
+        width=int(v["realsense.width"]),
+        height=int(v["realsense.height"]),
+        fps=int(v["realsense.fps"]),
+        enable_infra=bool(v["publish_infra"]),
+        emitter_enabled=bool(v["realsense.emitter_enabled"]),
+        laser_power=None if power < 0 else power,
+        exposure_us=int(v["realsense.exposure_us"]),
+        color_exposure_us=int(v["realsense.color_exposure_us"]),
+        wait_for_device=bool(v["realsense.wait_for_device"]),
+    )
 
 
 def _simulator(v: dict[str, Any]) -> TunnelSimulator:
@@ -125,6 +154,10 @@ class CameraNode(Node):
         self.create_timer(1.0, self._publish_diagnostics)
 
     def _make_source(self, cfg: CameraConfig) -> FrameSource:
+        if cfg.source == "realsense":
+            from minebl_ros.sources.realsense import RealSenseSource
+
+            return RealSenseSource(cfg.realsense)
         return SimSource(cfg.simulator, loop=cfg.loop)
 
     def _restart(self, cfg: CameraConfig) -> None:
@@ -202,8 +235,9 @@ class CameraNode(Node):
         values = {"source": self._params.snapshot.source, "configured_rate_hz": target, "rate_hz": rate}
         if times:
             values["read_ms_median"] = 1000.0 * float(np.median(times))
-        if isinstance(src, SimSource):
-            values["frames_skipped"] = src.skipped
+        for counter in ("skipped", "dropped", "losses", "reconnect_attempts", "reconnects"):
+            if hasattr(src, counter):
+                values[f"frames_{counter}" if counter in ("skipped", "dropped") else counter] = getattr(src, counter)
         if self._error:
             level, msg = diag.ERROR, self._error
         elif rate == 0.0:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -73,10 +74,17 @@ class ParamBinding(Generic[S]):
                 node.declare_parameter(s.name, s.default.type, s.descriptor())
             else:
                 node.declare_parameter(s.name, s.default, s.descriptor())
-        self._values = {name: self._value(node.get_parameter(name)) for name in self._specs}
+        self._values = {name: self._initial(name) for name in self._specs}
         self.snapshot: S = build(dict(self._values))
         node.add_on_set_parameters_callback(self._validate)
         node.add_post_set_parameters_callback(self._apply)
+
+    def _initial(self, name: str) -> Any:
+        """Declared value; a typed list parameter nobody set reads as an empty list."""
+        try:
+            return self._value(self._node.get_parameter(name))
+        except ParameterUninitializedException:
+            return []
 
     @staticmethod
     def _value(p: Parameter) -> Any:
