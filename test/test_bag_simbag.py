@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 import yaml
@@ -14,9 +12,9 @@ from minebl_ros.bag.reader import bag_info, iter_frames, read_bag
 from minebl_ros.bag.simbag import DEFAULT_START_NS, load_anchor_map, main, sim_setup, write_sim_bag
 from minebl_ros.bag.types import BagError
 from minebl_ros.core.anchors import AnchorMapError
-from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
-from minebl_ros.core.sim.scenario import ScenarioError
-from minebl_ros.resources import ResourceError
+from minebl_ros.core.sim.render import TunnelSimulator
+from minebl_ros.core.sim.scenario import Scenario, ScenarioError
+from minebl_ros.resources import ResourceError, scenario_path
 
 SMALL = {"width": 320, "height": 180}
 SECONDS = 0.2  # 6 frames at the default scenario's 30 Hz
@@ -257,31 +255,33 @@ def test_mcap_library_reads_the_schemas(small_bag):
     assert seen[T.ANCHORS].anchors[0].id == "A01"
 
 
-@dataclass(frozen=True)
-class _IRFrame(SimFrame):
-    infra: np.ndarray | None = None
+def _needs_infra():
+    if "infra" not in Scenario.__dataclass_fields__:
+        pytest.skip("this simulator renders no infrared image")
 
 
-def test_infrared_is_written_when_frames_have_it(tmp_path, monkeypatch):
-    original = TunnelSimulator.frame
-
-    def with_ir(self, k):
-        f = original(self, k)
-        ir = f.color.max(axis=2)
-        return _IRFrame(**{n: getattr(f, n) for n in SimFrame.__dataclass_fields__}, infra=ir)
-
-    monkeypatch.setattr(TunnelSimulator, "frame", with_ir)
-    summary = _write(tmp_path / "ir", seconds=0.1)
+def test_infrared_is_written_when_frames_have_it(tmp_path):
+    _needs_infra()
+    ir_small = {**SMALL, "infra": True}
+    summary = _write(tmp_path / "ir", seconds=0.1, overrides=ir_small)
     assert summary.count(T.INFRA_IMAGE) == 3
     assert set(summary.topics) == set(CAMERA_NODE_TOPICS) | {T.INFRA_IMAGE}  # no infra camera_info, as camera_node
     (q,) = summary.topics[T.INFRA_IMAGE].qos
     assert q.reliability == QosReliability.BEST_EFFORT
     ir = next(read_bag(tmp_path / "ir", [T.INFRA_IMAGE])).msg
     assert ir.encoding == "mono8" and ir.header.frame_id == "camera_color_optical_frame"
+    assert (ir.width, ir.height, ir.step) == (320, 180, 320)
     frames = list(iter_frames(tmp_path / "ir"))
-    setup = sim_setup("default", 0.1, SEED, overrides=SMALL)
+    setup = sim_setup("default", 0.1, SEED, overrides=ir_small)
+    assert len(frames) == 3
     for f, k in zip(frames, setup.frame_indices, strict=True):
-        np.testing.assert_array_equal(f.infra, original(setup.simulator, k).color.max(axis=2))
+        np.testing.assert_array_equal(f.infra, setup.simulator.frame(k).infra)
+    # infra=False leaves it out; infra=True on a scenario without it is an error.
+    no_ir = _write(tmp_path / "no_ir", seconds=0.05, overrides=ir_small, infra=False)
+    assert T.INFRA_IMAGE not in no_ir.topics
+    with pytest.raises(ValueError, match="no infrared image"):
+        _write(tmp_path / "x", seconds=0.05, overrides={**SMALL, "infra": False}, infra=True)
+    assert not (tmp_path / "x").exists()
 
 
 def test_without_infrared_there_is_no_infra_topic(small_bag):
@@ -321,7 +321,40 @@ def test_errors_are_clear_and_leave_nothing(tmp_path, small_bag):
     bad.write_text("anchor_ids: [A]\nanchor_positions: [1.0, 2.0]\n")
     with pytest.raises(AnchorMapError):
         _write(tmp_path / "x", anchors_file=bad)
+    with pytest.raises(AnchorMapError, match="does not exist"):
+        _write(tmp_path / "x", anchors_file=tmp_path / "none.yaml")
     assert not (tmp_path / "x").exists()
+
+
+def test_the_scenarios_anchor_map_is_used(tmp_path):
+    if "anchor_map" not in Scenario.__dataclass_fields__:
+        pytest.skip("scenarios name no anchor map in this revision")
+    scen = tmp_path / "mine.yaml"
+    raw = yaml.safe_load(scenario_path("default").read_text())
+    amap = load_anchor_map()
+    sub = tmp_path / "few.yaml"
+    sub.write_text(
+        yaml.safe_dump({"anchor_ids": list(amap.ids[:6]), "anchor_positions": amap.positions[:6].reshape(-1).tolist()})
+    )
+    scen.write_text(yaml.safe_dump({**raw, "anchor_map": "few.yaml"}))  # found beside the scenario file
+    summary = write_sim_bag(tmp_path / "b", scen, 0.05, 1, overrides=SMALL)
+    assert summary.custom_data["minebl.anchors_file"] == "few.yaml"
+    assert [a.id for a in next(read_bag(tmp_path / "b", [T.ANCHORS])).msg.anchors] == list(amap.ids[:6])
+    scen.write_text(yaml.safe_dump({**raw, "anchor_map": "missing.yaml"}))
+    with pytest.raises(AnchorMapError, match="missing.yaml"):
+        write_sim_bag(tmp_path / "c", scen, 0.05, 1, overrides=SMALL)
+
+
+@pytest.mark.parametrize("name", ["corridor", "tunnel"])
+def test_bundled_scenarios_write_with_their_anchor_maps(tmp_path, name):
+    try:
+        path = scenario_path(name)
+    except ResourceError:
+        pytest.skip(f"no {name} scenario yet")
+    expected = yaml.safe_load(path.read_text()).get("anchor_map", "anchors.yaml")
+    summary = write_sim_bag(tmp_path / f"{name}2", name, 0.05, None, overrides=SMALL)
+    assert summary.custom_data["minebl.anchors_file"] == expected
+    assert summary.custom_data["minebl.scenario_name"] == name
 
 
 def test_failure_while_writing_removes_the_partial_bag(tmp_path, monkeypatch):

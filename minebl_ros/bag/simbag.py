@@ -84,6 +84,21 @@ def load_anchor_map(path: Path | None = None) -> AnchorMap:
     raise AnchorMapError(f"anchor map file '{p}' has no anchor_ids and anchor_positions")
 
 
+def scenario_anchor_file(raw: Mapping[str, Any], scenario_file: Path) -> Path:
+    """The anchor map a scenario names (``anchor_map``, a file in params/ or beside the scenario
+    file, or a path), else params/anchors.yaml."""
+    name = raw.get("anchor_map")
+    if not name:
+        return params_dir() / "anchors.yaml"
+    p = Path(str(name))
+    for cand in (p, params_dir() / p, scenario_file.parent / p):
+        if cand.is_file():
+            return cand
+    raise AnchorMapError(
+        f"scenario '{scenario_file}' names anchor_map '{name}', which is neither in {params_dir()} nor beside it"
+    )
+
+
 def _scenario_dict(
     scenario: str | Path, seed: int | None, rate_hz: float | None, overrides: Mapping[str, Any] | None
 ) -> tuple[dict[str, Any], Path]:
@@ -114,6 +129,7 @@ class SimSetup:
     rate_hz: float
     scenario_dict: dict[str, Any]  # the scenario as rendered (file + overrides), for the record
     scenario_file: Path
+    anchors_file: Path
 
     @property
     def frame_indices(self) -> range:
@@ -137,8 +153,9 @@ def sim_setup(
         raise ValueError(f"start_s must be a non-negative number, got {start_s!r}")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
         raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
-    amap = load_anchor_map(anchors_file)
     raw, scenario_file = _scenario_dict(scenario, seed, rate_hz, overrides)
+    anchors_path = Path(anchors_file) if anchors_file is not None else scenario_anchor_file(raw, scenario_file)
+    amap = load_anchor_map(anchors_path)
     if overrides is None or "ball_radius" not in overrides:
         raw["ball_radius"] = amap.radius  # as camera_node: the balls are the anchor map's
     rate = raw.get("rate_hz", Scenario.rate_hz)
@@ -151,7 +168,7 @@ def sim_setup(
     sim = TunnelSimulator(Scenario.from_dict(raw), list(amap.ids), amap.positions)
     if sim.num_frames < k0 + n:  # float rounding of duration_s * rate
         raise ValueError(f"scenario renders {sim.num_frames} frames, {k0 + n} needed")
-    return SimSetup(sim, amap, k0, n, sim.scenario.rate_hz, raw, scenario_file)
+    return SimSetup(sim, amap, k0, n, sim.scenario.rate_hz, raw, scenario_file, anchors_path)
 
 
 def write_sim_bag(
@@ -167,20 +184,25 @@ def write_sim_bag(
     overrides: Mapping[str, Any] | None = None,
     storage: str = "mcap",
     compression_level: int | None = None,
+    infra: bool | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> BagSummary:
     """Render ``seconds`` of ``scenario`` and write it as a rosbag2 bag directory ``out``.
 
-    scenario: name in params/scenarios or a path to a scenario YAML file. seed: the simulator's
-    seed (None keeps the scenario's). anchors_file: anchor map (default params/anchors.yaml); its
-    radius is the balls' radius, as camera_node does. rate_hz: frame rate (None keeps the
-    scenario's). start_s: scenario time of the first frame, rounded to the frame grid (the robot
-    stands at its dock for the scenario's ``robot.dwell_s``; the bag's stamps still start at
-    ``start_time_ns``). The bag holds round(seconds * rate) frames. overrides: top-level scenario
-    keys to replace (e.g. ``{"width": 320, "height": 180}``). storage: "mcap" (zstd chunks,
-    default) or "sqlite3" (uncompressed). compression_level: zstd level of the MCAP chunks (None:
-    rosbags' default, 3; 19 gives about 10 % smaller bags at 0.4 s per frame). progress: called
-    with (frames written, total).
+    - scenario: name in params/scenarios or a path to a scenario YAML file.
+    - seed: the simulator's seed (None keeps the scenario's).
+    - anchors_file: the anchor map (default: the scenario's ``anchor_map``, else
+      params/anchors.yaml); its radius is the balls' radius, as camera_node does.
+    - rate_hz: frame rate (None keeps the scenario's). The bag holds round(seconds * rate) frames.
+    - start_s: scenario time of the first frame, rounded to the frame grid (the robot stands at its
+      dock for the scenario's ``robot.dwell_s``); the bag's stamps still start at ``start_time_ns``.
+    - overrides: top-level scenario keys to replace, e.g. ``{"width": 320, "height": 180}``.
+    - storage: "mcap" (zstd-compressed chunks, default) or "sqlite3" (uncompressed).
+    - compression_level: zstd level of the MCAP chunks (None: rosbags' default, 3; 19 gives about
+      10 % smaller bags at 0.4 s per 848x480 frame).
+    - infra: write /camera/camera/infra1/image_rect_raw (None: when the simulator renders it;
+      False: never; True: required).
+    - progress: called with (frames written, total) after each frame.
 
     Returns the written bag's :class:`BagSummary`. Raises BagError when ``out`` exists or cannot
     be written, ValueError subclasses (ScenarioError, ResourceError, AnchorMapError) naming a bad
@@ -203,11 +225,14 @@ def write_sim_bag(
     fac = MessageFactory(store)
     first = sim.frame(k0)
     has_infra = getattr(first, "infra", None) is not None
+    if infra is True and not has_infra:
+        raise ValueError(f"infra=True but scenario '{scenario}' renders no infrared image")
+    has_infra = has_infra and infra is not False
 
     writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
     if storage == "mcap":
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-    for key, value in _custom_data(setup, scenario, anchors_file, start_time_ns).items():
+    for key, value in _custom_data(setup, scenario, start_time_ns).items():
         writer.set_custom_data(key, value)
     created = False
     try:
@@ -291,9 +316,7 @@ def _set_chunk_level(writer: Writer, level: int) -> None:
     st.compressor = partial(zstd.compress, level=level)
 
 
-def _custom_data(
-    setup: SimSetup, scenario: str | Path, anchors_file: Path | None, start_time_ns: int
-) -> dict[str, str]:
+def _custom_data(setup: SimSetup, scenario: str | Path, start_time_ns: int) -> dict[str, str]:
     sc = setup.simulator.scenario
     return {
         "minebl.generator": "minebl_ros.bag.simbag",
@@ -306,7 +329,7 @@ def _custom_data(
         "minebl.start_s": repr(setup.first_frame / sc.rate_hz),
         "minebl.frames": str(setup.frames),
         "minebl.start_time_ns": str(int(start_time_ns)),
-        "minebl.anchors_file": Path(anchors_file).name if anchors_file else "anchors.yaml",
+        "minebl.anchors_file": setup.anchors_file.name,
         "minebl.camera_in_base": " ".join(repr(float(v)) for v in sc.camera_in_base),
         "minebl.scenario_yaml": yaml.safe_dump(dict(setup.scenario_dict), sort_keys=True),
     }
@@ -324,7 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--scenario", default="default", help="name in params/scenarios or a YAML path")
     ap.add_argument("--seconds", type=float, required=True, help="length of the bag (s)")
     ap.add_argument("--seed", type=int, default=None, help="simulator seed (default: the scenario's)")
-    ap.add_argument("--anchors", type=Path, default=None, help="anchor map (default params/anchors.yaml)")
+    ap.add_argument("--anchors", type=Path, default=None, help="anchor map (default: the scenario's anchor_map)")
     ap.add_argument("--rate", type=float, default=None, help="frame rate (Hz; default: the scenario's)")
     ap.add_argument("--start", type=float, default=0.0, help="scenario time of the first frame (s)")
     ap.add_argument("--width", type=int, default=None, help="image width (default: the scenario's)")
@@ -332,6 +355,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--start-time-ns", type=int, default=DEFAULT_START_NS, help="header stamp of frame 0")
     ap.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     ap.add_argument("--zstd-level", type=int, default=None, help="zstd level of the MCAP chunks (default 3)")
+    ir = ap.add_mutually_exclusive_group()
+    ir.add_argument("--infra", dest="infra", action="store_true", default=None, help="require the infrared image")
+    ir.add_argument("--no-infra", dest="infra", action="store_false", help="leave the infrared image out")
     ap.add_argument("--quiet", action="store_true", help="print only the summary")
     return ap
 
@@ -357,6 +383,7 @@ def main(argv: list[str] | None = None) -> int:
             overrides=overrides or None,
             storage=args.storage,
             compression_level=args.zstd_level,
+            infra=args.infra,
             progress=progress,
         )
     except (ValueError, OSError) as exc:
