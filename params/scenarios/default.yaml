@@ -1,16 +1,18 @@
-# Default simulation scenario (see minebl_ros/core/sim/scenario.py for every key and its default).
-# The anchor map is not part of the scenario: it comes from params/anchors.yaml.
+# Default simulation scenario: the easy one (see minebl_ros/core/sim/scenario.py for every key
+# and its default). The anchor map is not part of the scenario: it comes from params/anchors.yaml.
 name: default
 seed: 7
 rate_hz: 30.0
 duration_s: 20.0        # 600 frames
+anchor_map: anchors.yaml
 
 # D455 colour stream (depth is published aligned to it).
 width: 848
 height: 480
 hfov_deg: 90.0
+infra: false            # no left infrared image
 
-tunnel:                 # x in [0, length], y in [-width/2, width/2], z in [0, height]
+tunnel:                 # rectangular: x in [0, length], y in [-width/2, width/2], z in [0, height]
   length: 40.0
   width: 5.0
   height: 3.0
@@ -42,10 +44,12 @@ targets:                # people walking ahead of the robot, ball on the helmet
     speed: 0.55
     sway_amplitude: 0.15
 
+lighting:
+  lux: 250.0            # ambient, white LED
+  ambient: led
+  lamp_cd: 1500.0       # the robot's LED lamp beside the lens
+
 noise:
   sigma_d_px: 0.08      # stereo disparity noise; depth sigma = z^2 sigma_d / (f B), B = 0.095 m
-  color_sigma: 2.0      # colour noise std (levels) at 250 lux, grows as sqrt(250 / lux)
-  lux: 250.0
-  ball_hole_prob: 0.7   # chance per frame that a ball's inner 40 % reads depth 0 (IR saturation)
-  ball_hole_frac: 0.4
+  disparity_corr_px: 1.0
   depth_dropout: 0.002

@@ -1,10 +1,28 @@
-"""Sensor noise models for the simulated D455: stereo depth noise and colour noise."""
+"""Sensor physics of the simulated D455: stereo depth, the colour sensor and the infrared imager.
+
+Depth (:func:`stereo_depth_mm`) works in disparity d = f B / z (px), as the camera does: mixed
+disparities where the matching window straddles a depth edge (flying pixels), sub-pixel noise of
+sigma_d correlated over the matching window, 1/subpixel quantisation, then no reading where the
+right imager cannot see the point (occlusion shadow), where the infrared is saturated over the
+whole window (retroreflectors), outside 0.4..10 m, and at random dropouts. The per-pixel depth
+sigma is therefore z^2 sigma_d / (f B) to first order, independent of ambient light.
+
+Colour (:func:`auto_exposure`, :func:`color_sensor`): scene luminance in nits is exposed for the
+auto-exposure time and gain, collected as electrons on an RGGB Bayer mosaic (full well, shot
+noise, read noise), amplified, white balanced grey-world, quantised by a 10-bit ADC, sRGB gamma
+encoded and demosaiced. The infrared imager (:func:`infra_sensor`) is linear, mono8.
+"""
 
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from scipy.special import ndtri
+
+from minebl_ros.core.sim.scenario import NoiseSpec, SensorSpec
 
 D455_BASELINE_M = 0.095
 D455_MIN_DEPTH_M = 0.4
@@ -13,6 +31,7 @@ D455_MAX_DEPTH_M = 10.0
 # Inverse normal CDF at the 65536 mid-quantiles: indexing it with uniform uint16 values gives
 # standard normal samples (tails cut at +-4.3 sigma) about 8x faster than Generator.standard_normal.
 _NORMAL_LUT = ndtri((np.arange(65536) + 0.5) / 65536.0).astype(np.float32)
+_NORMAL_LUT /= np.float32(np.sqrt(np.mean(_NORMAL_LUT.astype(np.float64) ** 2)))  # unit variance exactly
 
 
 def standard_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
@@ -28,45 +47,313 @@ def stereo_depth_sigma(
     return z * z * np.float32(sigma_d_px / (fx * baseline_m))
 
 
-def noisy_depth_mm(
-    depth_m: np.ndarray,
+def _gaussian_kernel(sigma_px: float) -> np.ndarray:
+    half = max(1, int(math.ceil(3.0 * sigma_px)))
+    return cv2.getGaussianKernel(2 * half + 1, sigma_px, cv2.CV_32F)
+
+
+def correlated_normal(rng: np.random.Generator, shape: tuple[int, int], sigma_px: float) -> np.ndarray:
+    """Unit-variance Gaussian noise (H, W) correlated by a Gaussian of sigma_px.
+
+    White noise filtered by a normalised separable Gaussian k has per-pixel variance
+    (sum k^2)^2; dividing by sum k^2 restores exactly 1 (away from the image border).
+    """
+    white = standard_normal(rng, shape)
+    if sigma_px <= 0.0:
+        return white
+    k = _gaussian_kernel(sigma_px)
+    out = cv2.sepFilter2D(white, cv2.CV_32F, k, k, borderType=cv2.BORDER_REFLECT_101)
+    out *= np.float32(1.0 / float(np.sum(k.astype(np.float64) ** 2)))
+    return out
+
+
+def occlusion_shadow(z: np.ndarray, rx: np.ndarray, baseline_m: float) -> np.ndarray:
+    """Pixels the left imager sees but the right one (baseline_m to its right, along x) cannot.
+
+    A point at normalised x and depth z appears at x_R = x - B / z in the right imager; along an
+    image row it is hidden when some point further right maps at or left of it there (nearer
+    things cover it), or when x_R falls off the right imager's left edge. At a depth step from
+    z_near to z_far this leaves a strip of f B (1/z_near - 1/z_far) px left of the near object.
+    Only rows where x_R folds back somewhere need the running minimum.
+    """
+    with np.errstate(divide="ignore"):
+        xr = rx - np.float32(baseline_m) / z
+    shadow = xr < rx[:, :1]
+    rows = np.flatnonzero((xr[:, 1:] <= xr[:, :-1]).any(axis=1))
+    if rows.size:
+        sub = xr[rows]
+        rmin = np.minimum.accumulate(sub[:, ::-1], axis=1)[:, ::-1]  # min over this pixel and the right
+        nxt = np.empty_like(sub)
+        nxt[:, :-1] = rmin[:, 1:]
+        nxt[:, -1] = np.inf
+        shadow[rows] |= sub >= nxt
+    return shadow
+
+
+@dataclass(frozen=True)
+class DepthDiagnostics:
+    """Masks of what the depth model did to a frame (for tests and ground truth)."""
+
+    shadow: np.ndarray  # left-camera occlusion shadow (no reading)
+    flying: np.ndarray  # mixed depth across an edge
+    saturated: np.ndarray  # infrared saturated (retroreflectors, lamps)
+    holes: np.ndarray  # no reading because the whole matching window was saturated
+
+
+def stereo_depth_mm(
+    z: np.ndarray,
+    rx: np.ndarray,
     fx: float,
-    sigma_d_px: float,
+    spec: NoiseSpec,
     rng: np.random.Generator,
     *,
-    dropout: float = 0.0,
-    holes: np.ndarray | None = None,
+    baseline_m: float = D455_BASELINE_M,
+    saturated: np.ndarray | None = None,
+    invalid: np.ndarray | None = None,
     min_depth_m: float = D455_MIN_DEPTH_M,
     max_depth_m: float = D455_MAX_DEPTH_M,
-) -> np.ndarray:
-    """Add stereo noise to true optical-z depth (m) and encode as uint16 millimetres, 0 = no reading.
+) -> tuple[np.ndarray, DepthDiagnostics]:
+    """D455 depth (uint16 mm, 0 = no reading) of true optical depth z (m) seen through rays rx.
 
-    Pixels outside [min_depth_m, max_depth_m] (judged on the true depth), pixels in `holes` and a
-    random `dropout` fraction of pixels read 0. Draws exactly two arrays from `rng`.
+    saturated: infrared-saturated pixels (no texture: no depth where the whole matching window is
+    saturated); invalid: other pixels with no reading (e.g. specular water). Pixels outside
+    [min_depth_m, max_depth_m] (judged on the true depth) read 0.
     """
-    z = np.asarray(depth_m, dtype=np.float32)
-    noise = standard_normal(rng, z.shape)
-    drop = rng.random(z.shape, dtype=np.float32) < dropout
-    mm = z * np.float32(1000.0)
-    noise *= stereo_depth_sigma(z, fx, sigma_d_px * 1000.0)
-    mm += noise
-    invalid = ~((z >= min_depth_m) & (z <= max_depth_m)) | drop
-    if holes is not None:
-        invalid |= holes
-    mm[invalid] = 0.0
-    np.clip(mm, 0.0, 65535.0, out=mm)
-    return (mm + np.float32(0.5)).astype(np.uint16)
+    z = np.asarray(z, dtype=np.float32)
+    h, w = z.shape
+    fb = np.float32(fx * baseline_m)
+    with np.errstate(divide="ignore"):
+        disp = fb / z
+    # Flying pixels: a 3x3 window across a disparity step matches somewhere in between.
+    kernel = np.ones((3, 3), np.uint8)
+    dmax = cv2.dilate(disp, kernel)
+    dmin = cv2.erode(disp, kernel)
+    edge_thr = np.float32(max(0.5, 6.0 * spec.sigma_d_px))
+    edge = (dmax - dmin) > edge_thr
+    flying = np.zeros((h, w), dtype=bool)
+    out_of_range = None
+    idx = np.flatnonzero(edge)
+    if idx.size and spec.flying_pixel_prob > 0.0:
+        pick = idx[rng.random(idx.size) < spec.flying_pixel_prob]
+        mix = rng.random(pick.size).astype(np.float32)
+        flat = disp.reshape(-1)
+        flat[pick] = dmin.reshape(-1)[pick] + mix * (dmax.reshape(-1)[pick] - dmin.reshape(-1)[pick])
+        flying.reshape(-1)[pick] = True
+        z_mix = fb / flat[pick]  # a mixed reading beyond the working range is dropped like any other
+        out_of_range = pick[(z_mix < min_depth_m) | (z_mix > max_depth_m)]
+    noise = None
+    if spec.sigma_d_px > 0.0:
+        noise = correlated_normal(rng, (h, w), spec.disparity_corr_px)
+    shadow = occlusion_shadow(z, rx, baseline_m) if spec.shadows else np.zeros((h, w), dtype=bool)
+    bad_all = shadow.copy()
+    if out_of_range is not None:
+        bad_all.reshape(-1)[out_of_range] = True
+    sat_holes = np.zeros((h, w), dtype=bool)
+    if saturated is not None and saturated.any():
+        half = spec.stereo_window_px // 2
+        win = np.ones((2 * half + 1, 2 * half + 1), np.uint8)
+        sat_holes = cv2.erode(saturated.view(np.uint8), win, borderType=cv2.BORDER_REPLICATE).view(bool)
+        bad_all |= sat_holes
+    if invalid is not None:
+        bad_all |= invalid
+    n_drop = rng.binomial(h * w, spec.depth_dropout) if spec.depth_dropout > 0 else 0
+    if n_drop:
+        bad_all.reshape(-1)[rng.integers(0, h * w, n_drop)] = True
+    out = np.empty((h, w), np.uint16)
+    fbk = fb * np.float32(1000.0)
+    q = np.float32(spec.disparity_subpixel)
+    step = max(8, 40_000 // w)
+    for r0 in range(0, h, step):  # pointwise tail in cache-sized row bands
+        sl = slice(r0, min(r0 + step, h))
+        dsl = disp[sl]
+        if noise is not None:
+            nsl = noise[sl]
+            nsl *= np.float32(spec.sigma_d_px)
+            dsl += nsl
+        if spec.disparity_subpixel > 0:
+            dsl *= q
+            np.rint(dsl, out=dsl)
+            dsl /= q
+        with np.errstate(divide="ignore"):
+            mm = fbk / dsl
+        zs = z[sl]
+        bad = bad_all[sl] | ~(dsl > 0) | ~(zs >= np.float32(min_depth_m)) | ~(zs <= np.float32(max_depth_m))
+        mm[bad] = 0.0
+        np.minimum(mm, np.float32(65535.0), out=mm)
+        mm += np.float32(0.5)
+        out[sl] = mm
+    sat = np.zeros((h, w), dtype=bool) if saturated is None else saturated
+    return out, DepthDiagnostics(shadow & ~(z > max_depth_m), flying, sat, sat_holes)
 
 
-def color_noise_sigma(color_sigma: float, lux: float) -> float:
-    """Colour noise std (0..255 levels): sensor gain rises in low light, so sigma grows as sqrt(250/lux)."""
-    return float(color_sigma * np.sqrt(250.0 / max(lux, 2.5)))
+# ---------------------------------------------------------------------------------------------
+# Colour
 
 
-def noisy_color(radiance: np.ndarray, sigma_levels: float, rng: np.random.Generator) -> np.ndarray:
-    """Map linear radiance (H, W, 3) in [0, 1] to uint8 RGB (rounded, saturated) plus Gaussian noise."""
-    rad = np.asarray(radiance, dtype=np.float32)
-    if sigma_levels <= 0.0:
-        return cv2.convertScaleAbs(np.maximum(rad, 0.0), alpha=255.0)
-    noise = standard_normal(rng, rad.shape)
-    return cv2.addWeighted(rad, 255.0, noise, float(sigma_levels), 0.0, dtype=cv2.CV_8U)
+@dataclass(frozen=True)
+class Exposure:
+    """Auto-exposure and white-balance state of one colour frame."""
+
+    time_s: float
+    gain: float
+    wb: tuple[float, float, float]
+    mean_luminance: float
+
+
+def auto_exposure(
+    radiance: np.ndarray, spec: SensorSpec, max_exposure_s: float, *, planar: bool = False, subsample: int = 4
+) -> Exposure:
+    """Exposure time first, then gain, so the mean linear level reaches ae_target (saturation-aware).
+
+    Metering is the mean of a 1/subsample (default 1/4) grid with highlights clipped at the sensor's
+    saturation for the current guess (a lamp does not black the picture out). White balance is
+    grey world over the same subsample, gains normalised to green and limited to [0.25, 4].
+    """
+    st = subsample
+    if planar:  # (3, H, W)
+        sub = radiance[:, ::st, ::st].reshape(3, -1).T.astype(np.float64)
+    else:
+        sub = radiance[::st, ::st].reshape(-1, 3).astype(np.float64)
+    lum = sub @ np.array([0.2126, 0.7152, 0.0722])
+    hsat = spec.saturation_nit_s
+    tg = spec.ae_target * hsat / max(float(lum.mean()), 1e-9)
+    for _ in range(3):
+        clip = hsat / tg
+        tg = spec.ae_target * hsat / max(float(np.minimum(lum, clip).mean()), 1e-9)
+    t = min(max(tg, spec.min_exposure_s), max_exposure_s)
+    g = min(max(tg / t, 1.0), spec.max_gain)
+    wb = (1.0, 1.0, 1.0)
+    if spec.awb:
+        clip = hsat / (t * g)
+        means = np.minimum(sub, clip).mean(axis=0) + 1e-12
+        wb = tuple(float(np.clip(means[1] / m, 0.25, 4.0)) for m in means)
+    return Exposure(float(t), float(g), wb, float(lum.mean()))
+
+
+def auto_exposure_mosaic(raw: np.ndarray, spec: SensorSpec, max_exposure_s: float) -> Exposure:
+    """:func:`auto_exposure` metered on an RGGB luminance mosaic (one R, G, B site per 4 x 4 block)."""
+    r, g, b = raw[0::4, 0::4], raw[0::4, 1::4], raw[1::4, 1::4]
+    hh, ww = min(r.shape[0], g.shape[0], b.shape[0]), min(r.shape[1], g.shape[1], b.shape[1])
+    sub = np.stack([r[:hh, :ww], g[:hh, :ww], b[:hh, :ww]])  # (3, h, w)
+    return auto_exposure(sub, spec, max_exposure_s, planar=True, subsample=1)
+
+
+def _srgb_lut(levels: int) -> np.ndarray:
+    x = np.arange(levels, dtype=np.float64) / (levels - 1)
+    y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+    return np.clip(np.round(255.0 * y), 0, 255).astype(np.uint8)
+
+
+ADC_LEVELS = 1024
+_SRGB_LUT = _srgb_lut(ADC_LEVELS)
+
+
+def bayer_mosaic(rgb: np.ndarray, *, planar: bool = False) -> np.ndarray:
+    """RGGB mosaic (H, W) of an (H, W, 3) image (or (3, H, W) if planar): what each sensor pixel sees."""
+    r, g, b = (rgb[0], rgb[1], rgb[2]) if planar else (rgb[..., 0], rgb[..., 1], rgb[..., 2])
+    raw = np.empty(r.shape, dtype=np.float32)
+    raw[0::2, 0::2] = r[0::2, 0::2]
+    raw[0::2, 1::2] = g[0::2, 1::2]
+    raw[1::2, 0::2] = g[1::2, 0::2]
+    raw[1::2, 1::2] = b[1::2, 1::2]
+    return raw
+
+
+def _bayer_scale(raw: np.ndarray, gains: tuple[float, float, float]) -> None:
+    raw[0::2, 0::2] *= np.float32(gains[0])
+    raw[0::2, 1::2] *= np.float32(gains[1])
+    raw[1::2, 0::2] *= np.float32(gains[1])
+    raw[1::2, 1::2] *= np.float32(gains[2])
+
+
+def color_sensor(
+    radiance: np.ndarray, exp: Exposure, spec: SensorSpec, rng: np.random.Generator, *, noise: bool = True
+) -> np.ndarray:
+    """Scene luminance (H, W, 3) nits -> RGB uint8 through exposure, Bayer, noise, AWB, ADC, gamma."""
+    return color_sensor_raw(bayer_mosaic(radiance), exp, spec, rng, noise=noise)
+
+
+def color_sensor_raw(
+    raw: np.ndarray, exp: Exposure, spec: SensorSpec, rng: np.random.Generator, *, noise: bool = True
+) -> np.ndarray:
+    """RGGB mosaic of luminance (nits, modified in place) -> RGB uint8 (see :func:`color_sensor`)."""
+    e = raw
+    e *= np.float32(exp.time_s * spec.full_well_e / spec.saturation_nit_s)
+    if noise:  # shot noise on the collected charge, read noise
+        fw = np.float32(spec.full_well_e)
+        sd = np.minimum(e, fw)
+        sd += np.float32(spec.read_noise_e**2)
+        cv2.sqrt(sd, sd)
+        sd *= standard_normal(rng, e.shape)
+        e += sd
+    np.minimum(e, np.float32(spec.full_well_e), out=e)  # the full well clips
+    level = e
+    level *= np.float32(exp.gain / spec.full_well_e)
+    clipped = level >= np.float32(1.0)
+    _bayer_scale(level, exp.wb)
+    level[clipped] = 1.0  # saturated sites stay white after white balance
+    np.clip(level, 0.0, 1.0, out=level)
+    level *= np.float32(ADC_LEVELS - 1)
+    level += np.float32(0.5)
+    mosaic = _SRGB_LUT.take(level.astype(np.uint16))
+    return cv2.cvtColor(mosaic, cv2.COLOR_BayerBG2RGB)  # OpenCV's name for an RGGB mosaic
+
+
+def infra_sensor(level: np.ndarray, spec: SensorSpec, rng: np.random.Generator) -> np.ndarray:
+    """Infrared level (H, W), 1.0 = full scale, to mono8 with shot and read noise (linear, no gamma)."""
+    fw = np.float32(spec.infra_full_well_e)
+    e = level * fw
+    sd = np.minimum(e, fw)
+    sd += np.float32(spec.infra_read_noise_e**2)
+    cv2.sqrt(sd, sd)
+    sd *= standard_normal(rng, e.shape)
+    e += sd
+    return cv2.convertScaleAbs(e, alpha=255.0 / spec.infra_full_well_e)  # saturates at full well
+
+
+# ---------------------------------------------------------------------------------------------
+# Motion blur
+
+
+def motion_blur_mosaic(
+    raw: np.ndarray, flow_half: np.ndarray, max_samples: int = 5, tile: tuple[int, int] = (60, 106)
+) -> np.ndarray:
+    """Blur an RGGB mosaic (H, W) along its per-pixel image motion over the exposure.
+
+    flow_half (H//2, W//2, 2): image motion (sensor px) from mid-exposure to its end, so the
+    exposure spans -flow_half .. +flow_half. The four Bayer sites of each 2 x 2 cell are stacked
+    as a 4-channel half-resolution image and resampled together; each tile gets n ~ its blur
+    length samples, and tiles blurred by less than a sensor pixel are left alone.
+    """
+    h2, w2 = raw.shape[0] // 2, raw.shape[1] // 2
+    fp = flow_half[:h2, :w2] * np.float32(0.5)  # in half-resolution (plane) pixels
+    mag = np.maximum(np.abs(fp[..., 0]), np.abs(fp[..., 1]))
+    if float(mag.max(initial=0.0)) < 0.25:
+        return raw
+    cells = raw[: 2 * h2, : 2 * w2].reshape(h2, 2, w2, 2).transpose(0, 2, 1, 3).reshape(h2, w2, 4)
+    cells = np.ascontiguousarray(cells)
+    out = cells.copy()
+    th, tw = tile
+    for r0 in range(0, h2, th):
+        for c0 in range(0, w2, tw):
+            sl = (slice(r0, min(r0 + th, h2)), slice(c0, min(c0 + tw, w2)))
+            length = 2.0 * float(mag[sl].max())
+            if length < 0.5:
+                continue
+            n = int(min(max_samples, math.ceil(length) + 1))
+            gx, gy = np.meshgrid(
+                np.arange(sl[1].start, sl[1].stop, dtype=np.float32),
+                np.arange(sl[0].start, sl[0].stop, dtype=np.float32),
+            )
+            fu, fv = fp[sl][..., 0], fp[sl][..., 1]
+            acc = np.zeros((gx.shape[0], gx.shape[1], 4), np.float32)
+            for k in range(n):
+                s = np.float32(2.0 * k / (n - 1) - 1.0)
+                acc += cv2.remap(
+                    cells, gx - s * fu, gy - s * fv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+                )
+            acc *= np.float32(1.0 / n)
+            out[sl] = acc
+    blurred = raw.copy()
+    blurred[: 2 * h2, : 2 * w2] = out.reshape(h2, w2, 2, 2).transpose(0, 2, 1, 3).reshape(2 * h2, 2 * w2)
+    return blurred

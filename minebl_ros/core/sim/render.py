@@ -1,32 +1,68 @@
-"""Vectorised ray-casting renderer of a rectangular mine tunnel seen by a D455 on a moving robot.
+"""Vectorised ray-casting renderer of a mine tunnel seen by a D455 on a moving robot.
 
-Per frame: rotate the precomputed per-pixel rays into the map, intersect them with the tunnel box
-(floor, roof, side walls, end walls), then with each person (vertical cylinder) inside its
-projected bounding box, shade with ambient light plus the robot's lamp, and finally composite
-the retroreflective balls (sphere intersections only inside each ball's projected ellipse box).
-Depth is the optical-frame z of the nearest hit plus stereo noise. All randomness of frame k
-comes from ``np.random.default_rng([seed, k])``, so any frame renders independently.
+Per frame: rotate the precomputed per-pixel rays (lens distortion already removed) into the map,
+cast them at the tunnel shell (box corridor or arched roadway) and z-buffer the solids in it
+(lamps, pipes, cables, people with heads and safety strips, equipment) inside each one's
+projected box. Shade in physical units: luminance (nits) from ambient light and the robot's
+lamp, emitters, retroreflection, specular highlights and wet-floor mirror images, plus the
+infrared radiance lit by the projector. Colour is shaded straight into the sensor's RGGB
+mosaic (each pixel in the one colour it measures). Composite the retroreflective balls
+(anti-aliased, far to near), add dust, then run the sensors: stereo depth physics
+(noise.stereo_depth_mm), motion blur over the exposure, the colour sensor with auto exposure
+and white balance, the infrared imager. Ground truth comes from the same geometry. All
+randomness of frame k comes from ``np.random.default_rng([seed, k, stream])``, so any frame
+renders independently and the same seed gives identical arrays.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import cv2
 import numpy as np
 
-from minebl_ros.core.camera_model import CameraIntrinsics, pixel_rays
+from minebl_ros.core.camera_model import (
+    CameraIntrinsics,
+    distortion_jacobian,
+    normalized_to_pixels,
+    pixel_rays,
+)
+from minebl_ros.core.sim import geometry as geo
+from minebl_ros.core.sim.geometry import (
+    MAT_BALL,
+    MAT_CLOTH,
+    MAT_EQUIPMENT,
+    MAT_FLOOR,
+    MAT_HELMET,
+    MAT_LAMP,
+    MAT_PIPE0,
+    MAT_SKIN,
+    MAT_STRIP,
+    AxialCylinder,
+    Box,
+    PixelGrid,
+    Solid,
+    Sphere,
+    VerticalCylinder,
+    ellipse_of_sphere,
+)
 from minebl_ros.core.sim.noise import (
+    D455_BASELINE_M,
     D455_MAX_DEPTH_M,
     D455_MIN_DEPTH_M,
-    color_noise_sigma,
-    noisy_color,
-    noisy_depth_mm,
+    DepthDiagnostics,
+    Exposure,
+    auto_exposure_mosaic,
+    color_sensor_raw,
+    infra_sensor,
+    motion_blur_mosaic,
+    standard_normal,
+    stereo_depth_mm,
 )
-from minebl_ros.core.sim.scenario import Scenario, TargetSpec
+from minebl_ros.core.sim.scenario import LIGHT_SOURCES, Scenario, TargetSpec
 from minebl_ros.core.transforms import Transform, yaw_to_rotation
 
 
@@ -34,51 +70,30 @@ class SimulatorError(ValueError):
     """Bad simulator input: anchor ids/positions or a frame index."""
 
 
-# Look constants (linear radiance, 1.0 = white level). A later issue moves these into the scenario.
-AMBIENT_AT_250_LUX = 0.5  # ambient radiance factor at 250 lux; scales as sqrt(lux / 250)
-LAMP_POWER = 0.8  # robot lamp: radiance factor albedo * LAMP_POWER * cos / r^2 on the beam axis
-RETRO_GAIN = 60.0  # retroreflector return: LAMP-lit ball radiance RETRO_GAIN / r^2 (saturates)
-BALL_RGB = np.array([1.0, 0.98, 0.94], dtype=np.float32)
 EDGE_SOFTNESS_PX = 1.0  # width of the ball's anti-aliased edge ramp
 TEXEL_M = 0.02  # procedural texture resolution (m per texel); the 512x512 tile repeats every 10.24 m
 TEXTURE_SIZE = 512
+WET_CELL_M = 0.05  # resolution of the floor's wetness map
+MAT_WET = 13
+BALL_OBJ0 = 40000  # G-buffer object ids of the balls: BALL_OBJ0 + index (anchors, then targets)
+WATER_F0 = 0.02  # Fresnel reflectance of water at normal incidence
+SPECKLE_SIGMA_PX = 0.7  # optics blur of sub-pixel dust motes
+DUST_ALBEDO = 0.6
+DUST_BACKSCATTER_SR = 0.05  # dust phase function towards the lamp beside the lens (1/sr)
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+BAND_PIXELS = 40_000  # per-pixel stages run in row bands of about this many pixels (L2-cache sized)
 
-# Surface ids: 2 * axis + (ray direction positive), then people.
-FACE_NEAR_END, FACE_FAR_END, FACE_RIGHT_WALL, FACE_LEFT_WALL, FACE_FLOOR, FACE_ROOF, FACE_PERSON = range(7)
-_FACE_RGB = np.array(
-    [
-        [0.50, 0.47, 0.42],  # near end wall (rock face)
-        [0.50, 0.47, 0.42],  # far end wall
-        [0.62, 0.60, 0.56],  # right wall (shotcrete)
-        [0.62, 0.60, 0.56],  # left wall
-        [0.42, 0.38, 0.33],  # floor (muddy)
-        [0.58, 0.58, 0.56],  # roof
-        [0.10, 0.11, 0.14],  # people: dark clothing
-    ],
-    dtype=np.float32,
-)
-_FACE_TEX_OFFSET_M = np.array(
-    [[0.0, 0.0], [3.1, 1.7], [1.3, 5.9], [7.7, 2.3], [4.4, 8.8], [9.1, 6.2], [2.2, 0.5]], dtype=np.float32
-)
-
-
-def _face_lut(values: np.ndarray) -> np.ndarray:
-    """256-entry cv2.LUT table mapping a uint8 surface id to a float32 value."""
-    lut = np.zeros((256, 1), dtype=np.float32)
-    lut[: len(values), 0] = values
-    return lut
-
-
-_FACE_LUT_RGB = [_face_lut(_FACE_RGB[:, c]) for c in range(3)]
-_FACE_LUT_OFF_U = _face_lut(_FACE_TEX_OFFSET_M[:, 0])
-_FACE_LUT_OFF_V = _face_lut(_FACE_TEX_OFFSET_M[:, 1])
+# Streams of frame randomness: default_rng([seed, k, stream]).
+_RNG_DEPTH, _RNG_COLOR, _RNG_INFRA, _RNG_DUST, _RNG_WET = range(1, 6)
 
 
 class NodeTruth(NamedTuple):
-    """Ground truth of one ball in view and not occluded.
+    """Ground truth of one ball in view whose centre ray is not occluded.
 
-    u, v: projection of the ball centre (px); radius_px: equal-area radius of its image ellipse;
-    range_m: distance camera-to-centre; position_cam: centre in the optical frame (3,).
+    u, v: projection of the ball centre (px, through the lens distortion); radius_px: equal-area
+    radius of its image ellipse; range_m: distance camera-to-centre; position_cam: centre in the
+    optical frame (3,); visible_fraction: share of the ball's image pixels not hidden by
+    something nearer (a ball half behind a person still counts as visible by its centre ray).
     """
 
     kind: str  # "anchor" or "target"
@@ -88,6 +103,7 @@ class NodeTruth(NamedTuple):
     radius_px: float
     range_m: float
     position_cam: np.ndarray
+    visible_fraction: float = 1.0
 
 
 class TargetTruth(NamedTuple):
@@ -97,9 +113,27 @@ class TargetTruth(NamedTuple):
     position: np.ndarray
 
 
+class DistractorTruth(NamedTuple):
+    """A distractor in view: kind ("lamp", "strip", "lamp_reflection", "dust"), mean pixel, pixel count.
+
+    For "dust" u, v are NaN and pixels is the number of motes in front of the scene.
+    """
+
+    kind: str
+    u: float
+    v: float
+    pixels: int
+
+
 @dataclass(frozen=True)
 class SimFrame:
-    """One rendered frame: RGB and aligned depth (uint16 mm, 0 = no reading) plus ground truth."""
+    """One rendered frame: RGB and aligned depth (uint16 mm, 0 = no reading) plus ground truth.
+
+    infra_image: the left infrared imager (H, W) uint8 aligned to colour, or None when the
+    scenario has ``infra: false`` (also readable as ``frame.infra``). exposure: the colour auto
+    exposure (time, gain, white balance). distractors: lamps, strips, lamp reflections and dust
+    motes in view. depth_masks: which pixels the depth model shadowed, mixed or lost to saturation.
+    """
 
     index: int
     stamp: float
@@ -109,6 +143,14 @@ class SimFrame:
     camera_in_map: Transform
     targets: tuple[TargetTruth, ...]
     visible: tuple[NodeTruth, ...]
+    infra_image: np.ndarray | None = None
+    exposure: Exposure | None = None
+    distractors: tuple[DistractorTruth, ...] = ()
+    depth_masks: DepthDiagnostics | None = None
+
+    @property
+    def infra(self) -> np.ndarray | None:
+        return self.infra_image
 
 
 def make_texture(seed: int, size: int = TEXTURE_SIZE) -> np.ndarray:
@@ -127,26 +169,55 @@ def make_texture(seed: int, size: int = TEXTURE_SIZE) -> np.ndarray:
     return np.clip(out, 0.3, 1.6).astype(np.float32)
 
 
-def _ellipse_of_sphere(c: np.ndarray, radius: float) -> tuple[np.ndarray, float] | None:
-    """Image ellipse of a sphere at optical centre c, in normalised coords (x/z, y/z).
+def projector_pattern(seed: int, shape: tuple[int, int], pitch_px: float) -> np.ndarray:
+    """The projector's pseudo-random dots as seen by the left imager: float32, mean 1 (0.35 floor)."""
+    rng = np.random.default_rng([seed, 0xD075])
+    h, w = shape
+    n = int(h * w / (pitch_px * pitch_px))
+    img = np.zeros(shape, np.float32)
+    img.reshape(-1)[rng.integers(0, h * w, n)] = 1.0
+    img = cv2.GaussianBlur(img, (0, 0), 0.6)
+    img /= max(float(img.mean()), 1e-9)
+    return (np.float32(0.35) + np.float32(0.65) * img).astype(np.float32)
 
-    Returns ((x0, x1, y0, y1) bounding box, area) or None when the sphere is not fully in front.
-    """
-    if c[2] <= radius * 1.02:
-        return None
-    d2 = float(c @ c)
-    q = (d2 - radius * radius) * np.eye(3) - np.outer(c, c)
-    m_det = q[0, 0] * q[1, 1] - q[0, 1] ** 2
-    if m_det <= 0.0:
-        return None
-    area = math.pi * (-np.linalg.det(q)) / m_det**1.5
-    qi = np.linalg.inv(q)
-    # Tangent lines x = k satisfy (1, 0, -k) qi (1, 0, -k)^T = 0, likewise for y.
-    bx = math.sqrt(max(qi[0, 2] ** 2 - qi[0, 0] * qi[2, 2], 0.0))
-    by = math.sqrt(max(qi[1, 2] ** 2 - qi[1, 1] * qi[2, 2], 0.0))
-    xs = sorted(((qi[0, 2] - bx) / qi[2, 2], (qi[0, 2] + bx) / qi[2, 2]))
-    ys = sorted(((qi[1, 2] - by) / qi[2, 2], (qi[1, 2] + by) / qi[2, 2]))
-    return np.array([xs[0], xs[1], ys[0], ys[1]]), float(area)
+
+def _tint(light: str) -> np.ndarray:
+    """Camera-raw RGB of a light source normalised to unit luminance."""
+    rgb = np.array(LIGHT_SOURCES[light][0], dtype=np.float64)
+    return (rgb / (rgb @ LUMA)).astype(np.float32)
+
+
+def _lut(values: np.ndarray) -> np.ndarray:
+    lut = np.zeros((256, 1), dtype=np.float32)
+    lut[: len(values), 0] = values
+    return lut
+
+
+@dataclass
+class _GBuffer:
+    """Per-pixel nearest surface: optical depth, material, object id, texture coords, |n . d|."""
+
+    depth: np.ndarray
+    mat: np.ndarray
+    obj: np.ndarray
+    tex_u: np.ndarray
+    tex_v: np.ndarray
+    ndotd: np.ndarray
+    boxes: dict = field(default_factory=dict)  # solid obj id -> pixel boxes where it is frontmost somewhere
+    inv_z2: np.ndarray | None = None
+
+    def write(self, box, t, mat, obj, tu, tv, nd) -> bool:
+        sub = self.depth[box]
+        nearer = t < sub
+        if not nearer.any():
+            return False
+        np.copyto(sub, t, where=nearer)
+        np.copyto(self.mat[box], mat, where=nearer, casting="unsafe")
+        np.copyto(self.obj[box], np.uint16(obj), where=nearer)
+        np.copyto(self.tex_u[box], tu, where=nearer)
+        np.copyto(self.tex_v[box], tv, where=nearer)
+        np.copyto(self.ndotd[box], nd, where=nearer)
+        return True
 
 
 class TunnelSimulator:
@@ -177,16 +248,56 @@ class TunnelSimulator:
         self.scenario = scenario
         self.anchor_ids = ids
         self.anchor_positions = pos
-        self._intr = CameraIntrinsics.d455(scenario.width, scenario.height, scenario.hfov_deg)
-        self.camera_in_base = Transform.from_xyzquat(scenario.camera_in_base)
+        sc = scenario
+        h, w = sc.height, sc.width
+        self._intr = CameraIntrinsics.d455(w, h, sc.hfov_deg, sc.distortion)
+        self.camera_in_base = Transform.from_xyzquat(sc.camera_in_base)
 
         rays = pixel_rays(self._intr).astype(np.float32)
         self._rx = np.ascontiguousarray(rays[..., 0])
         self._ry = np.ascontiguousarray(rays[..., 1])
         self._dn = np.sqrt(self._rx**2 + self._ry**2 + 1.0).astype(np.float32)  # |ray| (unit-z rays)
-        # Lamp beam falls off off-axis as cos^2; the lamp sits at the camera.
-        self._lamp = (LAMP_POWER / self._dn**2).astype(np.float32)
-        self._texture = make_texture(scenario.seed)
+        self._grid = PixelGrid(self._rx, self._ry)
+        light = sc.lighting
+        theta = np.arccos(1.0 / self._dn)
+        half_angle = math.radians(light.lamp_half_angle_deg)
+        self._beam = np.exp(-math.log(2.0) * (theta / half_angle) ** 2).astype(np.float32)
+        dn3 = self._dn**3
+        # Illuminance on a surface at optical depth z with |n.d| = nd: k * nd / z^2 (lux, W/m^2).
+        self._k_lamp = (light.lamp_cd * self._beam / dn3).astype(np.float32)
+        self._k_proj = (light.projector_w_sr / dn3).astype(np.float32)
+        self._texture = make_texture(sc.seed)
+        self._dots = projector_pattern(sc.seed, (h, w), 3.0 * w / 848.0)
+
+        # Colour is rendered straight into the sensor's RGGB mosaic: each pixel only in the colour
+        # it measures (0 R, 1 G, 2 B), lit by the sources' tints (camera raw, unit luminance).
+        ch = np.ones((h, w), np.uint8)
+        ch[0::2, 0::2] = 0
+        ch[1::2, 1::2] = 2
+        self._ch = ch
+        self._amb_tint = _tint(light.ambient)
+        self._lamp_tint = _tint(light.lamp)
+        self._amb_m = self._amb_tint[ch]
+        self._lamp_m = self._lamp_tint[ch]
+        self._lamp_m_pi = (self._lamp_m / np.float32(math.pi)).astype(np.float32)
+        self._amb_m_lux = (self._amb_m * np.float32(light.lux / math.pi)).astype(np.float32)
+        lamps = sc.distractors.lamps
+        self._emit = None if lamps is None else _tint(lamps.light) * np.float32(lamps.luminance_nits)
+        self._emit_ir = 0.0 if lamps is None else lamps.luminance_nits * LIGHT_SOURCES[lamps.light][1]
+
+        self._ir_amb = light.lux * LIGHT_SOURCES[light.ambient][1]
+        self._ir_lamp = LIGHT_SOURCES[light.lamp][1]
+        # Infrared level per W/m^2/sr: a white diffuse surface 1 m in front reads sensor.infra_gain,
+        # turned down (the D455's auto exposure) when ambient infrared alone would fill the well.
+        white_1m = light.projector_w_sr / math.pi
+        gain = sc.sensor.infra_gain / max(white_1m, 1e-12)
+        amb_white = gain * (self._ir_amb + light.lamp_cd * self._ir_lamp) / math.pi
+        self._ir_gain = np.float32(gain * min(1.0, 0.5 / max(amb_white, 1e-12)))
+        self._build_materials()
+        self._static = self._build_static()
+        self._wet_map = self._build_wet_map()
+        rows = max(8, (BAND_PIXELS // w) & ~1)  # even, so the Bayer phase is the same in every band
+        self._bands = [slice(r0, min(r0 + rows, h)) for r0 in range(0, h, rows)]
 
     # ------------------------------------------------------------------------------------------
     @property
@@ -200,10 +311,134 @@ class TunnelSimulator:
     def base_pose(self, t: float) -> Transform:
         """base_link in map at time t (s)."""
         x, y, yaw = self.scenario.robot.pose_at(t)
-        return Transform(yaw_to_rotation(yaw), np.array([x, y, 0.0]))
+        roll, pitch = self.scenario.robot.attitude_at(t)
+        return Transform(yaw_to_rotation(yaw, pitch, roll), np.array([x, y, 0.0]))
 
     def target_positions(self, t: float) -> list[TargetTruth]:
         return [TargetTruth(tg.id, tg.position_at(t, self.scenario.tunnel)) for tg in self.scenario.targets]
+
+    # ------------------------------------------------------------------------------------------
+    # Scene set-up
+
+    def _build_materials(self) -> None:
+        sc = self.scenario
+        tun = sc.tunnel
+        pipes = (*sc.distractors.pipes, *sc.distractors.cables)
+        n = MAT_PIPE0 + len(pipes)
+        rgb = np.zeros((n, 3), np.float32)
+        contrast = np.zeros(n, np.float32)
+        rgb[0:2] = tun.end_rgb
+        rgb[2:4] = tun.wall_rgb
+        rgb[MAT_FLOOR] = tun.floor_rgb
+        rgb[5] = tun.roof_rgb
+        contrast[:6] = tun.texture_contrast
+        rgb[MAT_CLOTH], contrast[MAT_CLOTH] = (0.10, 0.11, 0.14), 0.3
+        rgb[MAT_SKIN], contrast[MAT_SKIN] = (0.45, 0.33, 0.27), 0.1
+        rgb[MAT_HELMET], contrast[MAT_HELMET] = (0.85, 0.70, 0.10), 0.05
+        rgb[MAT_STRIP], contrast[MAT_STRIP] = (0.70, 0.80, 0.20), 0.05
+        rgb[MAT_EQUIPMENT], contrast[MAT_EQUIPMENT] = (0.65, 0.50, 0.08), 0.4
+        rgb[MAT_LAMP], contrast[MAT_LAMP] = (0.80, 0.80, 0.80), 0.0
+        rgb[MAT_WET], contrast[MAT_WET] = 0.45 * np.array(tun.floor_rgb), 0.5 * tun.texture_contrast
+        for i, p in enumerate(pipes):
+            rgb[MAT_PIPE0 + i], contrast[MAT_PIPE0 + i] = p.rgb, 0.2
+        ir = rgb.mean(axis=1)  # near-infrared albedo ~ visible grey level ...
+        ir[MAT_CLOTH] = 0.3  # ... except dyed fabric, brighter in the infrared
+        key = np.zeros(256, np.float32)  # albedo keyed by material * 4 + Bayer channel
+        for c in range(3):
+            key[np.arange(n) * 4 + c] = rgb[:, c]
+        self._lut_alb = key.reshape(256, 1)
+        self._lut_contrast = _lut(contrast)
+        self._lut_ir = _lut(ir / np.float32(math.pi))
+        off = np.random.default_rng([sc.seed, 0x0FF5]).uniform(0.0, TEXEL_M * TEXTURE_SIZE, (n, 2))
+        self._lut_off_u = _lut((off[:, 0] / TEXEL_M).astype(np.float32))
+        self._lut_off_v = _lut((off[:, 1] / TEXEL_M).astype(np.float32))
+        self._pipe_specs = pipes
+
+    def _build_static(self) -> list[Solid]:
+        """Lamps, pipes and cables: fixed for the whole run."""
+        sc = self.scenario
+        tun = sc.tunnel
+        solids: list[Solid] = []
+        lamps = sc.distractors.lamps
+        if lamps is not None:
+            xs = np.arange(lamps.offset_m, tun.length - 0.2, lamps.spacing_m)
+            for i, x in enumerate(xs):
+                spots = []
+                if lamps.mount in ("roof", "both"):
+                    spots.append((0.0, tun.roof_z(0.0)))
+                if lamps.mount in ("walls", "both"):
+                    side = 1.0 if i % 2 == 0 else -1.0
+                    spots.append((side * tun.width / 2.0, tun.springing - 0.3))
+                for y, z in spots:
+                    if lamps.shape == "bulkhead":  # a dome: a sphere centred on the rock surface
+                        solids.append(Sphere(np.array([x, y, z]), lamps.radius, MAT_LAMP, kind="lamp"))
+                        continue
+                    inset = lamps.radius + 0.03  # a tube just off the roof or the wall
+                    yy = y - math.copysign(inset, y) if y != 0.0 else 0.0
+                    zz = z - inset if y == 0.0 else z
+                    x0, x1 = x - lamps.length / 2, x + lamps.length / 2
+                    solids.append(AxialCylinder(yy, zz, lamps.radius, x0, x1, MAT_LAMP, kind="lamp"))
+        for i, p in enumerate(self._pipe_specs):
+            x0 = 0.0 if p.x0 is None else p.x0
+            x1 = tun.length if p.x1 is None else p.x1
+            kind = "pipe" if i < len(sc.distractors.pipes) else "cable"
+            solids.append(AxialCylinder(p.y, p.z, p.radius, x0, x1, MAT_PIPE0 + i, kind=kind))
+        for j, s in enumerate(solids):
+            s.obj = 1 + j
+        return solids
+
+    def _build_wet_map(self) -> np.ndarray | None:
+        """Floor wetness (rows along y, columns along x) from the scenario seed, or None."""
+        sc = self.scenario
+        wet = sc.distractors.wet_patches
+        if wet.count == 0:
+            return None
+        tun = sc.tunnel
+        rng = np.random.default_rng([sc.seed, 0x3E7])
+        cols, rows = int(math.ceil(tun.length / WET_CELL_M)), int(math.ceil(tun.width / WET_CELL_M))
+        img = np.zeros((rows, cols), np.uint8)
+        for _ in range(wet.count):
+            cx = rng.uniform(0.0, tun.length) / WET_CELL_M
+            cy = rng.uniform(0.0, tun.width) / WET_CELL_M
+            a = rng.uniform(*wet.size_m) / 2.0 / WET_CELL_M
+            b = a * rng.uniform(0.3, 0.8)
+            ang = rng.uniform(0.0, 180.0)
+            cv2.ellipse(img, (int(cx), int(cy)), (max(1, int(a)), max(1, int(b))), ang, 0, 360, 255, -1)
+        rough = cv2.GaussianBlur(rng.standard_normal(img.shape).astype(np.float32), (0, 0), 2.0)
+        img = ((img > 0) & (rough > -0.15)).astype(np.float32)
+        return cv2.GaussianBlur(img, (0, 0), 0.7)
+
+    def _dynamic(self, t: float, targets: list[TargetTruth]) -> list[Solid]:
+        """People (body, head) and equipment at time t, with ids after the static solids."""
+        sc = self.scenario
+        out: list[Solid] = []
+        specs = list(zip(sc.targets, (tt.position for tt in targets), strict=True))
+        specs += [(w, w.position_at(t, sc.tunnel)) for w in sc.distractors.workers]
+        for spec, ball in specs:
+            out.extend(self._body_of(spec, ball))
+        for j, s in enumerate(out):
+            s.obj = 1 + len(self._static) + j
+        return out
+
+    def _body_of(self, spec: TargetSpec, ball: np.ndarray) -> list[Solid]:
+        rb = self.scenario.ball_radius
+        if spec.kind == "equipment":
+            top = ball[2] - rb
+            lo = np.array([ball[0] - spec.body_length / 2, ball[1] - spec.body_radius, 0.0])
+            hi = np.array([ball[0] + spec.body_length / 2, ball[1] + spec.body_radius, top])
+            bands = ((0.55 * top, 0.55 * top + 0.08),) if spec.strips else ()
+            return [Box(lo, hi, MAT_EQUIPMENT, bands=bands, kind="equipment")] if top > 0 else []
+        solids: list[Solid] = []
+        top = ball[2] - spec.head_gap
+        if spec.body_radius > 0.0 and top > 0.0:
+            bands = ((0.50 * top, 0.50 * top + 0.05), (0.82 * top, 0.82 * top + 0.05)) if spec.strips else ()
+            solids.append(
+                VerticalCylinder(ball[0], ball[1], spec.body_radius, 0.0, top, MAT_CLOTH, bands=bands)
+            )
+        if spec.head_radius > 0.0:
+            c = np.array([ball[0], ball[1], ball[2] - rb - spec.head_radius])
+            solids.append(Sphere(c, spec.head_radius, MAT_SKIN, kind="head", helmet_mat=MAT_HELMET))
+        return solids
 
     # ------------------------------------------------------------------------------------------
     def frame(self, k: int) -> SimFrame:
@@ -212,254 +447,500 @@ class TunnelSimulator:
             raise SimulatorError(f"frame index must be an int in [0, {self.num_frames}), got {k!r}")
         k = int(k)
         sc = self.scenario
+        seed = sc.seed
         t = k / sc.rate_hz
         base = self.base_pose(t)
         cam = base @ self.camera_in_base
+        cam_inv = cam.inverse()
         targets = self.target_positions(t)
-        rng = np.random.default_rng([sc.seed, k])
 
         kinds = ["anchor"] * len(self.anchor_ids) + ["target"] * len(targets)
         ids = list(self.anchor_ids) + [tt.id for tt in targets]
-        centres_map = np.vstack([self.anchor_positions, *(tt.position[None] for tt in targets)])
-        centres_cam = cam.inverse().apply(centres_map) if len(centres_map) else np.zeros((0, 3))
-        hole_draw = rng.random(len(ids))
-
-        depth, face, tex_u, tex_v, cos_inc = self._cast_scene(cam, targets)
-        radiance = self._shade(depth, face, tex_u, tex_v, cos_inc)
-        holes = np.zeros(depth.shape, dtype=bool)
-        order = np.argsort(-centres_cam[:, 2]) if len(ids) else []
-        for i in order:  # far to near, so nearer balls paint over farther ones
-            self._draw_ball(centres_cam[i], hole_draw[i] < sc.noise.ball_hole_prob, depth, radiance, holes)
-
-        depth_mm = noisy_depth_mm(
-            depth, self._intr.fx, sc.noise.sigma_d_px, rng, dropout=sc.noise.depth_dropout, holes=holes
+        centres_map = np.vstack([self.anchor_positions, *(tt.position[None] for tt in targets)]).reshape(
+            -1, 3
         )
-        color = noisy_color(radiance, color_noise_sigma(sc.noise.color_sigma, sc.noise.lux), rng)
-        visible = self._visible(kinds, ids, centres_map, centres_cam, cam, targets)
-        return SimFrame(k, t, color, depth_mm, base, cam, tuple(targets), visible)
+        centres_cam = cam_inv.apply(centres_map) if len(centres_map) else np.zeros((0, 3))
+
+        solids = self._static + self._dynamic(t, targets)
+        o = cam.translation
+        gb, d = self._cast(o, cam.rotation, solids, cam_inv)
+        wet = self._wet(gb)
+        if wet is not None:
+            gb.mat[wet] = MAT_WET
+        raw, ir_a, ir_b = self._shade(gb)
+        dist: list[DistractorTruth] = []
+        self._sparse(gb, solids, raw, ir_a, ir_b, dist)
+        if wet is not None:
+            self._wet_reflections(gb, wet, o, d, solids, raw, dist)
+        ball_px = self._draw_balls(centres_cam, gb, raw, ir_a, ir_b)
+        dust_cov = self._dust(gb, raw, ir_a, ir_b, np.random.default_rng([seed, k, _RNG_DUST]), dist)
+
+        # Depth: saturated infrared (retroreflectors) leaves the matcher no texture.
+        saturated = (ir_a + ir_b) >= np.float32(1.0 / self._ir_gain)
+        invalid = None
+        if wet is not None and sc.distractors.wet_patches.depth_loss > 0:
+            idx = np.flatnonzero(wet)
+            r_wet = np.random.default_rng([seed, k, _RNG_WET])
+            invalid = np.zeros(wet.shape, bool)
+            invalid.reshape(-1)[idx[r_wet.random(idx.size) < sc.distractors.wet_patches.depth_loss]] = True
+        if dust_cov is not None:
+            lost = dust_cov > np.float32(0.25)
+            invalid = lost if invalid is None else invalid | lost
+        depth_mm, masks = stereo_depth_mm(
+            gb.depth,
+            self._rx,
+            self._intr.fx,
+            sc.noise,
+            np.random.default_rng([seed, k, _RNG_DEPTH]),
+            saturated=saturated,
+            invalid=invalid,
+        )
+        infra = None
+        if sc.infra:  # the projector's dots modulate what it lights
+            ir_a *= self._dots
+            ir_a += ir_b
+            ir_a *= self._ir_gain
+            infra = infra_sensor(ir_a, sc.sensor, np.random.default_rng([seed, k, _RNG_INFRA]))
+
+        exposure = auto_exposure_mosaic(raw, sc.sensor, sc.max_exposure_s)
+        raw = self._blur(raw, gb.depth, t, cam, exposure.time_s)
+        color = color_sensor_raw(raw, exposure, sc.sensor, np.random.default_rng([seed, k, _RNG_COLOR]))
+        visible = self._visible(kinds, ids, centres_map, centres_cam, cam, solids, ball_px)
+        return SimFrame(
+            k, t, color, depth_mm, base, cam, tuple(targets), visible, infra, exposure, tuple(dist), masks
+        )
 
     # ------------------------------------------------------------------------------------------
-    def _cast_scene(
-        self, cam: Transform, targets: list[TargetTruth]
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Nearest hit of every pixel ray with the tunnel box and the people.
+    # Geometry
 
-        Returns optical depth z, surface id, texture coords (m) and cos of incidence, all (H, W).
-        """
-        tun = self.scenario.tunnel
-        r = cam.rotation.astype(np.float32)
-        o = cam.translation.astype(np.float32)
-        rx, ry = self._rx, self._ry
-        d = [r[i, 0] * rx + r[i, 1] * ry + r[i, 2] for i in range(3)]  # map-frame ray, optical z = 1
-        lo, hi = tun.lo.astype(np.float32), tun.hi.astype(np.float32)
+    def _cast(self, o: np.ndarray, rot: np.ndarray, solids: list[Solid], cam_inv: Transform):
+        """G-buffer of the shell and the solids, and the map-frame rays (optical z = 1)."""
+        h, w = self._rx.shape
+        r = rot.astype(np.float32)
+        d = [np.empty((h, w), np.float32) for _ in range(3)]
+        gb = _GBuffer(
+            *(
+                np.empty((h, w), dt)
+                for dt in (np.float32, np.uint8, np.uint16, np.float32, np.float32, np.float32)
+            )
+        )
+        gb.obj[:] = 0
+        out = (gb.depth, gb.mat, gb.tex_u, gb.tex_v, gb.ndotd)
+        for sl in self._bands:  # in row bands that stay in the L2 cache: the work is memory-bound
+            rx, ry = self._rx[sl], self._ry[sl]
+            for i in range(3):
+                di = d[i][sl]
+                np.multiply(rx, r[i, 0], out=di)
+                di += r[i, 1] * ry
+                di += r[i, 2]
+            for dst, src in zip(
+                out, geo.cast_shell(self.scenario.tunnel, o, d[0][sl], d[1][sl], d[2][sl]), strict=True
+            ):
+                dst[sl] = src
+        ri, ti = cam_inv.rotation, cam_inv.translation
+        for s in solids:
+            for piece in s.pieces(o):
+                box = self._grid.aabb_box(piece.lo, piece.hi, ri, ti)
+                if box is None:
+                    continue
+                res = piece.trace(o, d[0][box], d[1][box], d[2][box])
+                if gb.write(box, res[0], res[1], s.obj, res[2], res[3], res[4]):
+                    gb.boxes.setdefault(s.obj, []).append(box)
+        return gb, d
+
+    def _wet(self, gb: _GBuffer) -> np.ndarray | None:
+        if self._wet_map is None:
+            return None
+        half = self.scenario.tunnel.width / 2.0
+        mx = gb.tex_u * np.float32(1.0 / WET_CELL_M)
+        my = (gb.tex_v + np.float32(half)) * np.float32(1.0 / WET_CELL_M)
+        val = cv2.remap(
+            self._wet_map, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+        )
+        wet = (gb.mat == MAT_FLOOR) & (val > np.float32(0.5))
+        return wet if wet.any() else None
+
+    # ------------------------------------------------------------------------------------------
+    # Shading: colour as luminance (nits) on the RGGB mosaic; infrared radiance (W/m^2/sr) split
+    # into the projector-lit part ir_a, which its dots modulate, and the rest ir_b.
+
+    def _shade(self, gb: _GBuffer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        h, w = gb.depth.shape
+        raw, ir_a, ir_b, inv_z2 = (np.empty((h, w), np.float32) for _ in range(4))
+        gb.inv_z2 = inv_z2
+        f32 = np.float32
+        for sl in self._bands:
+            mat = gb.mat[sl]
+            map_x = gb.tex_u[sl] * f32(1.0 / TEXEL_M)
+            map_x += cv2.LUT(mat, self._lut_off_u)
+            map_y = gb.tex_v[sl] * f32(1.0 / TEXEL_M)
+            map_y += cv2.LUT(mat, self._lut_off_v)
+            tex = cv2.remap(self._texture, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            tex -= f32(1.0)
+            tex *= cv2.LUT(mat, self._lut_contrast)
+            tex += f32(1.0)
+            iz = inv_z2[sl]
+            np.multiply(gb.depth[sl], gb.depth[sl], out=iz)
+            np.reciprocal(iz, out=iz)
+            nd = gb.ndotd[sl]
+            e_lamp = self._k_lamp[sl] * nd
+            e_lamp *= iz
+            key = np.left_shift(mat, 2)
+            key += self._ch[sl]
+            c = raw[sl]
+            np.multiply(e_lamp, self._lamp_m_pi[sl], out=c)
+            c += self._amb_m_lux[sl]
+            c *= tex
+            c *= cv2.LUT(key, self._lut_alb)
+            ir_base = cv2.LUT(mat, self._lut_ir)
+            ir_base *= tex
+            a = ir_a[sl]
+            np.multiply(self._k_proj[sl], nd, out=a)
+            a *= iz
+            a *= ir_base
+            b = ir_b[sl]
+            np.multiply(e_lamp, f32(self._ir_lamp), out=b)
+            b += f32(self._ir_amb)
+            b *= ir_base
+        return raw, ir_a, ir_b
+
+    def _perp(self, gb: _GBuffer, box, k: np.ndarray) -> np.ndarray:
+        """Illuminance perpendicular to the beam (k * |d| / z^2) inside box."""
+        return k[box] * self._dn[box] * gb.inv_z2[box]
+
+    def _sparse(self, gb: _GBuffer, solids, raw, ir_a, ir_b, dist: list) -> None:
+        """Emitters, retroreflective strips and specular pipes, inside each solid's own boxes."""
+        sc = self.scenario
+        for s in solids:
+            for box in gb.boxes.get(s.obj, ()):
+                mine = gb.obj[box] == s.obj
+                if s.kind == "lamp":
+                    raw[box][mine] += self._emit[self._ch[box][mine]]
+                    ir_b[box][mine] += np.float32(self._emit_ir)
+                    self._note(dist, "lamp", mine, box)
+                elif s.kind in ("body", "equipment"):
+                    strip = mine & (gb.mat[box] == MAT_STRIP)
+                    if not strip.any():
+                        continue
+                    cos_i = gb.ndotd[box][strip] / self._dn[box][strip]
+                    ra = np.float32(sc.materials.strip_retro) * cos_i  # retroreflection falls with incidence
+                    e = self._perp(gb, box, self._k_lamp)[strip] * ra
+                    raw[box][strip] += e * self._lamp_m[box][strip]
+                    ir_a[box][strip] += self._perp(gb, box, self._k_proj)[strip] * ra
+                    ir_b[box][strip] += e * np.float32(self._ir_lamp)
+                    self._note(dist, "strip", strip, box)
+                elif s.kind in ("pipe", "cable"):
+                    spec = self._pipe_specs[s.mat - MAT_PIPE0]
+                    if spec.specular <= 0.0:
+                        continue
+                    cos_i = np.clip(gb.ndotd[box] / self._dn[box], 0.0, 1.0)
+                    # Blinn-Phong lobe with the lamp at the lens (half vector = view); only where it
+                    # is above 1e-4 of its peak, pow being costly.
+                    hl = mine & (cos_i > np.float32(1e-4 ** (1.0 / (spec.shininess + 1.0))))
+                    if not hl.any():
+                        continue
+                    lobe = np.float32(spec.specular * (spec.shininess + 8.0) / (8.0 * math.pi))
+                    lobe = lobe * cos_i[hl] ** np.float32(spec.shininess + 1.0)
+                    raw[box][hl] += self._perp(gb, box, self._k_lamp)[hl] * lobe * self._lamp_m[box][hl]
+                    ir_a[box][hl] += self._perp(gb, box, self._k_proj)[hl] * lobe
+
+    @staticmethod
+    def _note(dist: list, kind: str, mask: np.ndarray, box) -> None:
+        n = int(np.count_nonzero(mask))
+        if n:
+            vv, uu = np.nonzero(mask)
+            dist.append(
+                DistractorTruth(kind, float(uu.mean() + box[1].start), float(vv.mean() + box[0].start), n)
+            )
+
+    def _wet_reflections(self, gb: _GBuffer, wet, o, d, solids, raw, dist: list) -> None:
+        """Puddles mirror the lamps (Fresnel reflectance of water) and, dimly, the ambient-lit roof."""
+        sc = self.scenario
+        vv, uu = np.nonzero(wet)
+        dx, dy, dz = (di[vv, uu] for di in d)
+        z = gb.depth[vv, uu]
+        cos_i = np.abs(dz) / np.sqrt(dx * dx + dy * dy + dz * dz)
+        fres = np.float32(WATER_F0) + np.float32(1.0 - WATER_F0) * (1.0 - cos_i) ** 5
+        chan = self._ch[vv, uu]
+        env = (
+            np.array(sc.tunnel.roof_rgb, np.float32) * self._amb_tint * np.float32(sc.lighting.lux / math.pi)
+        )
+        add = fres * env[chan]
+        lamps = [s for s in solids if s.kind == "lamp"]
+        if lamps:
+            p = [o[i] + z * d[i][vv, uu] for i in range(3)]
+            best = np.full(z.shape, np.inf, np.float32)
+            for s in lamps:  # the mirrored ray from each floor point
+                best = np.minimum(best, _trace_from_points(s, p, (dx, dy, -dz)))
+            hit = np.isfinite(best)
+            if hit.any():
+                add[hit] += fres[hit] * self._emit[chan[hit]]
+                mask = np.zeros(wet.shape, bool)
+                mask[vv[hit], uu[hit]] = True
+                self._note(dist, "lamp_reflection", mask, (slice(0, None), slice(0, None)))
+        raw[vv, uu] += add
+
+    # ------------------------------------------------------------------------------------------
+    # Balls
+
+    def _in_view(self, centres_cam: np.ndarray) -> np.ndarray:
+        """Indices of balls that can touch the image, far to near."""
+        if not len(centres_cam):
+            return np.zeros(0, int)
+        rad = self.scenario.ball_radius
+        z = centres_cam[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            ts = [np.where(d[i] > 0, hi[i] - o[i], o[i] - lo[i]) / np.abs(d[i]) for i in range(3)]
-        axis = np.where((ts[0] <= ts[1]) & (ts[0] <= ts[2]), 0, np.where(ts[1] <= ts[2], 1, 2)).astype(
-            np.uint8
-        )
-        depth = np.minimum(np.minimum(ts[0], ts[1]), ts[2])
-        d_axis = np.where(axis == 0, d[0], np.where(axis == 1, d[1], d[2]))
-        face = 2 * axis + (d_axis > 0).view(np.uint8)
-        cos_inc = np.abs(d_axis) / self._dn
-        hx, hy, hz = (o[i] + depth * d[i] for i in range(3))
-        tex_u = np.where(axis == 0, hy, hx)
-        tex_v = np.where(axis == 2, hy, hz)
-        for tt, spec in zip(targets, self.scenario.targets, strict=True):
-            self._cast_person(tt.position, spec, cam, d, o, depth, face, tex_u, tex_v, cos_inc)
-        return depth, face, tex_u, tex_v, cos_inc
+            x, y = centres_cam[:, 0] / z, centres_cam[:, 1] / z
+            m = 1.5 * rad / z + 3.0 * self._grid.pix
+        g = self._grid
+        ok = (z > rad * 1.02) & (x + m >= g.col_lo[0]) & (x - m <= g.col_hi[-1])
+        ok &= (y + m >= g.row_lo[0]) & (y - m <= g.row_hi[-1])
+        idx = np.flatnonzero(ok)
+        return idx[np.argsort(-z[idx], kind="stable")]
 
-    def _person_box(self, pos: np.ndarray, spec: TargetSpec, cam: Transform) -> tuple[slice, slice] | None:
-        """Image rows/cols that can see the person's cylinder, or None if it is out of view."""
-        rp, top = spec.body_radius, spec.body_top
-        corners = np.array(
-            [[pos[0] + sx * rp, pos[1] + sy * rp, z] for sx in (-1, 1) for sy in (-1, 1) for z in (0.0, top)]
-        )
-        pc = cam.inverse().apply(corners)
-        h, w = self._intr.height, self._intr.width
-        if np.all(pc[:, 2] <= 1e-3):
-            return None
-        if np.any(pc[:, 2] <= 1e-3):
-            return slice(0, h), slice(0, w)
-        u = self._intr.fx * pc[:, 0] / pc[:, 2] + self._intr.cx
-        v = self._intr.fy * pc[:, 1] / pc[:, 2] + self._intr.cy
-        u0, u1 = max(int(np.floor(u.min())) - 1, 0), min(int(np.ceil(u.max())) + 2, w)
-        v0, v1 = max(int(np.floor(v.min())) - 1, 0), min(int(np.ceil(v.max())) + 2, h)
-        if u0 >= u1 or v0 >= v1:
-            return None
-        return slice(v0, v1), slice(u0, u1)
+    def _draw_balls(self, centres_cam: np.ndarray, gb: _GBuffer, raw, ir_a, ir_b) -> list[tuple[int, int]]:
+        """Composite every ball far to near (nearer balls and solids hide farther ones).
 
-    def _cast_person(
-        self,
-        pos: np.ndarray,
-        spec: TargetSpec,
-        cam: Transform,
-        d: list[np.ndarray],
-        o: np.ndarray,
-        depth: np.ndarray,
-        face: np.ndarray,
-        tex_u: np.ndarray,
-        tex_v: np.ndarray,
-        cos_inc: np.ndarray,
-    ) -> None:
-        """Z-buffer a vertical cylinder (side and top cap) into the scene arrays, in place."""
-        rp, top = spec.body_radius, spec.body_top
-        if rp <= 0.0 or top <= 0.0:
-            return
-        ox, oy, oz = float(o[0] - pos[0]), float(o[1] - pos[1]), float(o[2])
-        if ox * ox + oy * oy <= rp * rp and 0.0 <= oz <= top:
-            return  # camera inside the person: ignore rather than black out the frame
-        box = self._person_box(pos, spec, cam)
-        if box is None:
-            return
-        dx, dy, dz = (di[box] for di in d)
-        a = dx * dx + dy * dy
-        b = ox * dx + oy * dy
-        c = ox * ox + oy * oy - rp * rp
-        disc = b * b - a * c
-        with np.errstate(invalid="ignore", divide="ignore"):
-            s = (-b - np.sqrt(disc)) / a
-        hz = oz + s * dz
-        side = (disc >= 0) & (s > 0) & (hz >= 0.0) & (hz <= top)
-        s = np.where(side, s, np.inf)
-        if oz > top:  # top cap visible from above
-            with np.errstate(divide="ignore", invalid="ignore"):
-                s_cap = (top - oz) / dz
-            cx_, cy_ = ox + s_cap * dx, oy + s_cap * dy
-            cap = (dz < 0) & (cx_ * cx_ + cy_ * cy_ <= rp * rp) & (s_cap < s)
-            s = np.where(cap, s_cap, s)
-        else:
-            cap = np.zeros_like(side)
-        sub_depth = depth[box]
-        nearer = s < sub_depth
-        if not np.any(nearer):
-            return
-        hx, hy = ox + s * dx, oy + s * dy
-        dn = self._dn[box]
-        cos_side = np.abs(hx * dx + hy * dy) / (rp * dn)
-        cos_cap = np.abs(dz) / dn
-        sub_depth[nearer] = s[nearer]
-        face[box][nearer] = FACE_PERSON
-        tex_u[box][nearer] = (np.arctan2(hy, hx) * rp)[nearer]
-        tex_v[box][nearer] = (oz + s * dz)[nearer]
-        cos_inc[box][nearer] = np.where(cap, cos_cap, cos_side)[nearer]
+        Returns per ball (pixels its sphere covers, pixels of it still frontmost at the end).
+        """
+        out: list[tuple[int, int]] = [(0, 0)] * len(centres_cam)
+        drawn = {}
+        for i in self._in_view(centres_cam):
+            res = self._draw_ball(centres_cam[i], BALL_OBJ0 + int(i), gb, raw, ir_a, ir_b)
+            if res is not None:
+                drawn[int(i)] = res
+        for i, (box, total) in drawn.items():
+            out[i] = (total, int(np.count_nonzero(gb.obj[box] == BALL_OBJ0 + i)))
+        return out
 
-    def _shade(
-        self, depth: np.ndarray, face: np.ndarray, tex_u: np.ndarray, tex_v: np.ndarray, cos_inc: np.ndarray
-    ) -> np.ndarray:
-        """Linear radiance (H, W, 3): textured albedo lit by ambient light and the robot's lamp."""
-        scale = np.float32(1.0 / TEXEL_M)
-        map_x = (tex_u + cv2.LUT(face, _FACE_LUT_OFF_U)) * scale
-        map_y = (tex_v + cv2.LUT(face, _FACE_LUT_OFF_V)) * scale
-        tex = cv2.remap(self._texture, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-        rng_m = np.maximum(depth * self._dn, np.float32(0.3))
-        ambient = AMBIENT_AT_250_LUX * math.sqrt(self.scenario.noise.lux / 250.0)
-        light = tex * (np.float32(ambient) + self._lamp * cos_inc / (rng_m * rng_m))
-        return cv2.merge([cv2.multiply(cv2.LUT(face, lut), light) for lut in _FACE_LUT_RGB])
+    def _draw_ball(self, c: np.ndarray, obj: int, gb: _GBuffer, raw, ir_a, ir_b):
+        """Composite one retroreflective sphere at optical centre c into the buffers, in place.
 
-    def _draw_ball(
-        self, c: np.ndarray, hole: bool, depth: np.ndarray, radiance: np.ndarray, holes: np.ndarray
-    ) -> None:
-        """Composite one retroreflective sphere at optical centre c into the buffers, in place."""
-        intr, rad = self._intr, self.scenario.ball_radius
-        ell = _ellipse_of_sphere(c, rad)
-        if ell is None:
-            return
-        (x0, x1, y0, y1), _ = ell
-        pad = 1.0 + EDGE_SOFTNESS_PX
-        u0 = max(int(np.floor(intr.fx * x0 + intr.cx - pad)), 0)
-        u1 = min(int(np.ceil(intr.fx * x1 + intr.cx + pad)) + 1, intr.width)
-        v0 = max(int(np.floor(intr.fy * y0 + intr.cy - pad)), 0)
-        v1 = min(int(np.ceil(intr.fy * y1 + intr.cy + pad)) + 1, intr.height)
-        if u0 >= u1 or v0 >= v1:
-            return
-        box = (slice(v0, v1), slice(u0, u1))
-        rx, ry, dn = self._rx[box], self._ry[box], self._dn[box]
+        Returns (pixel box, number of pixels whose ray hits the sphere) or None when out of view.
+        """
+        sc = self.scenario
+        intr, radius = self._intr, sc.ball_radius
         dist = float(np.linalg.norm(c))
+        box = self._grid.sphere_box(c, radius, pad_px=1.0 + EDGE_SOFTNESS_PX)
+        if box is None:
+            return None
+        rx, ry, dn = self._rx[box], self._ry[box], self._dn[box]
         b = rx * np.float32(c[0]) + ry * np.float32(c[1]) + np.float32(c[2])  # ray . centre
         a = dn * dn
-        disc = b * b - a * np.float32(dist * dist - rad * rad)
+        disc = b * b - a * np.float32(dist * dist - radius * radius)
         hit = disc >= 0
         sq = np.sqrt(np.maximum(disc, 0.0))
         s_hit = (b - sq) / a
-        beta = np.arccos(np.clip(b / (dn * np.float32(dist)), -1.0, 1.0))  # angle ray-to-centre
-        alpha = math.asin(rad / dist)
+        # Coverage from the angle between ray and centre: cos beta = b / (|d| |c|).
+        cos_beta = np.clip(b / (dn * np.float32(dist)), -1.0, 1.0)
+        alpha = math.asin(radius / dist)
+        beta = np.sqrt(np.maximum(2.0 * (1.0 - cos_beta), 0.0))  # small-angle arccos, exact to 1e-4 rad here
         pix_angle = 1.0 / (intr.fx * dn)
-        cov = np.clip((alpha - beta) / (pix_angle * EDGE_SOFTNESS_PX) + 0.5, 0.0, 1.0)
-        z_test = np.where(hit, s_hit, np.float32(c[2])) < depth[box]
-        cov = np.where(z_test, cov, 0.0).astype(np.float32)
-        if not np.any(cov > 0):
-            return
-        ambient = AMBIENT_AT_250_LUX * math.sqrt(self.scenario.noise.lux / 250.0)
-        base_level = RETRO_GAIN / (dist * dist) + 0.8 * ambient
-        cos_n = sq / (np.float32(rad) * dn)  # cos between surface normal and the viewing ray
-        level = np.clip(base_level * (0.65 + 0.35 * cos_n), 0.0, 1.0)
-        sub = radiance[box]
-        w = cov[..., None]
-        sub *= 1.0 - w
-        sub += w * (level[..., None] * BALL_RGB)
+        cov = np.clip((np.float32(alpha) - beta) / (pix_angle * EDGE_SOFTNESS_PX) + 0.5, 0.0, 1.0)
+        z_test = np.where(hit, s_hit, np.float32(c[2])) < gb.depth[box]
+        cov = np.where(z_test, cov, np.float32(0.0)).astype(np.float32)
         front = hit & z_test
-        depth[box][front] = s_hit[front]
-        if hole:
-            holes[box] |= front & (beta < self.scenario.noise.ball_hole_frac * alpha)
+        result = (box, int(np.count_nonzero(hit)))
+        if not cov.any():
+            return result
+        light = sc.lighting
+        mats = sc.materials
+        # Illuminance perpendicular to the beam at the ball, from the lamp and the projector.
+        u, v = normalized_to_pixels(c[0] / c[2], c[1] / c[2], intr)
+        iu = int(np.clip(round(float(u)), 0, intr.width - 1))
+        iv = int(np.clip(round(float(v)), 0, intr.height - 1))
+        e_lamp = float(self._k_lamp[iv, iu] * self._dn[iv, iu] ** 3) / (dist * dist)
+        e_proj = light.projector_w_sr / (dist * dist)
+        cos_n = np.clip(sq / (np.float32(radius) * dn), 0.0, 1.0)  # cos between normal and viewing ray
+        eta = np.float32(0.3) + np.float32(0.7) * cos_n  # retroreflection falls off with entrance angle
+        retro = np.float32(mats.ball_retro * e_lamp) * eta
+        diffuse = mats.ball_albedo / math.pi
+        keep = 1.0 - cov
+        sub = raw[box]
+        sub *= keep
+        lamp_lit = retro + np.float32(diffuse * e_lamp) * cos_n
+        lamp_lit *= cov
+        sub += lamp_lit * self._lamp_m[box]
+        sub += (cov * np.float32(diffuse * light.lux)) * self._amb_m[box]
+        sa, sb = ir_a[box], ir_b[box]
+        sa *= keep
+        sa += cov * (np.float32(mats.ball_retro * e_proj) * eta)
+        sb *= keep
+        sb += cov * (retro * np.float32(self._ir_lamp) + np.float32(diffuse * self._ir_amb))
+        np.copyto(gb.depth[box], s_hit, where=front)
+        np.copyto(gb.obj[box], np.uint16(obj), where=front)
+        np.copyto(gb.mat[box], np.uint8(MAT_BALL), where=front)
+        np.copyto(gb.ndotd[box], sq / np.float32(radius), where=front)
+        return result
 
     # ------------------------------------------------------------------------------------------
-    def _visible(
-        self,
-        kinds: list[str],
-        ids: list[int | str],
-        centres_map: np.ndarray,
-        centres_cam: np.ndarray,
-        cam: Transform,
-        targets: list[TargetTruth],
-    ) -> tuple[NodeTruth, ...]:
+    # Dust
+
+    def _dust(self, gb: _GBuffer, raw, ir_a, ir_b, rng: np.random.Generator, dist: list) -> np.ndarray | None:
+        """Haze (extinction, airlight, lamp backscatter) and lamp-lit motes; returns mote coverage or None."""
+        dust = self.scenario.distractors.dust
+        light = self.scenario.lighting
+        f32 = np.float32
+        if dust.extinction_per_m > 0.0:
+            air = f32(DUST_ALBEDO * light.lux / math.pi)
+            k_back = f32(DUST_ALBEDO * DUST_BACKSCATTER_SR * dust.extinction_per_m * light.lamp_cd)
+            for sl in self._bands:
+                rng_m = gb.depth[sl] * self._dn[sl]
+                trans = cv2.exp(rng_m * f32(-dust.extinction_per_m))
+                back = np.maximum(rng_m, f32(0.2))
+                np.reciprocal(back, out=back)
+                np.subtract(
+                    f32(1.0 / 0.2), back, out=back
+                )  # lamp light scattered back from 0.2 m to the surface
+                back *= self._beam[sl]
+                back *= k_back
+                back *= self._lamp_m[sl]
+                haze = f32(1.0) - trans
+                haze *= air
+                haze *= self._amb_m[sl]
+                haze += back
+                c = raw[sl]
+                c *= trans
+                c += haze
+                ir_b[sl] *= trans
+                trans *= trans  # the projector's light goes there and back
+                ir_a[sl] *= trans
+        if dust.particles == 0:
+            return None
+        h, w = gb.depth.shape
+        n = dust.particles
+        u = rng.uniform(-0.5, w - 0.5, n)
+        v = rng.uniform(-0.5, h - 0.5, n)
+        z0, z1 = 0.3, dust.max_range_m
+        z = (z0**3 + rng.random(n) * (z1**3 - z0**3)) ** (1.0 / 3.0)  # uniform in the view volume
+        iu = np.clip(np.rint(u).astype(int), 0, w - 1)
+        iv = np.clip(np.rint(v).astype(int), 0, h - 1)
+        keep = z < gb.depth[iv, iu]
+        u, v, z, iu, iv = u[keep], v[keep], z[keep], iu[keep], iv[keep]
+        area = np.minimum(
+            math.pi * (self._intr.fx * dust.particle_radius_m / z) ** 2, 12.0
+        )  # px^2 of the mote
+        perp = self._dn[iv, iu] / (z * z)
+        lum = DUST_ALBEDO / math.pi * self._k_lamp[iv, iu] * perp  # the lamp lights it
+        proj = DUST_ALBEDO / math.pi * self._k_proj[iv, iu] * perp
+        # Each mote: a Gaussian spot (the optics blur) over the 5 x 5 pixels round it, its flux conserved.
+        off = np.arange(-2, 3)
+        pu = np.clip(iu[:, None, None] + off[None, None, :], 0, w - 1)
+        pv = np.clip(iv[:, None, None] + off[None, :, None], 0, h - 1)
+        g = np.exp(
+            -((pu - u[:, None, None]) ** 2 + (pv - v[:, None, None]) ** 2) / (2.0 * SPECKLE_SIGMA_PX**2)
+        )
+        g /= g.sum(axis=(1, 2), keepdims=True)
+        flat = (pv * w + pu).reshape(-1)
+        pix, inv = np.unique(flat, return_inverse=True)
+        wts = (g * area[:, None, None]).reshape(-1)
+        cov = np.minimum(np.bincount(inv, wts), 1.0).astype(np.float32)
+        col = np.bincount(inv, wts * np.repeat(lum, 25)).astype(np.float32)
+        irr = np.bincount(inv, wts * np.repeat(proj, 25)).astype(np.float32)
+        keep_frac = np.float32(1.0) - cov
+        rf, af, bf = raw.reshape(-1), ir_a.reshape(-1), ir_b.reshape(-1)
+        rf[pix] = rf[pix] * keep_frac + col * self._lamp_m.reshape(-1)[pix]
+        af[pix] = af[pix] * keep_frac + irr
+        bf[pix] *= keep_frac
+        dist.append(DistractorTruth("dust", float("nan"), float("nan"), int(len(z))))
+        cover = np.zeros((h, w), np.float32)
+        cover.reshape(-1)[pix] = cov
+        return cover
+
+    # ------------------------------------------------------------------------------------------
+    # Motion blur
+
+    def _blur(
+        self, raw: np.ndarray, depth: np.ndarray, t: float, cam: Transform, exposure_s: float
+    ) -> np.ndarray:
+        """Blur the Bayer mosaic by the camera's motion over the exposure (centred on the frame time)."""
+        half = 0.5 * exposure_s
+        later = self.base_pose(t + half) @ self.camera_in_base
+        rel = later.inverse() @ cam
+        if np.allclose(rel.rotation, np.eye(3), atol=1e-7) and np.allclose(rel.translation, 0.0, atol=1e-7):
+            return raw
+        s = 4  # the flow is smooth: compute it on a 1/4 grid
+        z = depth[::s, ::s].astype(np.float64)
+        x, y = self._rx[::s, ::s] * z, self._ry[::s, ::s] * z
+        r, tr = rel.rotation, rel.translation
+        p = [r[i, 0] * x + r[i, 1] * y + r[i, 2] * z + tr[i] for i in range(3)]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            fu = self._intr.fx * (p[0] / p[2] - x / z)
+            fv = self._intr.fy * (p[1] / p[2] - y / z)
+        flow = np.nan_to_num(np.stack([fu, fv], -1).astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        np.clip(flow, -20.0, 20.0, out=flow)
+        h, w = depth.shape
+        flow = cv2.resize(flow, (w // 2, h // 2), interpolation=cv2.INTER_LINEAR)
+        return motion_blur_mosaic(raw, flow, max_samples=5)
+
+    # ------------------------------------------------------------------------------------------
+    # Ground truth
+
+    def _visible(self, kinds, ids, centres_map, centres_cam, cam, solids, ball_px) -> tuple[NodeTruth, ...]:
         """Balls whose centre projects into the image at 0.4..10 m depth with an unoccluded centre ray."""
         intr, rad = self._intr, self.scenario.ball_radius
         origin = cam.translation
         out = []
-        for kind, nid, p_map, pc in zip(kinds, ids, centres_map, centres_cam, strict=True):
+        for i in sorted(int(j) for j in self._in_view(centres_cam)):
+            kind, nid, p_map, pc = kinds[i], ids[i], centres_map[i], centres_cam[i]
             z = pc[2]
             if not D455_MIN_DEPTH_M <= z <= D455_MAX_DEPTH_M:
                 continue
-            u = intr.fx * pc[0] / z + intr.cx
-            v = intr.fy * pc[1] / z + intr.cy
+            u, v = (float(a) for a in normalized_to_pixels(pc[0] / z, pc[1] / z, intr))
             if not (-0.5 <= u < intr.width - 0.5 and -0.5 <= v < intr.height - 0.5):
                 continue
-            if self._segment_blocked(origin, p_map, targets):
+            if not self.scenario.tunnel.contains(p_map):
                 continue
-            ell = _ellipse_of_sphere(pc, rad)
-            r_px = math.sqrt(ell[1] * intr.fx * intr.fy / math.pi) if ell else float("nan")
-            out.append(NodeTruth(kind, nid, float(u), float(v), r_px, float(np.linalg.norm(pc)), pc.copy()))
+            if geo.segment_blocked(solids, origin, p_map, rad):
+                continue
+            if geo.segment_hits_spheres(origin, p_map, rad, centres_map, rad, skip=i):
+                continue
+            ell = ellipse_of_sphere(pc, rad)
+            r_px = float("nan")
+            if ell:
+                scale = intr.fx * intr.fy
+                if intr.has_distortion:
+                    jac = distortion_jacobian(pc[0] / z, pc[1] / z, intr.distortion)
+                    scale *= abs(float(np.linalg.det(jac)))
+                r_px = math.sqrt(ell[1] * scale / math.pi)
+            total, seen = ball_px[i]
+            frac = min(seen / total, 1.0) if total else 1.0
+            out.append(NodeTruth(kind, nid, u, v, r_px, float(np.linalg.norm(pc)), pc.copy(), float(frac)))
         return tuple(out)
 
-    def _segment_blocked(self, a: np.ndarray, b: np.ndarray, targets: list[TargetTruth]) -> bool:
-        """True if the segment camera a -> ball centre b (shortened by the ball radius) hits a person."""
-        if not self.scenario.tunnel.contains(b):
-            return True
-        seg = b - a
-        length = float(np.linalg.norm(seg))
-        lam_max = max(0.0, 1.0 - self.scenario.ball_radius / length)
-        for tt, spec in zip(targets, self.scenario.targets, strict=True):
-            rp, top = spec.body_radius, spec.body_top
-            if rp <= 0.0 or top <= 0.0:
-                continue
-            ox, oy = a[0] - tt.position[0], a[1] - tt.position[1]
-            dx, dy, dz = seg
-            # Sample the cylinder test at the entry and exit of the infinite cylinder.
-            qa, qb, qc = dx * dx + dy * dy, 2.0 * (ox * dx + oy * dy), ox * ox + oy * oy - rp * rp
-            if qa < 1e-12:
-                inside = qc <= 0.0
-                lo_l, hi_l = (0.0, 1.0) if inside else (1.0, 0.0)
-            else:
-                disc = qb * qb - 4.0 * qa * qc
-                if disc < 0.0:
-                    continue
-                sq = math.sqrt(disc)
-                lo_l, hi_l = (-qb - sq) / (2.0 * qa), (-qb + sq) / (2.0 * qa)
-            lo_l, hi_l = max(lo_l, 0.0), min(hi_l, lam_max)
-            if lo_l > hi_l:
-                continue
-            # Heights along the segment inside the cylinder span [z(lo), z(hi)]; blocked if it meets [0, top].
-            z_lo, z_hi = sorted((a[2] + lo_l * dz, a[2] + hi_l * dz))
-            if z_lo <= top and z_hi >= 0.0:
-                return True
-        return False
+
+def _trace_from_points(s: Solid, p: list[np.ndarray], r: tuple[np.ndarray, ...]) -> np.ndarray:
+    """Ray parameter of rays p + t r (one origin per element) hitting solid s, inf if none."""
+    if isinstance(s, Sphere):
+        px, py, pz = (p[i] - np.float32(s.centre[i]) for i in range(3))
+        b = px * r[0] + py * r[1] + pz * r[2]
+        a = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+        c = px * px + py * py + pz * pz - np.float32(s.radius**2)
+        disc = b * b - a * c
+        with np.errstate(invalid="ignore"):
+            t = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
+        return np.where((disc >= 0) & (t > 0), t, np.inf).astype(np.float32)
+    if isinstance(s, AxialCylinder):
+        py, pz = p[1] - np.float32(s.y), p[2] - np.float32(s.z)
+        a = r[1] * r[1] + r[2] * r[2]
+        b = py * r[1] + pz * r[2]
+        c = py * py + pz * pz - np.float32(s.radius**2)
+        disc = b * b - a * c
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
+        hx = p[0] + t * r[0]
+        ok = (disc >= 0) & (t > 0) & (hx >= s.x0) & (hx <= s.x1)
+        return np.where(ok, t, np.inf).astype(np.float32)
+    return np.full(p[0].shape, np.inf, np.float32)
+
+
+__all__ = [
+    "D455_BASELINE_M",
+    "DistractorTruth",
+    "NodeTruth",
+    "SimFrame",
+    "SimulatorError",
+    "TargetTruth",
+    "TunnelSimulator",
+    "standard_normal",
+]
