@@ -390,3 +390,19 @@ def test_scenario_dict_is_not_mutated() -> None:
     before = copy.deepcopy(d)
     Scenario.from_dict(d)
     assert d == before
+
+
+def test_equipment_carries_its_ball_on_a_mast_above_the_roof() -> None:
+    d = quiet_dict()
+    d["robot"]["speed"] = 0.0
+    d["targets"] = [
+        {"id": "car", "kind": "equipment", "start_x": 6.0, "start_y": 0.5, "height": 1.5, "speed": 0.0}
+    ]
+    sim = TunnelSimulator(Scenario.from_dict(d), [], np.zeros((0, 3)))
+    f = sim.frame(0)
+    (n,) = f.visible  # 4.8 m away, seen over the roof's front edge
+    assert n.id == "car" and n.kind == "target"
+    roof = f.camera_in_map.inverse().apply(np.array([5.4, 0.5, 0.9]))  # on the box front face (x = 6 - 1.2 / 2)
+    u, v = project(roof, sim.intrinsics)[0]
+    assert f.depth_mm[int(round(v)), int(round(u))] / 1000.0 == pytest.approx(roof[2], abs=0.05)
+    assert f.color[int(round(v)), int(round(u))].mean() < f.color[int(round(n.v)), int(round(n.u))].mean()

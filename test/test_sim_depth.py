@@ -92,6 +92,7 @@ def _box_scene(flying: float) -> tuple[TunnelSimulator, float, float]:
             "speed": 0.0,
             "body_radius": 0.4,
             "body_length": 1.6,
+            "head_gap": 0.0,  # no mast: the ball sits on the roof, above the rows looked at
         }
     ]
     return TunnelSimulator(Scenario.from_dict(d), [], np.zeros((0, 3))), 2.0, 5.0

@@ -254,8 +254,8 @@ class AxialCylinder(Solid):
         """Lengths growing geometrically away from the camera: a long pipe's screen box would be huge."""
         if self.x1 - self.x0 <= 2.0:
             return [self]
-        steps = np.array([0.5, 1.0, 2.0, 3.5, 6.0, 10.0, 16.0, 26.0, 45.0])
-        cuts = np.concatenate([o[0] - steps[::-1], [o[0]], o[0] + steps])
+        steps = np.array([0.75, 1.5, 3.0, 6.0, 12.0, 24.0, 48.0])
+        cuts = np.concatenate([o[0] - steps[[1, 3, 5]][::-1], [o[0]], o[0] + steps])
         cuts = np.unique(np.clip(cuts, self.x0, self.x1))
         out = []
         for a, b in zip(cuts[:-1], cuts[1:], strict=True):
@@ -403,16 +403,18 @@ def segment_blocked(
     """True if a solid (not in skip) cuts the segment from a to b, the end shortened by `shorten` metres."""
     seg = b - a
     length = float(np.linalg.norm(seg))
-    if length <= 1e-9:
+    if length <= 1e-9 or not solids:
         return False
     lam_max = max(0.0, 1.0 - shorten / length)
-    for s in solids:
+    lo = np.minimum(a, a + lam_max * seg)
+    hi = np.maximum(a, a + lam_max * seg)
+    # Cheap reject of every solid at once: the segment's bounding box misses the solid's.
+    los = np.array([s.lo for s in solids])
+    his = np.array([s.hi for s in solids])
+    near = np.flatnonzero(np.all(hi >= los, axis=1) & np.all(lo <= his, axis=1))
+    for i in near:
+        s = solids[i]
         if s.obj in skip:
-            continue
-        # Cheap reject: the segment's bounding box misses the solid's.
-        lo = np.minimum(a, a + lam_max * seg)
-        hi = np.maximum(a, a + lam_max * seg)
-        if np.any(hi < s.lo) or np.any(lo > s.hi):
             continue
         t = s.hit_t(a, seg)
         if 0.0 < t < lam_max:

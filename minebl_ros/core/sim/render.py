@@ -79,6 +79,7 @@ BALL_OBJ0 = 40000  # G-buffer object ids of the balls: BALL_OBJ0 + index (anchor
 WATER_F0 = 0.02  # Fresnel reflectance of water at normal incidence
 SPECKLE_SIGMA_PX = 0.7  # optics blur of sub-pixel dust motes
 DUST_ALBEDO = 0.6
+MAST_RADIUS_M = 0.012  # the pole that holds a ball above a machine's roof
 DUST_BACKSCATTER_SR = 0.05  # dust phase function towards the lamp beside the lens (1/sr)
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 BAND_PIXELS = 40_000  # per-pixel stages run in row bands of about this many pixels (L2-cache sized)
@@ -422,12 +423,21 @@ class TunnelSimulator:
 
     def _body_of(self, spec: TargetSpec, ball: np.ndarray) -> list[Solid]:
         rb = self.scenario.ball_radius
-        if spec.kind == "equipment":
-            top = ball[2] - rb
-            lo = np.array([ball[0] - spec.body_length / 2, ball[1] - spec.body_radius, 0.0])
-            hi = np.array([ball[0] + spec.body_length / 2, ball[1] + spec.body_radius, top])
-            bands = ((0.55 * top, 0.55 * top + 0.08),) if spec.strips else ()
-            return [Box(lo, hi, MAT_EQUIPMENT, bands=bands, kind="equipment")] if top > 0 else []
+        if spec.kind == "equipment":  # a box, the ball on a mast head_gap above its roof
+            top = ball[2] - spec.head_gap
+            out: list[Solid] = []
+            if top > 0.0:
+                lo = np.array([ball[0] - spec.body_length / 2, ball[1] - spec.body_radius, 0.0])
+                hi = np.array([ball[0] + spec.body_length / 2, ball[1] + spec.body_radius, top])
+                bands = ((0.55 * top, 0.55 * top + 0.08),) if spec.strips else ()
+                out.append(Box(lo, hi, MAT_EQUIPMENT, bands=bands, kind="equipment"))
+            if ball[2] - rb > top:
+                out.append(
+                    VerticalCylinder(
+                        ball[0], ball[1], MAST_RADIUS_M, max(top, 0.0), ball[2] - rb, MAT_CLOTH, kind="mast"
+                    )
+                )
+            return out
         solids: list[Solid] = []
         top = ball[2] - spec.head_gap
         if spec.body_radius > 0.0 and top > 0.0:
@@ -471,7 +481,7 @@ class TunnelSimulator:
         dist: list[DistractorTruth] = []
         self._sparse(gb, solids, raw, ir_a, ir_b, dist)
         if wet is not None:
-            self._wet_reflections(gb, wet, o, d, solids, raw, dist)
+            self._wet_reflections(gb, wet, o, d, solids, raw, dist, cam_inv)
         ball_px = self._draw_balls(centres_cam, gb, raw, ir_a, ir_b)
         dust_cov = self._dust(gb, raw, ir_a, ir_b, np.random.default_rng([seed, k, _RNG_DUST]), dist)
 
@@ -538,7 +548,7 @@ class TunnelSimulator:
             ):
                 dst[sl] = src
         ri, ti = cam_inv.rotation, cam_inv.translation
-        for s in solids:
+        for s in self._cull(solids, ri, ti):
             for piece in s.pieces(o):
                 box = self._grid.aabb_box(piece.lo, piece.hi, ri, ti)
                 if box is None:
@@ -548,16 +558,42 @@ class TunnelSimulator:
                     gb.boxes.setdefault(s.obj, []).append(box)
         return gb, d
 
+    def _cull(self, solids: list[Solid], ri: np.ndarray, ti: np.ndarray) -> list[Solid]:
+        """The solids whose bounding sphere can be in front of the camera and inside its field of view."""
+        if len(solids) < 8:
+            return solids
+        lo = np.array([s.lo for s in solids])
+        hi = np.array([s.hi for s in solids])
+        c = 0.5 * (lo + hi) @ ri.T + ti
+        rad = 0.5 * np.linalg.norm(hi - lo, axis=1)
+        g = self._grid
+        x_lim = max(abs(g.col_lo[0]), abs(g.col_hi[-1]))
+        y_lim = max(abs(g.row_lo[0]), abs(g.row_hi[-1]))
+        zp = np.maximum(c[:, 2], 0.0)
+        slack = rad * np.sqrt(1.0 + max(x_lim, y_lim) ** 2)  # a sphere reaches this far past the frustum
+        ok = (
+            (c[:, 2] + rad > 0.02)
+            & (np.abs(c[:, 0]) - x_lim * zp <= slack)
+            & (np.abs(c[:, 1]) - y_lim * zp <= slack)
+        )
+        return [s for s, keep in zip(solids, ok, strict=True) if keep]
+
     def _wet(self, gb: _GBuffer) -> np.ndarray | None:
         if self._wet_map is None:
             return None
+        floor = gb.mat == MAT_FLOOR
+        rows = np.flatnonzero(floor.any(axis=1))
+        if rows.size == 0:
+            return None
+        sl = slice(int(rows[0]), int(rows[-1]) + 1)  # the floor's rows only
         half = self.scenario.tunnel.width / 2.0
-        mx = gb.tex_u * np.float32(1.0 / WET_CELL_M)
-        my = (gb.tex_v + np.float32(half)) * np.float32(1.0 / WET_CELL_M)
+        mx = gb.tex_u[sl] * np.float32(1.0 / WET_CELL_M)
+        my = (gb.tex_v[sl] + np.float32(half)) * np.float32(1.0 / WET_CELL_M)
         val = cv2.remap(
             self._wet_map, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
         )
-        wet = (gb.mat == MAT_FLOOR) & (val > np.float32(0.5))
+        wet = np.zeros(floor.shape, bool)
+        wet[sl] = floor[sl] & (val > np.float32(0.5))
         return wet if wet.any() else None
 
     # ------------------------------------------------------------------------------------------
@@ -653,31 +689,42 @@ class TunnelSimulator:
                 DistractorTruth(kind, float(uu.mean() + box[1].start), float(vv.mean() + box[0].start), n)
             )
 
-    def _wet_reflections(self, gb: _GBuffer, wet, o, d, solids, raw, dist: list) -> None:
-        """Puddles mirror the lamps (Fresnel reflectance of water) and, dimly, the ambient-lit roof."""
+    def _wet_reflections(self, gb: _GBuffer, wet, o, d, solids, raw, dist: list, cam_inv: Transform) -> None:
+        """Puddles mirror the lamps (Fresnel reflectance of water) and, dimly, the ambient-lit roof.
+
+        The floor is a plane mirror: a lamp's reflection is the camera's view of the lamp mirrored
+        below the floor (z -> -z), traced only where that mirror image can fall.
+        """
         sc = self.scenario
-        vv, uu = np.nonzero(wet)
-        dx, dy, dz = (di[vv, uu] for di in d)
-        z = gb.depth[vv, uu]
-        cos_i = np.abs(dz) / np.sqrt(dx * dx + dy * dy + dz * dz)
-        fres = np.float32(WATER_F0) + np.float32(1.0 - WATER_F0) * (1.0 - cos_i) ** 5
-        chan = self._ch[vv, uu]
-        env = (
-            np.array(sc.tunnel.roof_rgb, np.float32) * self._amb_tint * np.float32(sc.lighting.lux / math.pi)
-        )
-        add = fres * env[chan]
-        lamps = [s for s in solids if s.kind == "lamp"]
-        if lamps:
-            p = [o[i] + z * d[i][vv, uu] for i in range(3)]
-            best = np.full(z.shape, np.inf, np.float32)
-            for s in lamps:  # the mirrored ray from each floor point
-                best = np.minimum(best, _trace_from_points(s, p, (dx, dy, -dz)))
-            hit = np.isfinite(best)
+        f32 = np.float32
+        dz = d[2]
+        env = np.array(sc.tunnel.roof_rgb, np.float32) * self._amb_tint * f32(sc.lighting.lux / math.pi)
+        env_m = env[self._ch]
+        ri, ti = cam_inv.rotation, cam_inv.translation
+        hit_mask = np.zeros(wet.shape, bool)
+        for s in solids:
+            if s.kind != "lamp":
+                continue
+            m = _mirrored(s)
+            box = self._grid.aabb_box(m.lo, m.hi, ri, ti)
+            if box is None:
+                continue
+            w = wet[box]
+            if not w.any():
+                continue
+            t = m.trace(o, d[0][box], d[1][box], dz[box])[0]
+            hit = w & np.isfinite(t)
             if hit.any():
-                add[hit] += fres[hit] * self._emit[chan[hit]]
-                mask = np.zeros(wet.shape, bool)
-                mask[vv[hit], uu[hit]] = True
-                self._note(dist, "lamp_reflection", mask, (slice(0, None), slice(0, None)))
+                hit_mask[box] |= hit
+        vv, uu = np.nonzero(wet)
+        dxw, dyw, dzw = d[0][vv, uu], d[1][vv, uu], dz[vv, uu]
+        cos_i = np.abs(dzw) / np.sqrt(dxw * dxw + dyw * dyw + dzw * dzw)
+        fres = f32(WATER_F0) + f32(1.0 - WATER_F0) * (1.0 - cos_i) ** 5
+        add = fres * env_m[vv, uu]
+        lit = hit_mask[vv, uu]
+        if lit.any():
+            add[lit] += fres[lit] * self._emit[self._ch[vv[lit], uu[lit]]]
+            self._note(dist, "lamp_reflection", hit_mask, (slice(0, None), slice(0, None)))
         raw[vv, uu] += add
 
     # ------------------------------------------------------------------------------------------
@@ -909,29 +956,13 @@ class TunnelSimulator:
         return tuple(out)
 
 
-def _trace_from_points(s: Solid, p: list[np.ndarray], r: tuple[np.ndarray, ...]) -> np.ndarray:
-    """Ray parameter of rays p + t r (one origin per element) hitting solid s, inf if none."""
+def _mirrored(s: Solid) -> Solid:
+    """The solid mirrored in the floor plane z = 0."""
     if isinstance(s, Sphere):
-        px, py, pz = (p[i] - np.float32(s.centre[i]) for i in range(3))
-        b = px * r[0] + py * r[1] + pz * r[2]
-        a = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
-        c = px * px + py * py + pz * pz - np.float32(s.radius**2)
-        disc = b * b - a * c
-        with np.errstate(invalid="ignore"):
-            t = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
-        return np.where((disc >= 0) & (t > 0), t, np.inf).astype(np.float32)
+        return Sphere(s.centre * np.array([1.0, 1.0, -1.0]), s.radius, s.mat, kind=s.kind)
     if isinstance(s, AxialCylinder):
-        py, pz = p[1] - np.float32(s.y), p[2] - np.float32(s.z)
-        a = r[1] * r[1] + r[2] * r[2]
-        b = py * r[1] + pz * r[2]
-        c = py * py + pz * pz - np.float32(s.radius**2)
-        disc = b * b - a * c
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
-        hx = p[0] + t * r[0]
-        ok = (disc >= 0) & (t > 0) & (hx >= s.x0) & (hx <= s.x1)
-        return np.where(ok, t, np.inf).astype(np.float32)
-    return np.full(p[0].shape, np.inf, np.float32)
+        return AxialCylinder(s.y, -s.z, s.radius, s.x0, s.x1, s.mat, kind=s.kind)
+    raise TypeError(f"cannot mirror {type(s).__name__}")
 
 
 __all__ = [

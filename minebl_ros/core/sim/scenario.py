@@ -337,15 +337,16 @@ TARGET_KINDS = ("person", "equipment")
 
 @dataclass(frozen=True)
 class TargetSpec:
-    """A person with a ball on the helmet, or a piece of equipment with a ball on its roof.
+    """A person with a ball on the helmet, or a piece of equipment with a ball on a mast on its roof.
 
     The ball centre is at `height` (m). It moves along x at `speed` between walk_min_x and
     walk_max_x (turning round at either; default 0.5 m from the tunnel ends), swaying sideways.
     A person is a vertical cylinder of body_radius (dark clothing) from the floor to
     height - head_gap, a head of head_radius whose helmet top touches the ball, and with
     `strips` two retroreflective safety bands round the body; walking bobs the ball by
-    bob_amplitude at two steps a second. Equipment is a box body_length x 2 body_radius whose
-    roof holds the ball (box top = height - ball radius); `strips` puts a reflective band round it.
+    bob_amplitude at two steps a second. Equipment is a box body_length x 2 body_radius, its roof
+    head_gap below the ball, which sits on a thin mast (a ball lying on a long roof would be hidden
+    from a low camera by the roof's edge); `strips` puts a reflective band round the box.
     """
 
     id: int | str
@@ -902,7 +903,7 @@ class Scenario:
         for t in (0.0, self.duration_s):
             x, y, yaw = self.robot.pose_at(t)
             cam = np.array([x, y, 0.0]) + yaw_to_rotation(yaw) @ cam_xyz
-            if not tun.contains(cam, 0.05):
+            if not tun.contains(cam, 0.05) or cam[2] >= tun.springing:
                 raise ScenarioError(
                     f"robot: camera at t={t:.2f}s is at {np.round(cam, 3).tolist()}, outside the tunnel"
                     f" (length {tun.length}, width {tun.width}, height {tun.height});"
