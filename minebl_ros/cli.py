@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from minebl_ros.pipeline import NODES, Pipeline, apply_local_dds_defaults, default_param_files
+from minebl_ros.pipeline import NODES, Pipeline, apply_local_dds_defaults, default_param_files, scenario_setup
 
 
 class CliError(Exception):
@@ -18,10 +18,9 @@ class CliError(Exception):
 
 
 def _pipeline(args: argparse.Namespace, nodes=NODES) -> Pipeline:
-    files = [Path(p) for p in args.params] if args.params else default_param_files()
-    overrides: dict[str, dict[str, str]] = {}
-    if args.scenario:
-        overrides["camera_node"] = {"scenario": args.scenario}
+    files, overrides = scenario_setup(args.scenario) if args.scenario else (default_param_files(), {})
+    if args.params:
+        files = [Path(p) for p in args.params]
     log_dir = Path(args.log_dir) if getattr(args, "log_dir", None) else None
     return Pipeline(param_files=files, overrides=overrides, nodes=nodes, log_dir=log_dir)
 
@@ -100,14 +99,26 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--duration", type=float, default=20.0, help="seconds to run")
     demo.set_defaults(func=cmd_demo)
 
+    sub.add_parser("sim-bag", help="write a simulator scenario to a rosbag2 MCAP bag (minebl sim-bag --help)")
+
     bench = sub.add_parser("bench", help="benchmarks -> BENCHMARKS.md and bench/results.json")
     bench.add_argument("--out", default=".", help="directory to write BENCHMARKS.md and bench/ into")
     bench.set_defaults(func=cmd_bench)
     return p
 
 
+PASSTHROUGH = {"sim-bag": "minebl_ros.bag.simbag"}
+"""Subcommands whose arguments belong to the module that implements them."""
+
+
 def main(argv: list[str] | None = None) -> int:
     apply_local_dds_defaults(os.environ)
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in PASSTHROUGH:
+        import importlib
+
+        module = importlib.import_module(PASSTHROUGH[argv[0]])
+        return module.main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

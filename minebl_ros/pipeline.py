@@ -20,6 +20,30 @@ def default_param_files() -> list[Path]:
     return [d / "anchors.yaml", d / "minebl.yaml"]
 
 
+def scenario_setup(scenario: str) -> tuple[list[Path], dict[str, dict[str, str]]]:
+    """Parameter files and overrides to run the pipeline on a simulator scenario.
+
+    The anchor map is the one the scene was laid out for (the scenario's ``anchor_map``), and the
+    ranging node's initial_pose is the robot's dock (where the scenario starts it), as an operator
+    would set it on a real robot.
+    """
+    import yaml
+
+    from minebl_ros.core.sim.scenario import Scenario
+    from minebl_ros.core.transforms import Transform, yaw_to_rotation
+    from minebl_ros.resources import scenario_path
+
+    sc = Scenario.from_dict(yaml.safe_load(scenario_path(scenario).read_text()) or {})
+    x, y, yaw = sc.robot.pose_at(0.0)
+    dock = Transform(yaw_to_rotation(yaw), [x, y, 0.0]).to_xyzquat()
+    files = [params_dir() / sc.anchor_map, params_dir() / "minebl.yaml"]
+    overrides = {
+        "camera_node": {"scenario": scenario},
+        "ranging_node": {"initial_pose": "[" + ", ".join(repr(float(v)) for v in dock) + "]"},
+    }
+    return files, overrides
+
+
 def apply_local_dds_defaults(env: dict[str, str] | os._Environ) -> None:
     """Keep discovery on loopback and, unless the user has a profile of their own, use the
     bundled Fast DDS profile whose shared-memory segment carries whole camera frames."""
@@ -43,8 +67,9 @@ def node_command(node: str, param_files: Sequence[Path], overrides: dict[str, st
     cmd = [sys.executable, "-m", f"minebl_ros.nodes.{node}", "--ros-args"]
     for f in param_files:
         cmd += ["--params-file", str(f)]
+    # Node-qualified: rcl ranks a node's own section of a parameter file above wildcard overrides.
     for k, v in (overrides or {}).items():
-        cmd += ["-p", f"{k}:={v}"]
+        cmd += ["-p", f"{node}:{k}:={v}"]
     return cmd
 
 
