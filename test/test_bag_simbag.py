@@ -9,7 +9,7 @@ from rosbags.interfaces import QosDurability, QosReliability
 
 from minebl_ros.bag import topics as T
 from minebl_ros.bag.reader import bag_info, iter_frames, read_bag
-from minebl_ros.bag.simbag import DEFAULT_START_NS, load_anchor_map, main, sim_setup, write_sim_bag
+from minebl_ros.bag.simbag import DEFAULT_START_NS, load_anchor_map, main, sim_setup, verify_sim_bag, write_sim_bag
 from minebl_ros.bag.types import BagError
 from minebl_ros.core.anchors import AnchorMapError
 from minebl_ros.core.sim.render import TunnelSimulator
@@ -432,3 +432,25 @@ def test_payloads_are_what_camera_node_publishes(small_bag):
         }
         for topic, msg in expected.items():
             assert ser.deserialize_message(by_key[(topic, ts)], type(msg)) == msg, topic
+
+
+def test_verify_re_renders_from_the_record(small_bag, tmp_path, capsys, monkeypatch):
+    path, _, _ = small_bag
+    assert verify_sim_bag(path) is None
+    assert main(["--verify", str(path)]) == 0 and "up to date" in capsys.readouterr().out
+    original = TunnelSimulator.frame
+
+    def changed(self, k):  # a simulator change: one pixel brighter
+        f = original(self, k)
+        f.color[0, 0] = f.color[0, 0] // 2 + 1
+        return f
+
+    monkeypatch.setattr(TunnelSimulator, "frame", changed)
+    diff = verify_sim_bag(path)
+    assert diff is not None and T.COLOR_IMAGE in diff and "stale" in diff
+    assert main(["--verify", str(path)]) == 1
+    monkeypatch.undo()
+    other = tmp_path / "other.mcap"
+    other.write_bytes(b"junk")
+    assert main(["--verify", str(other)]) == 1
+    assert "error:" in capsys.readouterr().err

@@ -1,6 +1,7 @@
 """Write a simulated scenario as a rosbag2 MCAP bag: what camera_node publishes, plus the anchor map.
 
     python -m minebl_ros.bag.simbag OUT --scenario NAME --seconds S --seed N [--rate HZ] ...
+    python -m minebl_ros.bag.simbag --verify BAG ...    # is a bag what the current code renders?
 
 (``minebl sim-bag`` calls :func:`write_sim_bag`, the same function.) The bag holds, per frame,
 exactly the topics, encodings, frame ids and QoS of camera_node (realsense-ros 4.x names):
@@ -274,6 +275,49 @@ def write_sim_bag(
     return bag_info(out)
 
 
+def verify_sim_bag(path: Path | str, anchors_file: Path | None = None) -> str | None:
+    """Re-render a simulated bag from what it records (``custom_data``) and compare the payloads.
+
+    Returns None when the current simulator, scenario record and anchor map give the bag's message
+    payloads and timestamps exactly, else a one-line description of the first difference (a stale
+    bag: regenerate it). anchors_file defaults to the recorded ``minebl.anchors_file`` in params/.
+    Raises BagError for a bag that was not written by :func:`write_sim_bag`.
+    """
+    from minebl_ros.bag.reader import read_bag
+
+    info = bag_info(path)
+    cd = info.custom_data
+    needed = ("minebl.scenario_yaml", "minebl.first_frame", "minebl.frames", "minebl.start_time_ns")
+    missing = [k for k in needed if k not in cd]
+    if missing:
+        raise BagError(f"bag '{path}' was not written by write_sim_bag (no {', '.join(missing)} in custom_data)")
+    raw = yaml.safe_load(cd["minebl.scenario_yaml"])
+    amap = load_anchor_map(anchors_file or params_dir() / cd.get("minebl.anchors_file", "anchors.yaml"))
+    sim = TunnelSimulator(Scenario.from_dict(raw), list(amap.ids), amap.positions)
+    k0, n, start = int(cd["minebl.first_frame"]), int(cd["minebl.frames"]), int(cd["minebl.start_time_ns"])
+    store = typestore()
+    fac = MessageFactory(store)
+    recorded = {(m.topic, m.timestamp_ns): m.msg for m in read_bag(path, raw=True)}
+    has_infra = T.INFRA_IMAGE in info.topics
+    expected = [(T.ANCHORS, start, fac.anchor_map(amap, fac.header(start, T.MAP_FRAME)))]
+    for i in range(n):
+        ts = start + int(round(i * 1e9 / sim.scenario.rate_hz))
+        frame = sim.frame(k0 + i)
+        expected.extend((topic, ts, msg) for topic, msg in frame_messages(fac, frame, sim.intrinsics, ts, has_infra))
+    keys = set()
+    for topic, ts, msg in expected:
+        keys.add((topic, ts))
+        got = recorded.get((topic, ts))
+        if got is None:
+            return f"{path}: no {topic} message at t={ts} ns"
+        if got != fac.serialize(msg, T.SIM_TOPICS[topic][0]):
+            return f"{path}: {topic} at t={ts} ns differs from a fresh rendering (the bag is stale)"
+    extra = sorted(set(recorded) - keys)
+    if extra:
+        return f"{path}: unexpected {extra[0][0]} message at t={extra[0][1]} ns"
+    return None
+
+
 def frame_messages(
     fac: MessageFactory, frame: SimFrame, intr, ts: int, has_infra: bool = False
 ) -> list[tuple[str, Any]]:
@@ -362,7 +406,31 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _verify_main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m minebl_ros.bag.simbag --verify",
+        description="Re-render simulated bags from their records; exit 1 when any differs (is stale).",
+    )
+    ap.add_argument("bags", type=Path, nargs="+")
+    ap.add_argument("--anchors", type=Path, default=None, help="anchor map (default: the recorded one)")
+    args = ap.parse_args(argv)
+    status = 0
+    for bag in args.bags:
+        try:
+            diff = verify_sim_bag(bag, args.anchors)
+        except (ValueError, OSError) as exc:
+            print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+            status = 1
+            continue
+        print(f"{bag}: up to date" if diff is None else diff)
+        status = status if diff is None else 1
+    return status
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["--verify"]:
+        return _verify_main(argv[1:])
     args = build_parser().parse_args(argv)
     overrides = {k: v for k, v in (("width", args.width), ("height", args.height)) if v is not None}
 
