@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pytest
 import yaml
@@ -29,6 +31,14 @@ CAMERA_NODE_TOPICS = {
     "/minebl/ground_truth/detections": "minebl_msgs/msg/NodeDetectionArray",
     "/minebl/anchors": "minebl_msgs/msg/AnchorMap",
 }
+
+
+def _ros_module(name: str):
+    """The module, or skip: these checks need the ROS 2 Python packages (rclpy, built minebl_msgs)."""
+    try:
+        return importlib.import_module(name)
+    except ImportError as exc:
+        pytest.skip(f"{name} is not importable here: {exc}")
 
 
 def _write(path, seed=SEED, **kw):
@@ -60,7 +70,7 @@ def test_topics_types_and_counts(small_bag):
 
 
 def test_topic_constants_match_camera_node():
-    cam = pytest.importorskip("minebl_ros.nodes.camera_node")
+    cam = _ros_module("minebl_ros.nodes.camera_node")
     assert T.COLOR_NS == cam.COLOR_NS and T.DEPTH_NS == cam.DEPTH_NS
     assert T.INFRA_IMAGE == getattr(cam, "INFRA_TOPIC", T.INFRA_IMAGE)
     frame_param = next(s for s in cam.SPECS if s.name == "frame_id")
@@ -69,7 +79,7 @@ def test_topic_constants_match_camera_node():
 
 
 def test_ground_truth_labels_match_camera_node():
-    convert = pytest.importorskip("minebl_ros.ros.convert")
+    convert = _ros_module("minebl_ros.ros.convert")
     if not hasattr(convert, "truth_label"):
         pytest.skip("camera_node's label helper is not there")
     assert convert.truth_label("anchor", "A01") == T.ANCHOR_LABEL_PREFIX + "A01"
@@ -91,7 +101,7 @@ def test_recorded_qos(small_bag):
 
 
 def test_qos_mirrors_the_nodes_profiles():
-    qos = pytest.importorskip("minebl_ros.ros.qos")
+    qos = _ros_module("minebl_ros.ros.qos")
     for ours, theirs in (
         (T.SENSOR_QOS, qos.SENSOR),
         (T.RELIABLE_QOS, qos.RELIABLE),
@@ -405,8 +415,8 @@ def test_payloads_are_what_camera_node_publishes(small_bag):
 
     (Not byte for byte: rclpy's CDR leaves alignment padding uninitialised, rosbags writes zeros.)
     """
-    ser = pytest.importorskip("rclpy.serialization")
-    conv = pytest.importorskip("minebl_ros.ros.convert")
+    ser = _ros_module("rclpy.serialization")
+    conv = _ros_module("minebl_ros.ros.convert")
     if not hasattr(conv, "truth_detections_msg"):
         pytest.skip("camera_node's ground-truth detections helper is not there")
     from std_msgs.msg import Header

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 from pathlib import Path
 
@@ -24,6 +25,14 @@ REPO = Path(__file__).resolve().parents[1]
 MSG_FILES = sorted((REPO / "minebl_msgs" / "msg").glob("*.msg"))
 TYPES = [f"minebl_msgs/msg/{p.stem}" for p in MSG_FILES]
 SEP = "=" * 80 + "\n"
+
+
+def _ros_module(name: str):
+    """The module, or skip: these checks need the ROS 2 Python packages (rclpy, built minebl_msgs)."""
+    try:
+        return importlib.import_module(name)
+    except ImportError as exc:
+        pytest.skip(f"{name} is not importable here: {exc}")
 
 
 @pytest.fixture(scope="module")
@@ -111,9 +120,11 @@ def test_minebl_types_serialise_and_deserialise(store, name):
 @pytest.mark.parametrize("name", TYPES)
 def test_rclpy_reads_our_payloads(store, name):
     """The CDR bytes we write are what rclpy (and so ros2 bag play) deserialises, field for field."""
-    ser = pytest.importorskip("rclpy.serialization")
-    mod = pytest.importorskip("minebl_msgs.msg")
-    cls = getattr(mod, name.rsplit("/", 1)[1])
+    ser = _ros_module("rclpy.serialization")
+    mod = _ros_module("minebl_msgs.msg")
+    cls = getattr(mod, name.rsplit("/", 1)[1], None)
+    if cls is None:
+        pytest.skip("minebl_msgs is not built (no Python message classes)")
     msg = _sample(store, name)
     ros = ser.deserialize_message(bytes(store.serialize_cdr(msg, name)), cls)
 
