@@ -44,14 +44,65 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bag_pipeline(args: argparse.Namespace) -> tuple[Pipeline, float, object]:
+    """The pipeline without camera_node, parameterised from what the bag recorded, and its player."""
+    import yaml
+
+    from minebl_ros.bag.reader import BagError, bag_info, read_anchor_map
+    from minebl_ros.ros.player import BagPlayer
+
+    bag = Path(args.bag)
+    try:
+        info = bag_info(bag)
+        amap = read_anchor_map(bag)
+    except BagError as exc:
+        raise CliError(str(exc)) from exc
+    if amap is None:
+        raise CliError(f"bag '{bag}' records no anchor map on /minebl/anchors; pass --params with one")
+    log_dir = Path(args.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    anchors_file = log_dir / "bag_anchors.yaml"
+    anchors_file.write_text(
+        yaml.safe_dump(
+            {
+                "/**": {
+                    "ros__parameters": {
+                        "anchor_ids": list(amap.ids),
+                        "anchor_positions": [float(x) for x in amap.positions.reshape(-1)],
+                        "anchor_radius": float(amap.radius),
+                    }
+                }
+            }
+        )
+    )
+    scenario = args.scenario or info.custom_data.get("minebl.scenario")
+    files, overrides = scenario_setup(scenario) if scenario else ([], {})
+    overrides.pop("camera_node", None)
+    files = [anchors_file, default_param_files()[1]] if not args.params else [Path(p) for p in args.params]
+    if "ranging_node" not in overrides:
+        raise CliError(f"bag '{bag}' names no scenario; pass --scenario for its dock pose")
+    pipe = Pipeline(param_files=files, overrides=overrides, nodes=NODES[1:], log_dir=log_dir)
+
+    def player(ctx):
+        return BagPlayer(bag, rate=args.rate, exclude=["/minebl/anchors"], context=ctx)
+
+    duration = info.duration_ns * 1e-9 / args.rate + 60.0
+    return pipe, duration, player
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from minebl_ros.core.metrics import MetricsError, summarize
     from minebl_ros.ros.live import LiveRunError, run_live
 
-    scenario = args.scenario or "default"
-    print(f"demo: {len(NODES)} nodes as processes over DDS, scenario '{scenario}', {args.duration:.0f} s")
+    if args.bag:
+        pipe, duration, player = _bag_pipeline(args)
+        print(f"demo: 3 nodes as processes over DDS, fed by bag '{args.bag}' at {args.rate:g}x")
+    else:
+        pipe, duration, player = _pipeline(args), args.duration, None
+        scenario = args.scenario or "default"
+        print(f"demo: {len(NODES)} nodes as processes over DDS, scenario '{scenario}', {args.duration:.0f} s")
     try:
-        run = run_live(_pipeline(args), args.duration)
+        run = run_live(pipe, duration, player_factory=player)
     except LiveRunError as exc:
         raise CliError(str(exc)) from exc
     try:
@@ -62,10 +113,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
             f"node logs in {args.log_dir})"
         ) from exc
     print(f"localization error vs ground truth: {summary.format()}")
+    latency = "n/a for a bag" if args.bag else f"{1000 * np.median(run.latencies):.0f} ms"
     print(
         f"availability: {summary.count} poses for {run.frames} frames "
         f"({summary.count / max(run.frames, 1):.0%}); "
-        f"latency camera-to-pose median {1000 * np.median(run.latencies):.0f} ms; "
+        f"latency camera-to-pose median {latency}; "
         f"mean position NEES {np.mean(run.nees) / 3:.2f}; node exit codes {run.exit_codes}"
     )
     return 0
@@ -96,7 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="run the pipeline on the simulator and print the localization error")
     common(demo)
-    demo.add_argument("--duration", type=float, default=20.0, help="seconds to run")
+    demo.add_argument("--duration", type=float, default=20.0, help="seconds to run (live simulator)")
+    demo.add_argument("--bag", default=None, help="play this bag in place of camera_node (e.g. bags/tunnel)")
+    demo.add_argument("--rate", type=float, default=1.0, help="bag playback speed factor")
     demo.set_defaults(func=cmd_demo)
 
     sub.add_parser("sim-bag", help="write a simulator scenario to a rosbag2 MCAP bag (minebl sim-bag --help)")

@@ -17,6 +17,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rosbags.highlevel import AnyReader
 
+from minebl_ros.bag.types import MessageDefinitionError, check_connection
 from minebl_ros.ros import qos
 
 CAMERA_PREFIX = "/camera/"
@@ -74,6 +75,11 @@ class BagPlayer(Node):
         ]
         if not self._connections:
             raise PlayerError(f"bag '{self.bag}' has none of the requested topics")
+        for c in self._connections:
+            try:
+                check_connection(c)
+            except MessageDefinitionError as exc:
+                raise PlayerError(str(exc)) from exc
         self._pubs = {
             c.topic: self.create_publisher(message_class(c.msgtype), c.topic, topic_qos(c.topic))
             for c in self._connections

@@ -1,0 +1,30 @@
+"""End to end from a bundled bag: the bag stands in for camera_node, three nodes run as processes."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from minebl_ros.cli import _bag_pipeline, build_parser
+from minebl_ros.pipeline import ros_env
+from minebl_ros.ros.live import run_live
+
+BAGS = Path(__file__).resolve().parents[1] / "bags"
+DOMAIN = (int(os.environ.get("ROS_DOMAIN_ID", "42")) + 110) % 200
+
+
+@pytest.mark.parametrize("name", ["corridor", "tunnel"])
+def test_bundled_bag_replays_through_the_live_nodes(name: str, tmp_path) -> None:
+    args = build_parser().parse_args(["demo", "--bag", str(BAGS / name), "--log-dir", str(tmp_path)])
+    pipe, duration, player = _bag_pipeline(args)
+    pipe.env = ros_env(DOMAIN)
+    run = run_live(pipe, duration, domain_id=DOMAIN, player_factory=player)
+    logs = {p.name: p.read_text()[-1500:] for p in tmp_path.glob("*.log")}
+    # Every frame of the bag is played; the pose pipeline keeps up at the bag's rate.
+    assert run.frames == 12, logs
+    assert len(run.errors) >= 10, logs
+    assert np.median(run.errors) < 0.10
+    assert all(c == 0 for c in run.exit_codes.values()), (run.exit_codes, logs)
