@@ -85,6 +85,35 @@ def bench_solvers(trials: int = 400, seed: int = 1) -> dict[str, dict[str, float
     return out
 
 
+SIM_TARGET_FPS = 15.0
+
+
+def bench_simulator(frames: int = 20) -> dict[str, dict[str, float]]:
+    """Render time per 848x480 frame of every bundled scenario, one thread (the issue asks >= 15 fps)."""
+    out = {}
+    for path in sorted((params_dir() / "scenarios").glob("*.yaml")):
+        sc = Scenario.from_dict(yaml.safe_load(path.read_text()))
+        p = yaml.safe_load((params_dir() / sc.anchor_map).read_text())["/**"]["ros__parameters"]
+        sim = TunnelSimulator(sc, p["anchor_ids"], np.reshape(p["anchor_positions"], (-1, 3)))
+        sim.frame(0)
+        ks = np.linspace(0, sim.num_frames - 1, frames).astype(int)
+        times = []
+        for k in ks:
+            t0 = time.perf_counter()
+            sim.frame(int(k))
+            times.append(time.perf_counter() - t0)
+        ms = float(np.median(times) * 1e3)
+        out[path.stem] = {
+            "width": sc.width,
+            "height": sc.height,
+            "median_ms": ms,
+            "p99_ms": float(np.percentile(times, 99) * 1e3),
+            "fps": 1e3 / ms,
+            "ratio_vs_15fps": (1e3 / ms) / SIM_TARGET_FPS,
+        }
+    return out
+
+
 def _offline_errors(results) -> np.ndarray:
     return np.array(
         [np.linalg.norm(r.pose.base_in_map.translation - r.frame.base_in_map.translation) for r in results if r.pose]
@@ -176,6 +205,7 @@ def run(out_root: Path) -> int:
     solvers = bench_solvers()
     poses, stages = bench_pipeline()
     live = bench_live()
+    simulator = bench_simulator()
     machine = _machine()
     try:
         commit = subprocess.run(
@@ -194,6 +224,7 @@ def run(out_root: Path) -> int:
         "pose_method_default_scenario": poses,
         "stage_latency_848x480": stages,
         "live_pipeline_dds": live,
+        "simulator_render": simulator,
     }
     (out_root / "bench").mkdir(exist_ok=True)
     (out_root / "bench" / "results.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -227,6 +258,11 @@ def run(out_root: Path) -> int:
         f"Peer: the paper's {PAPER_LOCALIZATION_MS:.0f} ms per localization (Intel Core i5, 2.3 GHz).",
         "",
         _table(stages, ["median_ms", "p99_ms", "ratio_vs_paper_85ms"]),
+        "## Simulator frame rate (one thread, 848x480 unless the scenario says otherwise)",
+        "",
+        f"Peer: the {SIM_TARGET_FPS:.0f} frames/s the live simulator must sustain on one core.",
+        "",
+        _table(simulator, ["width", "height", "median_ms", "p99_ms", "fps", "ratio_vs_15fps"]),
         "## Live pipeline: four processes over DDS, 848x480 at 30 Hz, 20 s",
         "",
         "Latency is from the camera frame's stamp to the pose's arrival in a subscriber; the simulator's",
