@@ -254,8 +254,8 @@ class AxialCylinder(Solid):
         """Lengths growing geometrically away from the camera: a long pipe's screen box would be huge."""
         if self.x1 - self.x0 <= 2.0:
             return [self]
-        steps = np.array([0.75, 1.5, 3.0, 6.0, 12.0, 24.0, 48.0])
-        cuts = np.concatenate([o[0] - steps[[1, 3, 5]][::-1], [o[0]], o[0] + steps])
+        steps = np.array([2.0, 5.0, 12.0, 48.0])
+        cuts = np.concatenate([o[0] - steps[[1, 3]][::-1], [o[0]], o[0] + steps])
         cuts = np.unique(np.clip(cuts, self.x0, self.x1))
         out = []
         for a, b in zip(cuts[:-1], cuts[1:], strict=True):

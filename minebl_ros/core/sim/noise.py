@@ -39,6 +39,18 @@ def standard_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndar
     return _NORMAL_LUT.take(rng.integers(0, 65536, size=shape, dtype=np.uint16))
 
 
+_NORMAL_LUT8 = ndtri((np.arange(256) + 0.5) / 256.0).astype(np.float32)
+_NORMAL_LUT8 /= np.float32(np.sqrt(np.mean(_NORMAL_LUT8.astype(np.float64) ** 2)))
+_NORMAL_LUT8 = _NORMAL_LUT8.reshape(256, 1)
+
+
+def coarse_normal(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    """Unit-variance float32 normal samples from 256 quantiles (tails cut at 2.9 sigma), for sensor
+    noise where only the variance matters; twice as fast as :func:`standard_normal`."""
+    u8 = np.frombuffer(rng.bytes(shape[0] * shape[1]), np.uint8).reshape(shape)
+    return cv2.LUT(u8, _NORMAL_LUT8)
+
+
 def stereo_depth_sigma(
     z: np.ndarray | float, fx: float, sigma_d_px: float, baseline_m: float = D455_BASELINE_M
 ) -> np.ndarray:
@@ -284,7 +296,7 @@ def color_sensor_raw(
         sd = np.minimum(e, fw)
         sd += np.float32(spec.read_noise_e**2)
         cv2.sqrt(sd, sd)
-        sd *= standard_normal(rng, e.shape)
+        sd *= coarse_normal(rng, e.shape)
         e += sd
     np.minimum(e, np.float32(spec.full_well_e), out=e)  # the full well clips
     level = e
@@ -306,7 +318,7 @@ def infra_sensor(level: np.ndarray, spec: SensorSpec, rng: np.random.Generator) 
     sd = np.minimum(e, fw)
     sd += np.float32(spec.infra_read_noise_e**2)
     cv2.sqrt(sd, sd)
-    sd *= standard_normal(rng, e.shape)
+    sd *= coarse_normal(rng, e.shape)
     e += sd
     return cv2.convertScaleAbs(e, alpha=255.0 / spec.infra_full_well_e)  # saturates at full well
 

@@ -80,6 +80,7 @@ WATER_F0 = 0.02  # Fresnel reflectance of water at normal incidence
 SPECKLE_SIGMA_PX = 0.7  # optics blur of sub-pixel dust motes
 DUST_ALBEDO = 0.6
 MAST_RADIUS_M = 0.012  # the pole that holds a ball above a machine's roof
+SMALL_BALL_BOX_PX = 12  # balls whose screen box is at most this wide are drawn in one batch
 DUST_BACKSCATTER_SR = 0.05  # dust phase function towards the lamp beside the lens (1/sr)
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 BAND_PIXELS = 40_000  # per-pixel stages run in row bands of about this many pixels (L2-cache sized)
@@ -748,77 +749,121 @@ class TunnelSimulator:
     def _draw_balls(self, centres_cam: np.ndarray, gb: _GBuffer, raw, ir_a, ir_b) -> list[tuple[int, int]]:
         """Composite every ball far to near (nearer balls and solids hide farther ones).
 
+        Small balls whose boxes overlap no other ball's are drawn together in one vectorised pass
+        (they are the far ones, so first); the others one by one, far to near.
         Returns per ball (pixels its sphere covers, pixels of it still frontmost at the end).
         """
         out: list[tuple[int, int]] = [(0, 0)] * len(centres_cam)
-        drawn = {}
+        radius = self.scenario.ball_radius
+        order, boxes = [], []
         for i in self._in_view(centres_cam):
-            res = self._draw_ball(centres_cam[i], BALL_OBJ0 + int(i), gb, raw, ir_a, ir_b)
-            if res is not None:
-                drawn[int(i)] = res
-        for i, (box, total) in drawn.items():
-            out[i] = (total, int(np.count_nonzero(gb.obj[box] == BALL_OBJ0 + i)))
+            box = self._grid.sphere_box(centres_cam[i], radius, pad_px=1.0 + EDGE_SOFTNESS_PX)
+            if box is not None:
+                order.append(int(i))
+                boxes.append(box)
+        if not order:
+            return out
+        b = np.array([(bx[0].start, bx[0].stop, bx[1].start, bx[1].stop) for bx in boxes])
+        over = (b[:, None, 0] < b[None, :, 1]) & (b[None, :, 0] < b[:, None, 1])
+        over &= (b[:, None, 2] < b[None, :, 3]) & (b[None, :, 2] < b[:, None, 3])
+        np.fill_diagonal(over, False)
+        size = np.maximum(b[:, 1] - b[:, 0], b[:, 3] - b[:, 2])
+        batch = (size <= SMALL_BALL_BOX_PX) & ~over.any(axis=1)
+        groups = [[k for k in range(len(order)) if batch[k]]] + [
+            [k] for k in range(len(order)) if not batch[k]
+        ]
+        for g in groups:
+            if g:
+                totals = self._draw_ball_set(
+                    [order[k] for k in g], [boxes[k] for k in g], centres_cam, gb, raw, ir_a, ir_b
+                )
+                for k, total in zip(g, totals, strict=True):
+                    out[order[k]] = (total, 0)
+        for k, i in enumerate(order):
+            out[i] = (out[i][0], int(np.count_nonzero(gb.obj[boxes[k]] == BALL_OBJ0 + i)))
         return out
 
-    def _draw_ball(self, c: np.ndarray, obj: int, gb: _GBuffer, raw, ir_a, ir_b):
-        """Composite one retroreflective sphere at optical centre c into the buffers, in place.
+    def _draw_ball_set(
+        self, idx: list[int], boxes: list, centres_cam: np.ndarray, gb: _GBuffer, raw, ir_a, ir_b
+    ):
+        """Composite the retroreflective spheres idx (boxes not overlapping each other) in place.
 
-        Returns (pixel box, number of pixels whose ray hits the sphere) or None when out of view.
+        Works on (n, S, S) patches gathered round the balls. Returns per ball the number of pixels
+        whose ray hits its sphere.
         """
         sc = self.scenario
         intr, radius = self._intr, sc.ball_radius
-        dist = float(np.linalg.norm(c))
-        box = self._grid.sphere_box(c, radius, pad_px=1.0 + EDGE_SOFTNESS_PX)
-        if box is None:
-            return None
-        rx, ry, dn = self._rx[box], self._ry[box], self._dn[box]
-        b = rx * np.float32(c[0]) + ry * np.float32(c[1]) + np.float32(c[2])  # ray . centre
+        h, w = self._rx.shape
+        f32 = np.float32
+        c = centres_cam[idx].astype(np.float64)
+        r0 = np.array([bx[0].start for bx in boxes])
+        c0 = np.array([bx[1].start for bx in boxes])
+        hh = np.array([bx[0].stop - bx[0].start for bx in boxes])
+        ww = np.array([bx[1].stop - bx[1].start for bx in boxes])
+        size = int(max(hh.max(), ww.max()))
+        ar = np.arange(size)
+        valid = (ar[None, :, None] < hh[:, None, None]) & (ar[None, None, :] < ww[:, None, None])
+        rows = np.minimum(r0[:, None] + ar[None, :], h - 1)
+        cols = np.minimum(c0[:, None] + ar[None, :], w - 1)
+        flat = rows[:, :, None] * w + cols[:, None, :]  # (n, S, S) pixel indices
+
+        def take(a: np.ndarray) -> np.ndarray:
+            return a.reshape(-1)[flat]
+
+        rx, ry, dn, depth = take(self._rx), take(self._ry), take(self._dn), take(gb.depth)
+        dist = np.linalg.norm(c, axis=1)
+        cx, cy, cz, dd = (
+            f32(1.0) * v.astype(np.float32)[:, None, None] for v in (c[:, 0], c[:, 1], c[:, 2], dist)
+        )
+        bb = rx * cx + ry * cy + cz  # ray . centre
         a = dn * dn
-        disc = b * b - a * np.float32(dist * dist - radius * radius)
-        hit = disc >= 0
-        sq = np.sqrt(np.maximum(disc, 0.0))
-        s_hit = (b - sq) / a
-        # Coverage from the angle between ray and centre: cos beta = b / (|d| |c|).
-        cos_beta = np.clip(b / (dn * np.float32(dist)), -1.0, 1.0)
-        alpha = math.asin(radius / dist)
-        beta = np.sqrt(np.maximum(2.0 * (1.0 - cos_beta), 0.0))  # small-angle arccos, exact to 1e-4 rad here
-        pix_angle = 1.0 / (intr.fx * dn)
-        cov = np.clip((np.float32(alpha) - beta) / (pix_angle * EDGE_SOFTNESS_PX) + 0.5, 0.0, 1.0)
-        z_test = np.where(hit, s_hit, np.float32(c[2])) < gb.depth[box]
-        cov = np.where(z_test, cov, np.float32(0.0)).astype(np.float32)
+        disc = bb * bb - a * (dd * dd - f32(radius * radius))
+        hit = (disc >= 0) & valid
+        sq = np.sqrt(np.maximum(disc, f32(0.0)))
+        s_hit = (bb - sq) / a
+        # Coverage from the angle beta between ray and centre (cos beta = b / (|d| |c|)), against the
+        # sphere's angular radius alpha, over a pixel's angle.
+        cos_beta = np.clip(bb / (dn * dd), -1.0, 1.0)
+        beta = np.sqrt(np.maximum(f32(2.0) * (f32(1.0) - cos_beta), f32(0.0)))  # arccos near 1, to 1e-4 rad
+        alpha = np.arcsin(radius / dist).astype(np.float32)[:, None, None]
+        pix_angle = f32(1.0) / (f32(intr.fx) * dn)
+        cov = np.clip((alpha - beta) / (pix_angle * f32(EDGE_SOFTNESS_PX)) + f32(0.5), 0.0, 1.0)
+        z_test = np.where(hit, s_hit, cz) < depth
+        cov = np.where(z_test & valid, cov, f32(0.0)).astype(np.float32)
         front = hit & z_test
-        result = (box, int(np.count_nonzero(hit)))
-        if not cov.any():
-            return result
-        light = sc.lighting
-        mats = sc.materials
-        # Illuminance perpendicular to the beam at the ball, from the lamp and the projector.
-        u, v = normalized_to_pixels(c[0] / c[2], c[1] / c[2], intr)
-        iu = int(np.clip(round(float(u)), 0, intr.width - 1))
-        iv = int(np.clip(round(float(v)), 0, intr.height - 1))
-        e_lamp = float(self._k_lamp[iv, iu] * self._dn[iv, iu] ** 3) / (dist * dist)
-        e_proj = light.projector_w_sr / (dist * dist)
-        cos_n = np.clip(sq / (np.float32(radius) * dn), 0.0, 1.0)  # cos between normal and viewing ray
-        eta = np.float32(0.3) + np.float32(0.7) * cos_n  # retroreflection falls off with entrance angle
-        retro = np.float32(mats.ball_retro * e_lamp) * eta
-        diffuse = mats.ball_albedo / math.pi
-        keep = 1.0 - cov
-        sub = raw[box]
-        sub *= keep
-        lamp_lit = retro + np.float32(diffuse * e_lamp) * cos_n
-        lamp_lit *= cov
-        sub += lamp_lit * self._lamp_m[box]
-        sub += (cov * np.float32(diffuse * light.lux)) * self._amb_m[box]
-        sa, sb = ir_a[box], ir_b[box]
-        sa *= keep
-        sa += cov * (np.float32(mats.ball_retro * e_proj) * eta)
-        sb *= keep
-        sb += cov * (retro * np.float32(self._ir_lamp) + np.float32(diffuse * self._ir_amb))
-        np.copyto(gb.depth[box], s_hit, where=front)
-        np.copyto(gb.obj[box], np.uint16(obj), where=front)
-        np.copyto(gb.mat[box], np.uint8(MAT_BALL), where=front)
-        np.copyto(gb.ndotd[box], sq / np.float32(radius), where=front)
-        return result
+        totals = [int(v) for v in hit.sum(axis=(1, 2))]
+        light, mats = sc.lighting, sc.materials
+        # Illuminance perpendicular to the beam at each ball, from the lamp and the projector.
+        u, v = normalized_to_pixels(c[:, 0] / c[:, 2], c[:, 1] / c[:, 2], intr)
+        iu = np.clip(np.rint(u).astype(int), 0, w - 1)
+        iv = np.clip(np.rint(v).astype(int), 0, h - 1)
+        e_lamp = (self._k_lamp[iv, iu] * self._dn[iv, iu] ** 3 / (dist * dist)).astype(np.float32)[
+            :, None, None
+        ]
+        e_proj = (light.projector_w_sr / (dist * dist)).astype(np.float32)[:, None, None]
+        cos_n = np.clip(sq / (f32(radius) * dn), 0.0, 1.0)  # cos between normal and viewing ray
+        eta = f32(0.3) + f32(0.7) * cos_n  # retroreflection falls off with entrance angle
+        retro = f32(mats.ball_retro) * e_lamp * eta
+        diffuse = f32(mats.ball_albedo / math.pi)
+        keep = f32(1.0) - cov
+        lamp_lit = retro + diffuse * e_lamp * cos_n
+        new_raw = take(raw) * keep + cov * (
+            lamp_lit * take(self._lamp_m) + f32(diffuse * light.lux) * take(self._amb_m)
+        )
+        new_a = take(ir_a) * keep + cov * (f32(mats.ball_retro) * e_proj * eta)
+        new_b = take(ir_b) * keep + cov * (retro * f32(self._ir_lamp) + diffuse * f32(self._ir_amb))
+        fv = flat[valid]
+        raw.reshape(-1)[fv] = new_raw[valid]
+        ir_a.reshape(-1)[fv] = new_a[valid]
+        ir_b.reshape(-1)[fv] = new_b[valid]
+        ff = flat[front]
+        gb.depth.reshape(-1)[ff] = s_hit[front]
+        gb.obj.reshape(-1)[ff] = (
+            (BALL_OBJ0 + np.array(idx))[:, None, None].repeat(size, 1).repeat(size, 2)[front]
+        )
+        gb.mat.reshape(-1)[ff] = MAT_BALL
+        gb.ndotd.reshape(-1)[ff] = (sq / f32(radius))[front]
+        return totals
 
     # ------------------------------------------------------------------------------------------
     # Dust
