@@ -215,3 +215,15 @@ def test_ball_truth_pixel_is_the_blob_centre() -> None:
     wts = np.clip(win - np.median(win), 0, None)
     vv, uu = np.mgrid[v0 - 12 : v0 + 13, u0 - 12 : u0 + 13]
     assert np.hypot((wts * uu).sum() / wts.sum() - n.u, (wts * vv).sum() / wts.sum() - n.v) < 0.3
+
+
+def test_calibration_offset_biases_depth_as_z_squared() -> None:
+    for offset in (0.05, -0.1):
+        d = wall_scene(6.0, high=True)
+        d["noise"]["disparity_offset_px"] = offset
+        sim = TunnelSimulator(Scenario.from_dict(d), [], np.zeros((0, 3)))
+        patch = np.stack([sim.frame(k).depth_mm[96:144, 188:236] for k in range(6)]).astype(float) / 1000.0
+        fb = sim.intrinsics.fx * D455_BASELINE_M
+        expected = fb / (fb / 6.0 + offset)  # about 6 - 36 offset / (f B)
+        assert patch.mean() == pytest.approx(expected, abs=0.02)  # the offset moves it 9 to 18 cm
+        assert abs(patch.mean() - 6.0) > 0.05

@@ -37,3 +37,6 @@ distractors:
     - {y: 2.43, z: 0.6, radius: 0.02, rgb: [0.55, 0.35, 0.05]}
   wet_patches: {count: 40, size_m: [0.6, 2.0]}
   dust: {extinction_per_m: 0.03, particles: 400, max_range_m: 3.0}
+
+noise:   # the same D455 in every scene: a calibration error of 0.05 px (-2.5 cm at 4.5 m, -10 cm at 9 m)
+  disparity_offset_px: 0.05

@@ -35,3 +35,6 @@ lighting: {lux: 250.0, ambient: led, lamp_cd: 1500.0}
 distractors:
   lamps: {spacing_m: 3.0, offset_m: 2.0, mount: roof, shape: tube, radius: 0.04, length: 1.2, luminance_nits: 8000.0, light: led}
   wet_patches: {count: 3, size_m: [0.3, 0.8], depth_loss: 0.3}   # freshly mopped spots
+
+noise:   # the same D455 in every scene: a calibration error of 0.05 px (-2.5 cm at 4.5 m, -10 cm at 9 m)
+  disparity_offset_px: 0.05

@@ -21,3 +21,6 @@ targets:
   - {id: 102, start_x: 7.0, start_y: -1.0, height: 1.45, speed: 0.55, sway_amplitude: 0.15}
 
 lighting: {lux: 1.0, ambient: led, lamp_cd: 200.0}   # a cap-lamp-like 200 cd: auto exposure runs out
+
+noise:   # the same D455 in every scene: a calibration error of 0.05 px (-2.5 cm at 4.5 m, -10 cm at 9 m)
+  disparity_offset_px: 0.05

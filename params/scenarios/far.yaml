@@ -21,3 +21,6 @@ targets:   # walking to and fro 8.3 to 10 m ahead of the camera
   - {id: 102, start_x: 10.2, start_y: -1.0, height: 1.45, speed: 0.25, walk_min_x: 9.3, walk_max_x: 10.6}
 
 lighting: {lux: 250.0, ambient: led, lamp_cd: 1500.0}
+
+noise:   # the same D455 in every scene: a calibration error of 0.05 px (-2.5 cm at 4.5 m, -10 cm at 9 m)
+  disparity_offset_px: 0.05

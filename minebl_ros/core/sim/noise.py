@@ -153,6 +153,8 @@ def stereo_depth_mm(
         flying.reshape(-1)[pick] = True
         z_mix = fb / flat[pick]  # a mixed reading beyond the working range is dropped like any other
         out_of_range = pick[(z_mix < min_depth_m) | (z_mix > max_depth_m)]
+    if spec.disparity_offset_px != 0.0:  # calibration error: every disparity off by the same amount
+        disp += np.float32(spec.disparity_offset_px)
     noise = None
     if spec.sigma_d_px > 0.0:
         noise = correlated_normal(rng, (h, w), spec.disparity_corr_px)

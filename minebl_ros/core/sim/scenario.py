@@ -556,7 +556,9 @@ class NoiseSpec:
     depth where the whole window is saturated;
     flying_pixel_prob: chance that a pixel whose window straddles a depth edge reads a mixed depth;
     shadows: the left-camera occlusion shadow (background hidden from the right imager) reads 0;
-    depth_dropout: fraction of random pixels with no depth reading.
+    depth_dropout: fraction of random pixels with no depth reading;
+    disparity_offset_px: calibration error, a constant disparity offset, which biases depth by
+    -z^2 offset / (f B) (the D455's 2 % absolute accuracy at 4 m allows 0.2 px at 848x480).
     """
 
     sigma_d_px: float = 0.08
@@ -566,6 +568,7 @@ class NoiseSpec:
     flying_pixel_prob: float = 0.5
     shadows: bool = True
     depth_dropout: float = 0.002
+    disparity_offset_px: float = 0.0
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> NoiseSpec:
@@ -578,6 +581,7 @@ class NoiseSpec:
             "flying_pixel_prob",
             "shadows",
             "depth_dropout",
+            "disparity_offset_px",
             "lux",
         }
         _check_keys(d, keys, w)
@@ -589,6 +593,7 @@ class NoiseSpec:
             flying_pixel_prob=_num(d, "flying_pixel_prob", cls.flying_pixel_prob, w, lo=0.0, hi=1.0),
             shadows=_bool(d, "shadows", cls.shadows, w),
             depth_dropout=_num(d, "depth_dropout", cls.depth_dropout, w, lo=0.0, hi=1.0),
+            disparity_offset_px=_num(d, "disparity_offset_px", cls.disparity_offset_px, w, lo=-2.0, hi=2.0),
         )
 
 
