@@ -43,6 +43,8 @@ from math import comb, isfinite, sqrt
 
 import numpy as np
 
+_ONES3 = np.ones(3)  # row sums of (N, 3) arrays as a product: cheaper than einsum or sum(axis=1)
+
 
 class _MethodNames(tuple):
     """The canonical method names; ``in`` also accepts the aliases of ALIASES."""
@@ -50,6 +52,8 @@ class _MethodNames(tuple):
     def __contains__(self, name: object) -> bool:
         return tuple.__contains__(self, name) or name in ALIASES
 
+
+_ONES3 = np.ones(3)  # row sums of (N, 3) arrays as a product: cheaper than einsum or sum(axis=1)
 
 METHODS = _MethodNames(("robust", "ls", "weighted_centroid", "centroid", "trilateration"))
 ALIASES = {"wls": "robust", "wcentroid": "weighted_centroid"}
@@ -123,7 +127,7 @@ scale exceeds this."""
 LOO_CANDIDATES = 3
 """Ranges with the largest standardised residuals tried for removal when the gate trips."""
 
-MIRROR_CHECK_THICKNESS = 0.3
+MIRROR_CHECK_THICKNESS = 0.15
 """Anchors whose thickness (smallest / largest spread) is below this have their mirror side checked."""
 
 FLAT_START_THICKNESS = 0.1
@@ -222,7 +226,7 @@ def locate(
     else:
         x, cov, rank = _solve_centroid(ac, rho, var, weighted=name == "weighted_centroid")
     d = x - ac
-    e = np.sqrt(np.einsum("ij,ij->i", d, d)) - rho
+    e = np.sqrt((d * d) @ _ONES3) - rho
     inliers = np.ones(len(rho), dtype=bool)
     return _result(x + centroid, 0.5 * (cov + cov.T), inliers, sqrt(float(e @ e) / len(e)), name, box, rank)
 
@@ -723,24 +727,26 @@ def _linear_start(
     anchors of h^2 = rho_i^2 - |x - a_i|^2 (one wrong range does not flatten it), at least
     MIN_LIFT times the median range, and goes to the reference side.
     """
-    wr = w / np.maximum(4.0 * rho * rho, 1e-12)
+    r2 = rho * rho
+    wr = w / (r2 + 1e-12)  # 1 / Var(rho^2) up to a factor that cancels
     wr = wr / wr.sum()
-    y = rho * rho - np.einsum("ij,ij->i", a, a)
+    y = r2 - ((a * a) @ _ONES3)
     a_mean = wr @ a
     y_mean = float(wr @ y)
     b = a - a_mean
-    bw = b * wr[:, None]
-    rhs = bw.T @ (y - y_mean) * -2.0
+    bwt = b.T * wr
+    M = bwt @ b  # the normal equations 4 M x = -2 rhs
+    rhs = bwt @ (y - y_mean)
     if rank == 3:
-        sol = _solve_sym3(4.0 * (bw.T @ b), rhs)
+        sol = _solve_sym3(M, rhs)
         if sol is not None:
-            return np.array(sol)
-        return np.linalg.lstsq(4.0 * (bw.T @ b), rhs, rcond=RANK_RCOND)[0]
+            return np.array(sol) * -0.5
+        return np.linalg.lstsq(M, rhs, rcond=RANK_RCOND)[0] * -0.5
     obs = vec[:, 3 - rank :]
-    xo = np.linalg.lstsq(4.0 * (obs.T @ (bw.T @ b) @ obs), obs.T @ rhs, rcond=RANK_RCOND)[0]
+    xo = np.linalg.lstsq(obs.T @ M @ obs, obs.T @ rhs, rcond=RANK_RCOND)[0] * -0.5
     x = obs @ xo
     d = x - a
-    h2 = float(np.median(rho * rho - np.einsum("ij,ij->i", d, d)))
+    h2 = float(np.median(r2 - ((d * d) @ _ONES3)))
     h = max(sqrt(max(h2, 0.0)), MIN_LIFT * float(np.median(rho)))
     null = vec[:, : 3 - rank]
     direction = null.T @ reference
@@ -765,6 +771,7 @@ def _refine(x: np.ndarray, a: np.ndarray, rho: np.ndarray, inv_var: np.ndarray |
     """
     n = len(rho)
     w = np.ones(n) if inv_var is None else inv_var
+    wr = w * rho
     sq = None if inv_var is None else np.sqrt(inv_var)
     prev_cost = np.inf
     prev_x = x
@@ -772,7 +779,7 @@ def _refine(x: np.ndarray, a: np.ndarray, rho: np.ndarray, inv_var: np.ndarray |
     halvings = 0
     for _ in range(GN_ITERATIONS):
         d = x - a
-        dist = np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-12)
+        dist = np.maximum(np.sqrt((d * d) @ _ONES3), 1e-12)
         e = dist - rho
         if not huber:
             we = w * e
@@ -790,6 +797,7 @@ def _refine(x: np.ndarray, a: np.ndarray, rho: np.ndarray, inv_var: np.ndarray |
             hz = hub * z
             cost = float(hz @ (z - 0.5 * hz))  # huber(z) = hub z^2 (1 - hub / 2)
             we = w * e
+            wr = w * rho
         if cost > prev_cost * (1.0 + 1e-12) and halvings < 4:
             halvings += 1
             step = (0.5 * step[0], 0.5 * step[1], 0.5 * step[2])
@@ -797,10 +805,11 @@ def _refine(x: np.ndarray, a: np.ndarray, rho: np.ndarray, inv_var: np.ndarray |
             continue
         halvings = 0
         qe = we / dist
-        g = d.T @ qe
-        s = _solve_sym3((d * (w * rho / (dist * dist * dist))[:, None]).T @ d, g, float(qe.sum()))
+        dt = d.T
+        g = dt @ qe
+        s = _solve_sym3((dt * (wr / (dist * dist * dist))) @ d, g, float(qe.sum()))
         if s is None:
-            H = (d * (w / (dist * dist))[:, None]).T @ d
+            H = (dt * (w / (dist * dist))) @ d
             s = _solve_sym3(H, g)
             if s is None:
                 s = tuple(np.linalg.lstsq(H, g, rcond=RANK_RCOND)[0].tolist())
@@ -826,7 +835,7 @@ def _huber2(e: np.ndarray, inv_sig: np.ndarray) -> float:
 def _robust_cost(x: np.ndarray, a: np.ndarray, rho: np.ndarray, inv_sig: np.ndarray) -> float:
     """:func:`_huber2` of the residuals at x."""
     d = x - a
-    return _huber2(np.sqrt(np.einsum("ij,ij->i", d, d)) - rho, inv_sig)
+    return _huber2(np.sqrt((d * d) @ _ONES3) - rho, inv_sig)
 
 
 def _resolve_mirror(
@@ -868,7 +877,7 @@ def _resolve_mirror(
         scales = [sig_x]
         for c in (one, other):
             d = c - a
-            scales.append(_scale(np.sqrt(np.einsum("ij,ij->i", d, d)) - rho, n))
+            scales.append(_scale(np.sqrt((d * d) @ _ONES3) - rho, n))
         inv_sig = np.full(n, 1.0 / min(scales))
         cost_x = _huber2(e, inv_sig)
     cost_one = cost_x if one is x else _robust_cost(one, a, rho, inv_sig)
@@ -929,7 +938,7 @@ def _solve_robust(
         Finv = _inv_sym3(F)
         if Finv is None:
             Finv = np.linalg.pinv(F, rcond=RANK_RCOND, hermitian=True)
-        t2 = e * e / np.maximum(1.0 - np.einsum("ij,ij->i", u @ Finv, u) * iv, 1e-6)
+        t2 = e * e / np.maximum(1.0 - (((u @ Finv) * u) @ _ONES3) * iv, 1e-6)
         if ivi is None:
             t2 = t2 * (1.0 / max(1.4826**2 * float(np.median(t2)), MIN_SIGMA**2))
             rejected = _deletion_test(x, t2, ai, ri)
@@ -977,7 +986,7 @@ def _deletion_choice(
         keep[j] = False
         xj = _refine(x, a[keep], rho[keep], inv_var[keep], False)
         dj = xj - a[keep]
-        ej = np.sqrt(np.einsum("ij,ij->i", dj, dj)) - rho[keep]
+        ej = np.sqrt((dj * dj) @ _ONES3) - rho[keep]
         cost = float(ej * ej @ iv[keep])
         if best is None or cost < best[0]:
             best = (cost, int(j), xj)
@@ -1001,7 +1010,7 @@ def _deletion_test(x: np.ndarray, t2: np.ndarray, a: np.ndarray, rho: np.ndarray
         keep[j] = False
         xj = _refine(x, a[keep], rho[keep], None, False)
         dj = xj - a[keep]
-        dist = np.maximum(np.sqrt(np.einsum("ij,ij->i", dj, dj)), 1e-12)
+        dist = np.maximum(np.sqrt((dj * dj) @ _ONES3), 1e-12)
         ej = dist - rho[keep]
         uj = dj / dist[:, None]
         s2 = max(float(ej @ ej) / dof, MIN_RANGE_VARIANCE)
@@ -1023,7 +1032,7 @@ def _fisher(
     """Unit vectors u (N, 3), residuals e (N,), inverse variances (N,) and Fisher information (3, 3)
     at x; without variances one from the residuals, sum e^2 / (N - 3), floored."""
     d = x - a
-    dist = np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-12)
+    dist = np.maximum(np.sqrt((d * d) @ _ONES3), 1e-12)
     u = d / dist[:, None]
     e = dist - rho
     if inv_var is None:
