@@ -345,12 +345,24 @@ class PixelGrid:
         self.height, self.width = rx.shape
         self.col_lo, self.col_hi = rx.min(axis=0), rx.max(axis=0)
         self.row_lo, self.row_hi = ry.min(axis=1), ry.max(axis=1)
+        # With a sane lens these grow monotonically along the image: binary search instead of a scan.
+        self._sorted = all(
+            np.all(np.diff(a) > 0) for a in (self.col_lo, self.col_hi, self.row_lo, self.row_hi)
+        )
         # Angular size of one pixel (rad) near the centre, for the padding.
         self.pix = float(np.median(np.diff(rx[rx.shape[0] // 2])))
 
     def norm_box(self, x0: float, x1: float, y0: float, y1: float, pad_px: float = 1.0):
         """Pixel (rows, cols) slices whose rays can fall in [x0, x1] x [y0, y1], or None."""
         pad = pad_px * self.pix
+        if self._sorted:
+            c0 = int(np.searchsorted(self.col_hi, x0 - pad, "left"))
+            c1 = int(np.searchsorted(self.col_lo, x1 + pad, "right"))
+            r0 = int(np.searchsorted(self.row_hi, y0 - pad, "left"))
+            r1 = int(np.searchsorted(self.row_lo, y1 + pad, "right"))
+            if c0 >= c1 or r0 >= r1:
+                return None
+            return slice(r0, r1), slice(c0, c1)
         cols = np.flatnonzero((self.col_hi >= x0 - pad) & (self.col_lo <= x1 + pad))
         rows = np.flatnonzero((self.row_hi >= y0 - pad) & (self.row_lo <= y1 + pad))
         if cols.size == 0 or rows.size == 0:

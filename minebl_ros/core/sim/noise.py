@@ -335,39 +335,48 @@ def motion_blur_mosaic(
     """Blur an RGGB mosaic (H, W) along its per-pixel image motion over the exposure.
 
     flow_half (H//2, W//2, 2): image motion (sensor px) from mid-exposure to its end, so the
-    exposure spans -flow_half .. +flow_half. The four Bayer sites of each 2 x 2 cell are stacked
-    as a 4-channel half-resolution image and resampled together; each tile gets n ~ its blur
-    length samples, and tiles blurred by less than a sensor pixel are left alone.
+    exposure spans -flow_half .. +flow_half. Per tile of 2 x 2 Bayer cells, the four sites of each
+    cell (with a margin the motion can reach) are stacked as a 4-channel half-resolution image and
+    resampled together with n ~ the blur length samples; tiles blurred by less than a sensor pixel
+    are left alone.
     """
     h2, w2 = raw.shape[0] // 2, raw.shape[1] // 2
     fp = flow_half[:h2, :w2] * np.float32(0.5)  # in half-resolution (plane) pixels
     mag = np.maximum(np.abs(fp[..., 0]), np.abs(fp[..., 1]))
     if float(mag.max(initial=0.0)) < 0.25:
         return raw
-    cells = raw[: 2 * h2, : 2 * w2].reshape(h2, 2, w2, 2).transpose(0, 2, 1, 3).reshape(h2, w2, 4)
-    cells = np.ascontiguousarray(cells)
-    out = cells.copy()
+    blurred = None
     th, tw = tile
     for r0 in range(0, h2, th):
         for c0 in range(0, w2, tw):
-            sl = (slice(r0, min(r0 + th, h2)), slice(c0, min(c0 + tw, w2)))
-            length = 2.0 * float(mag[sl].max())
+            r1, c1 = min(r0 + th, h2), min(c0 + tw, w2)
+            peak = float(mag[r0:r1, c0:c1].max())
+            length = 2.0 * peak
             if length < 0.5:
                 continue
             n = int(min(max_samples, math.ceil(length) + 1))
-            gx, gy = np.meshgrid(
-                np.arange(sl[1].start, sl[1].stop, dtype=np.float32),
-                np.arange(sl[0].start, sl[0].stop, dtype=np.float32),
+            m = int(math.ceil(peak)) + 2  # margin the samples can reach
+            a0, a1, b0, b1 = max(r0 - m, 0), min(r1 + m, h2), max(c0 - m, 0), min(c1 + m, w2)
+            src = raw[2 * a0 : 2 * a1, 2 * b0 : 2 * b1]
+            cells = np.ascontiguousarray(src.reshape(a1 - a0, 2, b1 - b0, 2).transpose(0, 2, 1, 3)).reshape(
+                a1 - a0, b1 - b0, 4
             )
-            fu, fv = fp[sl][..., 0], fp[sl][..., 1]
-            acc = np.zeros((gx.shape[0], gx.shape[1], 4), np.float32)
+            gx, gy = np.meshgrid(
+                np.arange(c0 - b0, c1 - b0, dtype=np.float32), np.arange(r0 - a0, r1 - a0, dtype=np.float32)
+            )
+            fu, fv = fp[r0:r1, c0:c1, 0], fp[r0:r1, c0:c1, 1]
+            acc = np.zeros((r1 - r0, c1 - c0, 4), np.float32)
             for k in range(n):
                 s = np.float32(2.0 * k / (n - 1) - 1.0)
                 acc += cv2.remap(
                     cells, gx - s * fu, gy - s * fv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
                 )
             acc *= np.float32(1.0 / n)
-            out[sl] = acc
-    blurred = raw.copy()
-    blurred[: 2 * h2, : 2 * w2] = out.reshape(h2, w2, 2, 2).transpose(0, 2, 1, 3).reshape(2 * h2, 2 * w2)
-    return blurred
+            if blurred is None:
+                blurred = raw.copy()
+            blurred[2 * r0 : 2 * r1, 2 * c0 : 2 * c1] = (
+                acc.reshape(r1 - r0, c1 - c0, 2, 2)
+                .transpose(0, 2, 1, 3)
+                .reshape(2 * (r1 - r0), 2 * (c1 - c0))
+            )
+    return raw if blurred is None else blurred
