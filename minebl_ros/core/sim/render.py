@@ -50,7 +50,6 @@ from minebl_ros.core.sim.geometry import (
     ellipse_of_sphere,
 )
 from minebl_ros.core.sim.noise import (
-    D455_BASELINE_M,
     D455_MAX_DEPTH_M,
     D455_MIN_DEPTH_M,
     DepthDiagnostics,
@@ -59,7 +58,6 @@ from minebl_ros.core.sim.noise import (
     color_sensor_raw,
     infra_sensor,
     motion_blur_mosaic,
-    standard_normal,
     stereo_depth_mm,
 )
 from minebl_ros.core.sim.scenario import LIGHT_SOURCES, Scenario, TargetSpec
@@ -1011,12 +1009,10 @@ def _mirrored(s: Solid) -> Solid:
 
 
 __all__ = [
-    "D455_BASELINE_M",
     "DistractorTruth",
     "NodeTruth",
     "SimFrame",
     "SimulatorError",
     "TargetTruth",
     "TunnelSimulator",
-    "standard_normal",
 ]
