@@ -402,7 +402,8 @@ def test_equipment_carries_its_ball_on_a_mast_above_the_roof() -> None:
     f = sim.frame(0)
     (n,) = f.visible  # 4.8 m away, seen over the roof's front edge
     assert n.id == "car" and n.kind == "target"
-    roof = f.camera_in_map.inverse().apply(np.array([5.4, 0.5, 0.9]))  # on the box front face (x = 6 - 1.2 / 2)
+    front = np.array([5.4, 0.5, 0.9])  # on the box's front face, x = 6 - 1.2 / 2
+    roof = f.camera_in_map.inverse().apply(front)
     u, v = project(roof, sim.intrinsics)[0]
     assert f.depth_mm[int(round(v)), int(round(u))] / 1000.0 == pytest.approx(roof[2], abs=0.05)
     assert f.color[int(round(v)), int(round(u))].mean() < f.color[int(round(n.v)), int(round(n.u))].mean()
