@@ -1,0 +1,456 @@
+"""Scoring of a replayed bag against its ground truth (ROS-free): pairing, statistics, summary.json, plots.
+
+Inputs are plain samples (stamps in ns, positions in the map frame); :mod:`minebl_ros.cli`'s
+``eval`` builds them from the recorded outputs (live) or the in-process pipeline (offline) and
+from the bag's ground truth. Plots use matplotlib's Agg backend, so no display is needed.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from minebl_ros.core.metrics import pair_by_stamp, wrap_angle
+
+PAPER_REFERENCES = {
+    "corridor": {"median": 0.127, "p90": 0.256},
+    "underground": {"median": 0.148, "p90": 0.276},
+}
+"""MineBL (Qu et al., Sensors 2022), Figures 13 and 14: robot position error (m)."""
+
+PAIR_TOLERANCE_NS = 1_000_000
+"""Estimates and truths pair when their header stamps agree within 1 ms (the pipeline keeps stamps)."""
+
+TARGET_GATE_M = 1.0
+"""An estimated target further than this from every true target at its stamp is a false target."""
+
+
+@dataclass(frozen=True)
+class PoseSample:
+    stamp_ns: int
+    position: np.ndarray
+    yaw: float
+    cov: np.ndarray | None = None  # 6x6 (x y z roll pitch yaw) or None
+
+
+@dataclass(frozen=True)
+class TargetSample:
+    stamp_ns: int
+    target_id: str
+    position: np.ndarray
+
+
+@dataclass
+class EvalInput:
+    """Everything one evaluation scores; truths empty when the bag has no ground truth."""
+
+    frames: Sequence[int]  # stamps of the camera frames replayed
+    poses: Sequence[PoseSample]
+    truths: Sequence[PoseSample] = ()
+    targets: Sequence[TargetSample] = ()
+    target_truths: Sequence[TargetSample] = ()
+    visible_anchors: dict[int, int] = field(default_factory=dict)  # frame stamp -> anchors in view (truth)
+    latencies: Sequence[float] = ()  # s, camera frame published -> pose received (live only)
+    range_frames: int = 0
+    duration_s: float = 0.0  # bag duration
+
+
+def stats(values: Sequence[float] | np.ndarray) -> dict[str, float | int | None]:
+    """count, median, p90, p95, max, mean of values (None when there are none)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {"count": 0, "median": None, "p90": None, "p95": None, "max": None, "mean": None}
+    return {
+        "count": int(v.size),
+        "median": float(np.median(v)),
+        "p90": float(np.percentile(v, 90)),
+        "p95": float(np.percentile(v, 95)),
+        "max": float(np.max(v)),
+        "mean": float(np.mean(v)),
+    }
+
+
+def pair_poses(
+    poses: Sequence[PoseSample], truths: Sequence[PoseSample], tolerance_ns: int = PAIR_TOLERANCE_NS
+) -> list[tuple[int, int]]:
+    """Index pairs (pose, truth) by header stamp; each truth used once (the first pose at a stamp)."""
+    pairs, used = [], set()
+    for i, j in pair_by_stamp([p.stamp_ns for p in poses], [t.stamp_ns for t in truths], tolerance_ns):
+        if j not in used:
+            used.add(j)
+            pairs.append((i, j))
+    return pairs
+
+
+def pose_errors(poses: Sequence[PoseSample], truths: Sequence[PoseSample]) -> dict[str, np.ndarray]:
+    """Per paired pose: stamp, position error (m), absolute yaw error (rad), position NEES (NaN without cov)."""
+    pairs = pair_poses(poses, truths)
+    stamps = np.array([poses[i].stamp_ns for i, _ in pairs], dtype=np.int64)
+    diffs = np.array([poses[i].position - truths[j].position for i, j in pairs]).reshape(-1, 3)
+    yaw = np.abs(wrap_angle([poses[i].yaw - truths[j].yaw for i, j in pairs])).reshape(-1)
+    nees = []
+    for d, (i, _) in zip(diffs, pairs, strict=True):
+        cov = poses[i].cov
+        try:
+            nees.append(float(d @ np.linalg.solve(cov[:3, :3], d)) if cov is not None else np.nan)
+        except np.linalg.LinAlgError:
+            nees.append(np.nan)
+    return {"stamps": stamps, "errors": np.linalg.norm(diffs, axis=1), "yaw": yaw, "nees": np.array(nees)}
+
+
+def target_errors(
+    targets: Sequence[TargetSample], truths: Sequence[TargetSample], gate: float = TARGET_GATE_M
+) -> tuple[np.ndarray, int]:
+    """Errors (m) of estimated targets matched to true ones at the same stamp (minimum-cost, gated).
+
+    Estimated ids (from tracking) and true ids differ, so targets are matched by position per
+    stamp. Returns the matched errors and the number of estimates that matched no true target.
+    """
+    by_stamp: dict[int, list[np.ndarray]] = {}
+    for t in truths:
+        by_stamp.setdefault(t.stamp_ns, []).append(np.asarray(t.position, dtype=float))
+    truth_stamps = sorted(by_stamp)
+    est_by_stamp: dict[int, list[np.ndarray]] = {}
+    for t in targets:
+        est_by_stamp.setdefault(t.stamp_ns, []).append(np.asarray(t.position, dtype=float))
+    errors, unmatched = [], 0
+    est_stamps = sorted(est_by_stamp)
+    pairs = pair_by_stamp(est_stamps, truth_stamps, PAIR_TOLERANCE_NS)
+    paired = dict(pairs)
+    for i, s in enumerate(est_stamps):
+        est = np.array(est_by_stamp[s])
+        if i not in paired:
+            unmatched += len(est)
+            continue
+        tru = np.array(by_stamp[truth_stamps[paired[i]]])
+        cost = np.linalg.norm(est[:, None, :] - tru[None, :, :], axis=2)
+        rows, cols = linear_sum_assignment(cost)
+        ok = cost[rows, cols] <= gate
+        errors.extend(cost[rows, cols][ok].tolist())
+        unmatched += len(est) - int(ok.sum())
+    return np.array(errors), unmatched
+
+
+def evaluate(data: EvalInput, name: str = "", mode: str = "") -> dict[str, Any]:
+    """The summary (what summary.json holds) of one evaluation."""
+    frames = len(data.frames)
+    poses = len(data.poses)
+    summary: dict[str, Any] = {
+        "bag": name,
+        "mode": mode,
+        "frames": frames,
+        "poses": poses,
+        "range_frames": int(data.range_frames),
+        "target_estimates": len(data.targets),
+        "duration_s": float(data.duration_s),
+        "pose_rate_hz": poses / data.duration_s if data.duration_s > 0 else None,
+        "availability": None,
+        "availability_4_anchors": None,
+        "ground_truth": bool(data.truths),
+        "position_error_m": stats([]),
+        "yaw_error_deg": stats([]),
+        "nees_per_axis_mean": None,
+        "target_error_m": stats([]),
+        "false_targets": None,
+        "latency_s": stats(data.latencies),
+        "position_sigma_m": stats([np.sqrt(np.trace(p.cov[:3, :3])) for p in data.poses if p.cov is not None]),
+        "paper_references_m": PAPER_REFERENCES,
+        "note": "",
+    }
+    pose_stamps = np.array(sorted({p.stamp_ns for p in data.poses}), dtype=np.int64)
+    if frames:
+        with_pose = [s for s in data.frames if _has(pose_stamps, s)]
+        summary["availability"] = len(with_pose) / frames
+        seen4 = [s for s in data.frames if data.visible_anchors.get(s, 0) >= 4]
+        if seen4:
+            summary["availability_4_anchors"] = sum(_has(pose_stamps, s) for s in seen4) / len(seen4)
+        summary["frames_4_anchors"] = len(seen4)
+    if not data.truths:
+        summary["note"] = "the bag has no ground truth (/minebl/ground_truth/pose): no error can be computed"
+        return summary
+    pe = pose_errors(data.poses, data.truths)
+    summary["position_error_m"] = stats(pe["errors"])
+    summary["yaw_error_deg"] = stats(np.degrees(pe["yaw"]))
+    finite = pe["nees"][np.isfinite(pe["nees"])]
+    summary["nees_per_axis_mean"] = float(np.mean(finite) / 3) if finite.size else None
+    summary["series"] = {
+        "t_s": ((pe["stamps"] - min(data.frames)) * 1e-9).tolist() if frames else [],
+        "position_error_m": pe["errors"].tolist(),
+    }
+    if data.target_truths:
+        te, false_targets = target_errors(data.targets, data.target_truths)
+        summary["target_error_m"] = stats(te)
+        summary["false_targets"] = false_targets
+    return summary
+
+
+def _has(sorted_stamps: np.ndarray, s: int, tolerance_ns: int = PAIR_TOLERANCE_NS) -> bool:
+    k = int(np.searchsorted(sorted_stamps, s))
+    return any(0 <= c < sorted_stamps.size and abs(int(sorted_stamps[c]) - s) <= tolerance_ns for c in (k - 1, k))
+
+
+def check_bounds(summary: dict[str, Any], max_median: float | None, max_p95: float | None) -> list[str]:
+    """One message per bound the summary exceeds (an error statistic that is missing exceeds it)."""
+    out = []
+    pe = summary["position_error_m"]
+    for key, bound in (("median", max_median), ("p95", max_p95)):
+        if bound is None:
+            continue
+        value = pe.get(key)
+        if value is None:
+            out.append(f"{key} position error unavailable (no paired poses), bound {bound:.3f} m")
+        elif value > bound:
+            out.append(f"{key} position error {value:.3f} m exceeds {bound:.3f} m")
+    return out
+
+
+def write_summary(summary: dict[str, Any], path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    return path
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_cdf(errors: Sequence[float], path: Path, title: str = "") -> Path:
+    """Empirical CDF of position errors (cm) with the paper's median and p90 reference points."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    e = np.sort(np.asarray(errors, dtype=float)) * 100
+    if e.size:
+        ax.step(
+            np.concatenate([[0], e]),
+            np.concatenate([[0], np.arange(1, e.size + 1) / e.size]),
+            where="post",
+            label=f"this run (n={e.size})",
+        )
+    else:
+        ax.text(0.5, 0.5, "no paired poses", transform=ax.transAxes, ha="center")
+    for (name, ref), marker in zip(PAPER_REFERENCES.items(), ("o", "s"), strict=True):
+        ax.plot(
+            [ref["median"] * 100, ref["p90"] * 100],
+            [0.5, 0.9],
+            marker=marker,
+            linestyle="none",
+            label=f"paper {name} (median {ref['median'] * 100:.1f}, p90 {ref['p90'] * 100:.1f} cm)",
+        )
+    ax.set_xlabel("robot position error (cm)")
+    ax.set_ylabel("CDF")
+    ax.set_ylim(0, 1.02)
+    ax.set_xlim(left=0)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title(title or "position error CDF")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_over_time(t_s: Sequence[float], errors: Sequence[float], path: Path, title: str = "") -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3), dpi=100)
+    if len(errors):
+        ax.plot(np.asarray(t_s), np.asarray(errors) * 100, marker=".", linewidth=1)
+    else:
+        ax.text(0.5, 0.5, "no paired poses", transform=ax.transAxes, ha="center")
+    ax.set_xlabel("time since first frame (s)")
+    ax.set_ylabel("position error (cm)")
+    ax.set_ylim(bottom=0)
+    ax.grid(True, alpha=0.3)
+    ax.set_title(title or "position error over time")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def write_report(summary: dict[str, Any], out: Path) -> dict[str, Path]:
+    """summary.json, error_cdf.png and error_over_time.png in out."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    series = summary.get("series", {"t_s": [], "position_error_m": []})
+    title = f"{summary.get('bag', '')} ({summary.get('mode', '')})"
+    return {
+        "summary": write_summary(summary, out / "summary.json"),
+        "cdf": plot_cdf(series["position_error_m"], out / "error_cdf.png", title),
+        "over_time": plot_over_time(series["t_s"], series["position_error_m"], out / "error_over_time.png", title),
+    }
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """A few lines for the terminal."""
+    lines = [f"frames {summary['frames']}, poses {summary['poses']}"]
+    if summary["availability"] is not None:
+        lines[0] += f", availability {summary['availability']:.0%}"
+    if summary.get("availability_4_anchors") is not None:
+        lines[0] += f" ({summary['availability_4_anchors']:.0%} of frames seeing >= 4 anchors)"
+    pe = summary["position_error_m"]
+    if pe["count"]:
+        y = summary["yaw_error_deg"]
+        lines.append(
+            f"position error: median {pe['median']:.3f} m, p90 {pe['p90']:.3f} m, p95 {pe['p95']:.3f} m, "
+            f"max {pe['max']:.3f} m; yaw median {y['median']:.2f} deg"
+        )
+    if summary["target_error_m"]["count"]:
+        te = summary["target_error_m"]
+        lines.append(
+            f"targets: {te['count']} matched, median {te['median']:.3f} m, p95 {te['p95']:.3f} m, "
+            f"{summary['false_targets']} unmatched"
+        )
+    if summary["latency_s"]["count"]:
+        lines.append(f"latency camera-to-pose: median {1000 * summary['latency_s']['median']:.0f} ms")
+    if summary["note"]:
+        lines.append(f"note: {summary['note']}")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# From bags (rosbags only, no rclpy)
+
+POSE_TOPIC = "/minebl/pose"
+TARGETS_TOPIC = "/minebl/targets"
+RANGES_TOPIC = "/minebl/ranges"
+DETECTIONS_TOPIC = "/minebl/detections"
+OUTPUT_TOPICS = (POSE_TOPIC, TARGETS_TOPIC, RANGES_TOPIC, DETECTIONS_TOPIC)
+"""What the pipeline publishes and ``minebl eval`` records."""
+
+
+def _pose_sample(stamp: int, transform: Any, cov: np.ndarray | None = None) -> PoseSample:
+    return PoseSample(stamp, np.asarray(transform.translation, dtype=float), float(transform.yaw()), cov)
+
+
+def bag_ground_truth(bag: Path) -> EvalInput:
+    """Frame stamps (colour images) and ground truth of a bag, as an EvalInput without estimates."""
+    from minebl_ros.bag import topics as T
+    from minebl_ros.bag.convert import detections_from_msg, pose_to_transform, stamp_ns, targets_from_msg
+    from minebl_ros.bag.reader import BagError, bag_info, read_bag
+
+    info = bag_info(bag)
+    if T.COLOR_IMAGE not in info.topics or T.DEPTH_IMAGE not in info.topics:
+        raise BagError(f"bag '{bag}' has no {T.COLOR_IMAGE} and {T.DEPTH_IMAGE}: nothing to replay")
+    data = EvalInput(frames=[], poses=[], truths=[], duration_s=info.duration_s)
+    frames, truths, target_truths = [], [], []
+    wanted = [t for t in (T.GT_POSE, T.GT_TARGETS, T.GT_DETECTIONS) if t in info.topics]
+    for m in read_bag(bag, wanted):
+        s = stamp_ns(m.msg.header)
+        if m.topic == T.GT_POSE:
+            truths.append(_pose_sample(s, pose_to_transform(m.msg)))
+        elif m.topic == T.GT_TARGETS:
+            target_truths += [TargetSample(s, t.id, t.position) for t in targets_from_msg(m.msg)]
+        else:
+            data.visible_anchors[s] = sum(1 for n in detections_from_msg(m.msg) if n.kind == "anchor")
+    # Colour stamps only: the headers are what pair, so skip deserialising the images.
+    for m in read_bag(bag, [T.COLOR_IMAGE], raw=True):
+        frames.append(cdr_header_stamp(m.msg))
+    data.frames, data.truths, data.target_truths = frames, truths, target_truths
+    # Ground-truth detections are stamped like the frames; key them by the frame stamp they pair with.
+    return data
+
+
+def cdr_header_stamp(raw: bytes) -> int:
+    """Header stamp (ns) of a little- or big-endian CDR message that starts with std_msgs/Header."""
+    little = raw[1] == 1
+    sec = int.from_bytes(raw[4:8], "little" if little else "big", signed=True)
+    nsec = int.from_bytes(raw[8:12], "little" if little else "big")
+    return sec * 1_000_000_000 + nsec
+
+
+def recorded_outputs(bag: Path) -> tuple[list[PoseSample], list[TargetSample], int]:
+    """Poses, targets and the number of range frames in a bag recorded from the pipeline."""
+    from minebl_ros.bag.convert import pose_to_transform, stamp_ns
+    from minebl_ros.bag.reader import bag_info, read_bag
+
+    have = bag_info(bag).topics
+    poses, targets, ranges = [], [], 0
+    for m in read_bag(bag, [t for t in (POSE_TOPIC, TARGETS_TOPIC, RANGES_TOPIC) if t in have]):
+        s = stamp_ns(m.msg.header)
+        if m.topic == POSE_TOPIC:
+            cov = np.reshape(np.asarray(m.msg.pose.covariance, dtype=float), (6, 6))
+            poses.append(_pose_sample(s, pose_to_transform(m.msg), cov))
+        elif m.topic == TARGETS_TOPIC:
+            for t in m.msg.targets:
+                targets.append(TargetSample(s, str(t.id), np.array([t.position.x, t.position.y, t.position.z])))
+        else:
+            ranges += 1
+    return poses, targets, ranges
+
+
+@dataclass(frozen=True)
+class OfflineSetup:
+    """What the nodes are parameterised with, for the in-process run."""
+
+    anchors: Any  # core AnchorMap
+    initial_pose: Any  # Transform, base_link in map
+    camera_in_base: Any  # Transform
+    min_score: float = 0.2
+    max_detections: int = 64
+
+
+def run_offline_bag(
+    bag: Path, setup: OfflineSetup, config: Any = None
+) -> tuple[list[PoseSample], list[TargetSample], int]:
+    """The nodes' core pipeline in this process on a bag's frames (detector -> ranging -> solver).
+
+    The same functions the nodes call, in their order, with each pose feeding the next frame's
+    anchor prediction as /minebl/pose feeds the ranging node. Deterministic.
+    """
+    from minebl_ros.bag.reader import iter_frames
+    from minebl_ros.core.association import PosePredictor, TargetTracker
+    from minebl_ros.core.detection.classical import detect_nodes
+    from minebl_ros.core.localizer import label_nodes, node_ranges, solve_pose, solve_targets
+    from minebl_ros.core.offline import OfflineConfig, depth_mm_to_m
+    from minebl_ros.core.ranging import measure_nodes
+
+    cfg = config or OfflineConfig()
+    predictor = PosePredictor(setup.initial_pose, cfg.reinit_after_s)
+    tracker = TargetTracker(gate=cfg.target_gate, prefix="target_")
+    anchors = setup.anchors
+    poses, targets, ranges_count = [], [], 0
+    for f in iter_frames(bag):
+        dets = [d for d in detect_nodes(f.color, cfg.detector) if d.score >= setup.min_score]
+        dets = sorted(dets, key=lambda d: -d.score)[: setup.max_detections]
+        uvr = np.array([(d.u, d.v, d.radius) for d in dets], dtype=float).reshape(-1, 3)
+        measured = [
+            m for m in measure_nodes(uvr, depth_mm_to_m(f.depth_mm), f.intrinsics, cfg.ranging) if m is not None
+        ]
+        t = f.stamp_ns * 1e-9
+        base, age, dropped = predictor.predict(t)
+        if dropped:
+            tracker.reset()
+        gate = cfg.association_gate + cfg.max_speed * age
+        nodes = label_nodes(measured, base @ setup.camera_in_base, anchors, gate, tracker, t)
+        ranges = node_ranges(nodes, set(anchors.ids))
+        ranges_count += 1
+        try:
+            pose = solve_pose(
+                nodes,
+                ranges,
+                anchors,
+                setup.camera_in_base,
+                method=cfg.method,
+                pose_method=cfg.pose_method,
+                min_anchors=cfg.min_anchors,
+            )
+            sols = solve_targets(ranges, anchors, method=cfg.method, min_anchors=cfg.min_anchors)
+        except ValueError:
+            continue
+        predictor.update(pose.base_in_map, t)
+        poses.append(_pose_sample(f.stamp_ns, pose.base_in_map, np.asarray(pose.covariance, dtype=float)))
+        targets += [TargetSample(f.stamp_ns, str(s.id), np.asarray(s.position, dtype=float)) for s in sols]
+    return poses, targets, ranges_count
