@@ -1,0 +1,156 @@
+"""Record live topics to a rosbag2 MCAP bag without rosbag2: raw CDR subscriptions, rosbags' Writer.
+
+Each connection is written with its message definition from our typestore (Jazzy types plus
+minebl_msgs from the package's own .msg files), so ``ros2 bag info``, rosbags and Foxglove can
+open the bag. Topics are found by graph discovery: named topics are subscribed as soon as they
+appear; with no topics given, every topic that appears is recorded.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import StoragePlugin, Writer
+
+from minebl_ros.bag.types import typestore
+from minebl_ros.ros import qos
+from minebl_ros.ros.player import message_class, topic_qos
+
+SKIP_ALWAYS = ("/rosout", "/parameter_events")
+"""Not recorded unless asked for by name."""
+
+
+class RecorderError(ValueError):
+    """The output cannot be written (exists, or a type this install does not know)."""
+
+
+def _bag_qos(profile: QoSProfile) -> Qos:
+    return Qos(
+        history=QosHistory.KEEP_LAST,
+        depth=int(profile.depth),
+        reliability=QosReliability.RELIABLE
+        if profile.reliability == ReliabilityPolicy.RELIABLE
+        else QosReliability.BEST_EFFORT,
+        durability=QosDurability.TRANSIENT_LOCAL
+        if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        else QosDurability.VOLATILE,
+        deadline=QosTime(0, 0),
+        lifespan=QosTime(0, 0),
+        liveliness=QosLiveliness.SYSTEM_DEFAULT,
+        liveliness_lease_duration=QosTime(0, 0),
+        avoid_ros_namespace_conventions=False,
+    )
+
+
+class BagRecorder(Node):
+    """Subscribes (raw) to topics as they appear and writes what arrives to ``out`` (MCAP).
+
+    ``counts`` holds messages written per topic, ``receive_times`` the monotonic arrival time and
+    log time of each (for latency). Call :meth:`close` (or destroy_node) to finish the bag.
+    """
+
+    def __init__(
+        self,
+        out: Path,
+        topics: Iterable[str] | None = None,
+        discover_period: float = 0.2,
+        **kwargs: Any,
+    ) -> None:
+        out = Path(out)
+        if out.exists():
+            raise RecorderError(f"output '{out}' exists; rosbag2 bags are written to a new directory")
+        if not out.parent.exists():
+            raise RecorderError(f"directory '{out.parent}' does not exist")
+        super().__init__("minebl_recorder", **kwargs)
+        self.out = out
+        self.wanted = list(topics) if topics else None
+        self._store = typestore()
+        self._writer = Writer(self.out, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+        self._lock = threading.Lock()
+        self._conns: dict[str, Any] = {}
+        self._subs: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+        self.receive_times: dict[str, list[tuple[float, int]]] = {}
+        self.last_message = time.monotonic()
+        self.skipped: dict[str, str] = {}
+        self._closed = False
+        self.discover()
+        self._timer = self.create_timer(discover_period, self.discover)
+
+    def discover(self) -> None:
+        """Subscribe to wanted topics that have appeared in the graph since the last call."""
+        for name, types in self.get_topic_names_and_types():
+            if name in self._subs or name in self.skipped:
+                continue
+            if self.wanted is not None and name not in self.wanted:
+                continue
+            if self.wanted is None and name in SKIP_ALWAYS:
+                continue
+            msgtype = types[0]
+            if msgtype not in self._store.fielddefs:
+                self.skipped[name] = f"type {msgtype} is not in the typestore"
+                self.get_logger().warning(f"not recording {name}: {self.skipped[name]}")
+                continue
+            try:
+                cls = message_class(msgtype)
+            except ValueError as exc:
+                self.skipped[name] = str(exc)
+                continue
+            profile = self._offered_qos(name)
+            with self._lock:
+                self._conns[name] = self._writer.add_connection(
+                    name, msgtype, typestore=self._store, offered_qos_profiles=[_bag_qos(profile)]
+                )
+            self.counts[name] = 0
+            self.receive_times[name] = []
+            self._subs[name] = self.create_subscription(
+                cls, name, lambda data, topic=name: self._on_message(topic, data), profile, raw=True
+            )
+
+    def _offered_qos(self, topic: str) -> QoSProfile:
+        """Best effort if any publisher offers only that (a reliable reader would not match it), latched
+        when every publisher is transient local; else our default for the topic."""
+        infos = self.get_publishers_info_by_topic(topic)
+        base = topic_qos(topic)
+        if not infos:
+            return base
+        reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+        latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+        if latched and reliable:
+            return qos.LATCHED
+        if not reliable:
+            return qos.SENSOR
+        return QoSProfile(depth=max(base.depth, 10), reliability=ReliabilityPolicy.RELIABLE)
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        now = self.get_clock().now().nanoseconds
+        with self._lock:
+            if self._closed:
+                return
+            self._writer.write(self._conns[topic], now, bytes(data))
+            self.counts[topic] += 1
+            self.receive_times[topic].append((time.monotonic(), now))
+        self.last_message = time.monotonic()
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._writer.close()
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
