@@ -19,15 +19,15 @@ rosbag2_bagfile_information:
       \    spacing_m: 3.0\n  wet_patches:\n    count: 3\n    depth_loss: 0.3\n   \
       \ size_m:\n    - 0.3\n    - 0.8\nduration_s: 6.0\nheight: 480\nhfov_deg: 90.0\n\
       infra: true\nlighting:\n  ambient: led\n  lamp_cd: 1500.0\n  lux: 250.0\nname:
-      corridor\nrate_hz: 3.0\nrobot:\n  dwell_s: 3.0\n  speed: 0.5\n  start_x: 1.0\n\
-      \  start_y: 0.0\n  yaw_amplitude_deg: 3.0\n  yaw_period_s: 8.0\nseed: 21\ntargets:\n\
-      - bob_amplitude: 0.02\n  height: 1.45\n  id: 101\n  speed: 0.45\n  start_x:
-      4.0\n  start_y: 0.45\n  sway_amplitude: 0.08\n- bob_amplitude: 0.02\n  height:
-      1.4\n  id: 102\n  speed: 0.55\n  start_x: 8.0\n  start_y: -0.5\n  sway_amplitude:
-      0.08\ntunnel:\n  end_rgb:\n  - 0.6\n  - 0.58\n  - 0.55\n  floor_rgb:\n  - 0.4\n\
-      \  - 0.37\n  - 0.33\n  height: 2.8\n  length: 30.0\n  roof_rgb:\n  - 0.8\n \
-      \ - 0.8\n  - 0.78\n  shape: box\n  texture_contrast: 0.35\n  wall_rgb:\n  -
-      0.74\n  - 0.73\n  - 0.69\n  width: 2.4\nwidth: 848\n"
+      corridor\nnoise:\n  disparity_offset_px: 0.05\nrate_hz: 3.0\nrobot:\n  dwell_s:
+      3.0\n  speed: 0.5\n  start_x: 1.0\n  start_y: 0.0\n  yaw_amplitude_deg: 3.0\n\
+      \  yaw_period_s: 8.0\nseed: 21\ntargets:\n- bob_amplitude: 0.02\n  height: 1.45\n\
+      \  id: 101\n  speed: 0.45\n  start_x: 4.0\n  start_y: 0.45\n  sway_amplitude:
+      0.08\n- bob_amplitude: 0.02\n  height: 1.4\n  id: 102\n  speed: 0.55\n  start_x:
+      8.0\n  start_y: -0.5\n  sway_amplitude: 0.08\ntunnel:\n  end_rgb:\n  - 0.6\n\
+      \  - 0.58\n  - 0.55\n  floor_rgb:\n  - 0.4\n  - 0.37\n  - 0.33\n  height: 2.8\n\
+      \  length: 30.0\n  roof_rgb:\n  - 0.8\n  - 0.8\n  - 0.78\n  shape: box\n  texture_contrast:
+      0.35\n  wall_rgb:\n  - 0.74\n  - 0.73\n  - 0.69\n  width: 2.4\nwidth: 848\n"
     minebl.seed: '21'
     minebl.start_s: '2.0'
     minebl.start_time_ns: '1735689600000000000'

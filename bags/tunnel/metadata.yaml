@@ -25,18 +25,19 @@ rosbag2_bagfile_information:
       \  workers:\n  - height: 1.6\n    speed: 0.2\n    start_x: 15.0\n    start_y:
       -1.6\n    strips: true\n    walk_max_x: 18.0\n    walk_min_x: 13.0\nduration_s:
       6.0\nheight: 480\nhfov_deg: 90.0\ninfra: true\nlighting:\n  ambient: sodium\n\
-      \  lamp_cd: 1500.0\n  lux: 50.0\nname: tunnel\nrate_hz: 3.0\nrobot:\n  bump_deg:
-      0.6\n  dwell_s: 3.0\n  speed: 0.5\n  start_x: 1.0\n  start_y: 0.0\n  yaw_amplitude_deg:
-      4.0\n  yaw_period_s: 8.0\nseed: 31\ntargets:\n- bob_amplitude: 0.02\n  height:
-      1.4\n  id: 101\n  speed: 0.45\n  start_x: 4.0\n  start_y: 0.9\n  strips: true\n\
-      - bob_amplitude: 0.02\n  height: 1.45\n  id: 102\n  speed: 0.55\n  start_x:
-      7.0\n  start_y: -1.0\n  strips: true\n  sway_amplitude: 0.15\n- body_length:
-      1.6\n  body_radius: 0.45\n  height: 1.3\n  id: 201\n  kind: equipment\n  speed:
-      0.3\n  start_x: 12.0\n  start_y: 1.3\n  strips: true\ntunnel:\n  end_rgb:\n\
-      \  - 0.12\n  - 0.12\n  - 0.12\n  floor_rgb:\n  - 0.16\n  - 0.15\n  - 0.14\n\
-      \  height: 3.4\n  length: 40.0\n  roof_rgb:\n  - 0.4\n  - 0.4\n  - 0.38\n  shape:
-      arch\n  texture_contrast: 1.3\n  wall_height: 2.2\n  wall_rgb:\n  - 0.42\n \
-      \ - 0.41\n  - 0.39\n  width: 5.0\nwidth: 848\n"
+      \  lamp_cd: 1500.0\n  lux: 50.0\nname: tunnel\nnoise:\n  disparity_offset_px:
+      0.05\nrate_hz: 3.0\nrobot:\n  bump_deg: 0.6\n  dwell_s: 3.0\n  speed: 0.5\n\
+      \  start_x: 1.0\n  start_y: 0.0\n  yaw_amplitude_deg: 4.0\n  yaw_period_s: 8.0\n\
+      seed: 31\ntargets:\n- bob_amplitude: 0.02\n  height: 1.4\n  id: 101\n  speed:
+      0.45\n  start_x: 4.0\n  start_y: 0.9\n  strips: true\n- bob_amplitude: 0.02\n\
+      \  height: 1.45\n  id: 102\n  speed: 0.55\n  start_x: 7.0\n  start_y: -1.0\n\
+      \  strips: true\n  sway_amplitude: 0.15\n- body_length: 1.6\n  body_radius:
+      0.45\n  height: 1.3\n  id: 201\n  kind: equipment\n  speed: 0.3\n  start_x:
+      12.0\n  start_y: 1.3\n  strips: true\ntunnel:\n  end_rgb:\n  - 0.12\n  - 0.12\n\
+      \  - 0.12\n  floor_rgb:\n  - 0.16\n  - 0.15\n  - 0.14\n  height: 3.4\n  length:
+      40.0\n  roof_rgb:\n  - 0.4\n  - 0.4\n  - 0.38\n  shape: arch\n  texture_contrast:
+      1.3\n  wall_height: 2.2\n  wall_rgb:\n  - 0.42\n  - 0.41\n  - 0.39\n  width:
+      5.0\nwidth: 848\n"
     minebl.seed: '31'
     minebl.start_s: '2.0'
     minebl.start_time_ns: '1735689600000000000'
