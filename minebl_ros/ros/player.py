@@ -1,12 +1,15 @@
 """Publish a rosbag2 bag's messages on live topics, paced by their recorded times (no rosbag2 wheel).
 
 Messages go out as the recorded CDR bytes (rclpy publishes serialized data), so no conversion
-happens on the way; each topic's message class comes from its recorded type name.
+happens on the way; each topic's message class comes from its recorded type name and its QoS from
+what the bag recorded the publisher offering (our defaults where the bag has none). With
+``clock=True`` the bag's time goes out on /clock for nodes running with use_sim_time.
 """
 
 from __future__ import annotations
 
 import importlib
+import sys
 import threading
 import time
 from collections.abc import Iterable
@@ -14,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
 
 from minebl_ros.bag.types import MessageDefinitionError, check_connection
@@ -23,6 +26,9 @@ from minebl_ros.ros import qos
 CAMERA_PREFIX = "/camera/"
 LATCHED_TOPICS = ("/minebl/anchors",)
 PIPELINE_INPUTS = ("/camera/camera/color/image_raw", "/camera/camera/aligned_depth_to_color/image_raw")
+COLOR_TOPIC = PIPELINE_INPUTS[0]
+CLOCK_PERIOD_S = 0.01
+"""/clock is published at least this often (wall time) while waiting for the next message."""
 
 
 class PlayerError(ValueError):
@@ -44,6 +50,30 @@ def topic_qos(topic: str) -> QoSProfile:
     return qos.SENSOR if topic.startswith(CAMERA_PREFIX) else qos.RELIABLE
 
 
+def recorded_qos(qos_list) -> QoSProfile | None:
+    """The rclpy profile of the first QoS a bag recorded for a topic (rosbags Qos), None when there is none."""
+    if not qos_list:
+        return None
+    q = qos_list[0]
+    depth = int(getattr(q, "depth", 0) or 0)
+    reliable = getattr(q.reliability, "name", "") != "BEST_EFFORT"
+    latched = getattr(q.durability, "name", "") == "TRANSIENT_LOCAL"
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max(depth, 1 if latched else 5),
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+def header_stamp_ns(raw: bytes) -> int | None:
+    """Header stamp of a CDR message that starts with std_msgs/Header (None when too short)."""
+    if len(raw) < 12:
+        return None
+    order = "little" if raw[1] == 1 else "big"
+    return int.from_bytes(raw[4:8], order, signed=True) * 1_000_000_000 + int.from_bytes(raw[8:12], order)
+
+
 class BagPlayer(Node):
     """Plays one bag on a thread of its own; ``done`` is set when it finished (or was stopped)."""
 
@@ -54,15 +84,24 @@ class BagPlayer(Node):
         loop: bool = False,
         topics: Iterable[str] | None = None,
         exclude: Iterable[str] = (),
+        clock: bool = False,
+        start: float = 0.0,
+        duration: float | None = None,
+        progress: bool = False,
         **kwargs: Any,
     ) -> None:
-        super().__init__("minebl_player", **kwargs)
         if rate <= 0:
             raise PlayerError(f"rate must be positive, got {rate}")
+        if start < 0:
+            raise PlayerError(f"start must not be negative, got {start}")
+        if duration is not None and duration <= 0:
+            raise PlayerError(f"duration must be positive, got {duration}")
+        super().__init__("minebl_player", **kwargs)
         self.bag = Path(bag)
         if not self.bag.exists():
             raise PlayerError(f"bag '{self.bag}' does not exist")
         self.rate, self.loop = rate, loop
+        self.start_s, self.duration_s, self.progress = start, duration, progress
         self._reader = AnyReader([self.bag])
         try:
             self._reader.open()
@@ -80,11 +119,34 @@ class BagPlayer(Node):
                 check_connection(c)
             except MessageDefinitionError as exc:
                 raise PlayerError(str(exc)) from exc
+        from minebl_ros.bag.reader import BagError, bag_info
+
+        try:
+            recorded = {t.name: recorded_qos(t.qos) for t in bag_info(self.bag).topics.values()}
+        except BagError:
+            recorded = {}
+        self.qos = {c.topic: recorded.get(c.topic) or topic_qos(c.topic) for c in self._connections}
         self._pubs = {
-            c.topic: self.create_publisher(message_class(c.msgtype), c.topic, topic_qos(c.topic))
+            c.topic: self.create_publisher(message_class(c.msgtype), c.topic, self.qos[c.topic])
             for c in self._connections
         }
+        self._clock_pub = None
+        if clock:
+            from rosgraph_msgs.msg import Clock
+
+            self._clock_pub = self.create_publisher(Clock, "/clock", QoSProfile(depth=10))
+            self._clock_cls = Clock
+        t0 = self._reader.start_time
+        self._window = (
+            t0 + int(start * 1e9),
+            None if duration is None else t0 + int((start + duration) * 1e9),
+        )
+        self.total = sum(c.msgcount for c in self._connections)
         self.published = 0
+        self.published_by_topic: dict[str, int] = {c.topic: 0 for c in self._connections}
+        self.frame_times: dict[int, float] = {}
+        """Header stamp (ns) of each colour image played -> monotonic time it was published."""
+        self.bag_time_ns: int | None = None
         self.done = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -106,25 +168,61 @@ class BagPlayer(Node):
         finally:
             self.done.set()
 
+    def _publish_clock(self, t_ns: int) -> None:
+        self.bag_time_ns = t_ns
+        if self._clock_pub is not None:
+            msg = self._clock_cls()
+            msg.clock.sec, msg.clock.nanosec = divmod(int(t_ns), 1_000_000_000)
+            self._clock_pub.publish(msg)
+
+    def _wait_until(self, due: float, t_bag0: int, t_wall0: float) -> bool:
+        """Sleep until due (monotonic), ticking /clock; True when stopped meanwhile."""
+        while True:
+            delay = due - time.monotonic()
+            if delay <= 0:
+                return False
+            if self._clock_pub is None:
+                return self._stop.wait(delay)
+            if self._stop.wait(min(delay, CLOCK_PERIOD_S)):
+                return True
+            self._publish_clock(t_bag0 + int((time.monotonic() - t_wall0) * self.rate * 1e9))
+
     def _play_once(self) -> None:
         t_bag0 = None
         t_wall0 = time.monotonic()
-        for conn, t_ns, raw in self._reader.messages(connections=self._connections):
-            if self._stop.is_set() or not self.context.ok():
-                return
-            if t_bag0 is None:
-                t_bag0 = t_ns
-            due = t_wall0 + (t_ns - t_bag0) * 1e-9 / self.rate
-            delay = due - time.monotonic()
-            if delay > 0 and self._stop.wait(delay):
-                return
-            try:
-                self._pubs[conn.topic].publish(bytes(raw))
-            except Exception:  # noqa: BLE001 - publishers fail once SIGINT has shut the context
-                if not self.context.ok():
+        lo, hi = self._window
+        bar = _Progress(self.total, self.progress)
+        try:
+            for conn, t_ns, raw in self._reader.messages(connections=self._connections):
+                if self._stop.is_set() or not self.context.ok():
                     return
-                raise
-            self.published += 1
+                latched = conn.topic in LATCHED_TOPICS
+                if not latched and (t_ns < lo or (hi is not None and t_ns >= hi)):
+                    if hi is not None and t_ns >= hi:
+                        break
+                    continue
+                if t_bag0 is None:
+                    t_bag0 = max(t_ns, lo)
+                due = t_wall0 + (max(t_ns, t_bag0) - t_bag0) * 1e-9 / self.rate
+                if self._wait_until(due, t_bag0, t_wall0):
+                    return
+                data = bytes(raw)
+                try:
+                    self._publish_clock(max(t_ns, t_bag0))
+                    self._pubs[conn.topic].publish(data)
+                except Exception:  # noqa: BLE001 - publishers fail once SIGINT has shut the context
+                    if not self.context.ok():
+                        return
+                    raise
+                if conn.topic == COLOR_TOPIC:
+                    stamp = header_stamp_ns(data)
+                    if stamp is not None:
+                        self.frame_times[stamp] = time.monotonic()
+                self.published += 1
+                self.published_by_topic[conn.topic] += 1
+                bar.update(self.published, (max(t_ns, t_bag0) - t_bag0) * 1e-9)
+        finally:
+            bar.close()
 
     def destroy_node(self) -> None:
         self._stop.set()
@@ -132,3 +230,30 @@ class BagPlayer(Node):
             self._thread.join(timeout=5.0)
         self._reader.close()
         super().destroy_node()
+
+
+class _Progress:
+    """tqdm on a terminal; otherwise a plain line every 10 % of the messages."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.total, self.enabled = total, enabled
+        self._bar = None
+        self._next = 0.1
+        if enabled and sys.stdout.isatty():
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, unit="msg", desc="play", leave=True)
+
+    def update(self, n: int, bag_s: float) -> None:
+        if not self.enabled:
+            return
+        if self._bar is not None:
+            self._bar.update(n - self._bar.n)
+        elif self.total and n / self.total >= self._next:
+            print(f"play: {n}/{self.total} messages, {bag_s:.1f} s of bag time", flush=True)
+            while n / self.total >= self._next:
+                self._next += 0.1
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
