@@ -1,4 +1,4 @@
-"""`minebl`: run the pipeline, or run it on the simulator and score it (demo)."""
+"""`minebl`: run the pipeline, run it on the simulator or a bag and score it (demo, eval), play and record bags."""
 
 from __future__ import annotations
 
@@ -62,6 +62,8 @@ def _bag_pipeline(args: argparse.Namespace) -> tuple[Pipeline, float, object]:
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     anchors_file = log_dir / "bag_anchors.yaml"
+    if not bag.exists():
+        raise CliError(f"bag '{bag}' does not exist")
     anchors_file.write_text(
         yaml.safe_dump(
             {
@@ -79,12 +81,13 @@ def _bag_pipeline(args: argparse.Namespace) -> tuple[Pipeline, float, object]:
     files, overrides = scenario_setup(scenario) if scenario else ([], {})
     overrides.pop("camera_node", None)
     files = [anchors_file, default_param_files()[1]] if not args.params else [Path(p) for p in args.params]
-    if "ranging_node" not in overrides:
-        raise CliError(f"bag '{bag}' names no scenario; pass --scenario for its dock pose")
+    if "ranging_node" not in overrides and not args.params:
+        raise CliError(f"bag '{bag}' names no scenario; pass --scenario for its dock pose (or --params)")
     pipe = Pipeline(param_files=files, overrides=overrides, nodes=NODES[1:], log_dir=log_dir)
+    clock = bool(getattr(args, "clock", False))
 
     def player(ctx):
-        return BagPlayer(bag, rate=args.rate, exclude=["/minebl/anchors"], context=ctx)
+        return BagPlayer(bag, rate=args.rate, exclude=["/minebl/anchors"], clock=clock, context=ctx)
 
     duration = info.duration_ns * 1e-9 / args.rate + 60.0
     return pipe, duration, player
@@ -123,6 +126,225 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _spin_until_done(executor, done, duration: float | None) -> None:
+    deadline = time.monotonic() + duration if duration else None
+    while not done() and (deadline is None or time.monotonic() < deadline):
+        executor.spin_once(timeout_sec=0.1)
+
+
+def _ros_context():
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    return ctx, SingleThreadedExecutor(context=ctx)
+
+
+def _close_context(ctx, executor, nodes) -> None:
+    import rclpy
+
+    for n in nodes:
+        if n is not None:
+            executor.remove_node(n)
+            n.destroy_node()
+    executor.shutdown()
+    rclpy.try_shutdown(context=ctx)
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    from minebl_ros.bag.types import BagError
+    from minebl_ros.ros.player import BagPlayer, PlayerError
+
+    ctx, executor = _ros_context()
+    player = None
+    try:
+        try:
+            player = BagPlayer(
+                Path(args.bag),
+                rate=args.rate,
+                loop=args.loop,
+                topics=args.topics,
+                clock=args.clock,
+                start=args.start,
+                duration=args.duration,
+                progress=True,
+                context=ctx,
+            )
+        except (PlayerError, BagError) as exc:
+            raise CliError(str(exc)) from exc
+        executor.add_node(player)
+        print(
+            f"play: {args.bag}, {len(player.qos)} topics at {args.rate:g}x"
+            f"{' with /clock' if args.clock else ''}{' (looping)' if args.loop else ''}; Ctrl-C stops",
+            flush=True,
+        )
+        player.start()
+        try:
+            _spin_until_done(executor, player.done.is_set, None)
+        except KeyboardInterrupt:
+            print("play: interrupted")
+        print(f"play: published {player.published} messages")
+    finally:
+        _close_context(ctx, executor, [player])
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    import signal
+
+    from minebl_ros.ros.recorder import BagRecorder, RecorderError
+
+    ctx, executor = _ros_context()
+    recorder = None
+    stop = {"now": False}
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    try:
+        try:
+            recorder = BagRecorder(Path(args.out), topics=args.topics, context=ctx)
+        except RecorderError as exc:
+            raise CliError(str(exc)) from exc
+        executor.add_node(recorder)
+        what = ", ".join(args.topics) if args.topics else "all topics"
+        print(f"record: {what} -> {args.out}; Ctrl-C stops", flush=True)
+        try:
+            _spin_until_done(executor, lambda: stop["now"], args.duration if args.duration > 0 else None)
+        except KeyboardInterrupt:
+            pass
+        recorder.close()
+        counts = ", ".join(f"{t} {n}" for t, n in sorted(recorder.counts.items())) or "nothing"
+        print(f"record: wrote {recorder.total} messages to {args.out} ({counts})")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        _close_context(ctx, executor, [recorder])
+    return 0
+
+
+def _param_value(files: list[Path], node: str, key: str):
+    """A parameter as the node would get it from these files (later files and node sections win)."""
+    import yaml
+
+    value = None
+    for f in files:
+        doc = yaml.safe_load(Path(f).read_text()) or {}
+        for section in ("/**", node, f"/{node}"):
+            params = (doc.get(section) or {}).get("ros__parameters") or {}
+            if key in params:
+                value = params[key]
+    return value
+
+
+def _offline_setup(args: argparse.Namespace, bag: Path):
+    import ast
+
+    from minebl_ros.bag.reader import bag_info, read_anchor_map
+    from minebl_ros.core.transforms import Transform
+    from minebl_ros.evaluate import OfflineSetup
+
+    info = bag_info(bag)
+    amap = read_anchor_map(bag)
+    if amap is None:
+        raise CliError(f"bag '{bag}' records no anchor map on /minebl/anchors")
+    scenario = args.scenario or info.custom_data.get("minebl.scenario")
+    files, overrides = scenario_setup(scenario) if scenario else ([], {})
+    files = [default_param_files()[1]] if not args.params else [Path(p) for p in args.params]
+    initial = _param_value(files, "ranging_node", "initial_pose")
+    if "ranging_node" in overrides:
+        initial = ast.literal_eval(overrides["ranging_node"]["initial_pose"])
+    if initial is None:
+        raise CliError(f"bag '{bag}' names no scenario; pass --scenario for its dock pose (or --params)")
+    cib = _param_value(files, "ranging_node", "camera_in_base")
+    if cib is None and "minebl.camera_in_base" in info.custom_data:
+        cib = [float(x) for x in info.custom_data["minebl.camera_in_base"].split()]
+    min_score = _param_value(files, "detector_node", "min_score")
+    return OfflineSetup(
+        anchors=amap,
+        initial_pose=Transform.from_xyzquat([float(x) for x in initial]),
+        camera_in_base=Transform.from_xyzquat([float(x) for x in cib]),
+        min_score=0.2 if min_score is None else float(min_score),
+    )
+
+
+EVAL_EXIT_BOUND = 3
+"""Exit code of `minebl eval` when a bound is exceeded (1: the evaluation itself failed)."""
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from minebl_ros import evaluate as ev
+    from minebl_ros.bag.types import BagError
+
+    bag = Path(args.bag)
+    if not bag.exists():
+        raise CliError(f"bag '{bag}' does not exist")
+    out = Path(args.out) if args.out else Path("eval") / bag.name
+    out.mkdir(parents=True, exist_ok=True)
+    mode = "offline" if args.offline else "live"
+    try:
+        data = ev.bag_ground_truth(bag)
+        if not data.frames:
+            raise CliError(f"bag '{bag}' has no camera frames to replay")
+        if args.offline:
+            t0 = time.monotonic()
+            data.poses, data.targets, data.range_frames = ev.run_offline_bag(bag, _offline_setup(args, bag))
+            wall = time.monotonic() - t0
+        else:
+            wall = _eval_live(args, bag, out, data)
+    except BagError as exc:
+        raise CliError(str(exc)) from exc
+    summary = ev.evaluate(data, name=bag.name, mode=mode)
+    summary["wall_time_s"] = wall
+    if not args.offline:
+        summary["recorded"] = str(out / "recorded")
+    ev.write_report(summary, out)
+    print(f"eval ({mode}) of {bag}: " + ev.format_summary(summary).replace("\n", "\n  "))
+    print(f"wrote {out / 'summary.json'}, {out / 'error_cdf.png'}, {out / 'error_over_time.png'}")
+    failures = ev.check_bounds(summary, args.max_median, args.max_p95)
+    if failures:
+        print(f"minebl eval: FAIL {bag.name} ({mode}): " + "; ".join(failures), file=sys.stderr)
+        return EVAL_EXIT_BOUND
+    return 0
+
+
+def _eval_live(args: argparse.Namespace, bag: Path, out: Path, data) -> float:
+    import shutil
+
+    from minebl_ros import evaluate as ev
+    from minebl_ros.bag.reader import bag_info
+    from minebl_ros.ros.player import PlayerError
+    from minebl_ros.ros.recorder import RecorderError, ReplayError, replay_and_record
+
+    args.log_dir = str(out / "logs")
+    pipe, timeout, player_factory = _bag_pipeline(args)
+    if getattr(args, "domain_id", None) is not None:
+        from minebl_ros.pipeline import ros_env
+
+        pipe.env = ros_env(args.domain_id)
+    recorded = out / "recorded"
+    if recorded.exists():
+        shutil.rmtree(recorded)
+    t0 = time.monotonic()
+    try:
+        player, recorder, codes = replay_and_record(
+            pipe, player_factory, recorded, ev.OUTPUT_TOPICS, timeout, domain_id=getattr(args, "domain_id", None)
+        )
+    except (ReplayError, PlayerError, RecorderError) as exc:
+        raise CliError(str(exc)) from exc
+    wall = time.monotonic() - t0
+    bad = {n: c for n, c in codes.items() if c != 0}
+    if bad:
+        raise CliError(f"node exit codes {bad} (logs in {args.log_dir})")
+    data.poses, data.targets, data.range_frames = ev.recorded_outputs(recorded)
+    data.latencies = [
+        t_recv - player.frame_times[s]
+        for t_recv, s in recorder.receive_times.get(ev.POSE_TOPIC, [])
+        if s in player.frame_times
+    ]
+    bag_info(recorded)  # the recorded bag must be readable
+    return wall
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from minebl_ros.bench import run
 
@@ -152,6 +374,35 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--bag", default=None, help="play this bag in place of camera_node (e.g. bags/tunnel)")
     demo.add_argument("--rate", type=float, default=1.0, help="bag playback speed factor")
     demo.set_defaults(func=cmd_demo)
+
+    play = sub.add_parser("play", help="publish a rosbag2 bag on its topics, paced by its recorded times")
+    play.add_argument("bag", help="bag directory (MCAP or sqlite3)")
+    play.add_argument("--rate", type=float, default=1.0, help="playback speed factor")
+    play.add_argument("--loop", action="store_true", help="play again from the start when done")
+    play.add_argument("--clock", action="store_true", help="publish the bag's time on /clock (use_sim_time)")
+    play.add_argument("--topics", nargs="+", default=None, help="play only these topics")
+    play.add_argument("--start", type=float, default=0.0, help="skip this many seconds of the bag")
+    play.add_argument("--duration", type=float, default=None, help="play this many seconds of the bag")
+    play.set_defaults(func=cmd_play)
+
+    record = sub.add_parser("record", help="record live topics to a rosbag2 MCAP bag")
+    record.add_argument("out", help="bag directory to create (must not exist)")
+    record.add_argument("--topics", nargs="+", default=None, help="topics to record (default: all that appear)")
+    record.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
+    record.set_defaults(func=cmd_record)
+
+    ev = sub.add_parser("eval", help="replay a bag through the nodes, record and score them against ground truth")
+    ev.add_argument("bag", help="bag directory with camera topics (and ground truth to score against)")
+    ev.add_argument("--params", action="append", help="parameter file (repeatable; default: from the bag)")
+    ev.add_argument("--scenario", default=None, help="scenario for the dock pose (default: the bag's)")
+    ev.add_argument("--out", default=None, help="output directory (default: eval/<bag name>)")
+    ev.add_argument("--max-median", type=float, default=None, help="fail when the median position error (m) exceeds")
+    ev.add_argument("--max-p95", type=float, default=None, help="fail when the p95 position error (m) exceeds")
+    ev.add_argument("--offline", action="store_true", help="run the core pipeline in-process, without DDS")
+    ev.add_argument("--rate", type=float, default=1.0, help="playback speed factor (live)")
+    ev.add_argument("--clock", action="store_true", help="publish /clock from the bag (live)")
+    ev.add_argument("--domain-id", type=int, default=None, help="ROS domain id for the run (default: environment)")
+    ev.set_defaults(func=cmd_eval)
 
     sub.add_parser("sim-bag", help="write a simulator scenario to a rosbag2 MCAP bag (minebl sim-bag --help)")
 

@@ -21,7 +21,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 
 from minebl_ros.bag.types import typestore
 from minebl_ros.ros import qos
-from minebl_ros.ros.player import message_class, topic_qos
+from minebl_ros.ros.player import header_stamp_ns, message_class, topic_qos
 
 SKIP_ALWAYS = ("/rosout", "/parameter_events")
 """Not recorded unless asked for by name."""
@@ -53,7 +53,8 @@ class BagRecorder(Node):
     """Subscribes (raw) to topics as they appear and writes what arrives to ``out`` (MCAP).
 
     ``counts`` holds messages written per topic, ``receive_times`` the monotonic arrival time and
-    log time of each (for latency). Call :meth:`close` (or destroy_node) to finish the bag.
+    header stamp (ns, None without a header) of each, for latency. Call :meth:`close` (or destroy_node)
+    to finish the bag.
     """
 
     def __init__(
@@ -78,7 +79,7 @@ class BagRecorder(Node):
         self._conns: dict[str, Any] = {}
         self._subs: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
-        self.receive_times: dict[str, list[tuple[float, int]]] = {}
+        self.receive_times: dict[str, list[tuple[float, int | None]]] = {}
         self.last_message = time.monotonic()
         self.skipped: dict[str, str] = {}
         self._closed = False
@@ -137,7 +138,7 @@ class BagRecorder(Node):
                 return
             self._writer.write(self._conns[topic], now, bytes(data))
             self.counts[topic] += 1
-            self.receive_times[topic].append((time.monotonic(), now))
+            self.receive_times[topic].append((time.monotonic(), header_stamp_ns(data)))
         self.last_message = time.monotonic()
 
     @property
@@ -154,3 +155,69 @@ class BagRecorder(Node):
     def destroy_node(self) -> None:
         self.close()
         super().destroy_node()
+
+
+class ReplayError(RuntimeError):
+    """A node process died, or the bag was not played out in time."""
+
+
+def replay_and_record(
+    pipe: Any,
+    player_factory: Any,
+    out: Path,
+    topics: Iterable[str],
+    timeout: float,
+    domain_id: int | None = None,
+    quiet_s: float = 0.5,
+) -> tuple[Any, BagRecorder, dict[str, int]]:
+    """Start the node processes, play the bag into them and record their outputs to ``out``.
+
+    Playback starts once the pipeline subscribes to the camera topics and the recorder has found
+    every output topic's publisher; the run ends when the bag is played out and no output has
+    arrived for ``quiet_s``. Returns the player, the (closed) recorder and the nodes' exit codes.
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    topics = list(topics)
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, domain_id=domain_id)
+    executor = SingleThreadedExecutor(context=ctx)
+    recorder = player = None
+    t0 = time.monotonic()
+    try:
+        recorder = BagRecorder(out, topics=topics, context=ctx)
+        executor.add_node(recorder)
+        pipe.start()
+        player = player_factory(ctx)
+        executor.add_node(player)
+
+        def spin() -> None:
+            executor.spin_once(timeout_sec=0.05)
+            dead = pipe.dead()
+            if dead:
+                raise ReplayError(f"node exited early: {dead} (logs in {pipe.log_dir})")
+            if time.monotonic() - t0 > timeout:
+                raise ReplayError(f"the bag was not played out within {timeout:.0f} s (logs in {pipe.log_dir})")
+
+        while not (player.subscribed() and all(t in recorder.counts for t in topics)):
+            spin()
+        player.start()
+        while not (player.done.is_set() and time.monotonic() - max(recorder.last_message, _done_at(player)) > quiet_s):
+            spin()
+    finally:
+        codes = pipe.stop()
+        for node in (recorder, player):
+            if node is not None:
+                executor.remove_node(node)
+                node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown(context=ctx)
+    return player, recorder, codes
+
+
+def _done_at(player: Any) -> float:
+    if not hasattr(player, "_done_at"):
+        player._done_at = time.monotonic()
+    return player._done_at
