@@ -138,9 +138,14 @@ MIN_LIFT = 0.1
 off it: the plane is a critical surface of the cost (no gradient along its normal), so a start in
 it would stay there, while along the normal the cost has one minimum on each side."""
 
-MIRROR_COST_GAP = 9.0
-"""Two mirror candidates whose chi-square costs differ by less than this are told apart by the
-workspace and the side convention, not by the ranges."""
+MIRROR_PROBE_ITERATIONS = 3
+"""Newton steps from the reflection of a solution before its cost is compared with the solution's."""
+
+MIRROR_COST_GAP = 4.0
+"""Two mirror candidates whose chi-square costs differ by less than this (a likelihood ratio below
+e^2, about 7) are told apart by the workspace and the side convention, not by the ranges: near-
+coplanar anchors give such differences from noise alone. (With 9, random thin geometries with
+decimetre noise took the conventional side against 2-sigma evidence: RMS 1.06 times the bound.)"""
 
 GN_ITERATIONS = 12
 GN_TOLERANCE = 1e-4
@@ -433,12 +438,19 @@ def _inv_sym3(F: np.ndarray) -> np.ndarray | None:
     return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]) / det
 
 
+def _median(v: np.ndarray) -> float:
+    """Median of a short 1-D array (a few microseconds less than np.median at this size)."""
+    s = sorted(v.tolist())
+    m = len(s) // 2
+    return s[m] if len(s) % 2 else 0.5 * (s[m - 1] + s[m])
+
+
 def _box_distance(p: np.ndarray, box: np.ndarray | None) -> np.ndarray:
     """Distance (...) of points p (..., 3) outside the workspace box (0 inside)."""
     if box is None:
         return np.zeros(p.shape[:-1])
     out = np.maximum(box[0] - p, 0.0) + np.maximum(p - box[1], 0.0)
-    return np.linalg.norm(out, axis=-1)
+    return np.sqrt((out * out) @ _ONES3)
 
 
 def _plane(ac: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -743,20 +755,35 @@ def _linear_start(
             return np.array(sol) * -0.5
         return np.linalg.lstsq(M, rhs, rcond=RANK_RCOND)[0] * -0.5
     obs = vec[:, 3 - rank :]
-    xo = np.linalg.lstsq(obs.T @ M @ obs, obs.T @ rhs, rcond=RANK_RCOND)[0] * -0.5
+    Mo = obs.T @ M @ obs
+    ro = obs.T @ rhs
+    if rank == 2 and Mo[0, 0] * Mo[1, 1] - Mo[0, 1] * Mo[1, 0] > 1e-12 * (Mo[0, 0] + Mo[1, 1]) ** 2:
+        (m00, m01), (m10, m11) = Mo.tolist()
+        r0, r1 = ro.tolist()
+        det = m00 * m11 - m01 * m10
+        xo = np.array([(m11 * r0 - m01 * r1) / det, (m00 * r1 - m10 * r0) / det]) * -0.5
+    else:
+        xo = np.linalg.lstsq(Mo, ro, rcond=RANK_RCOND)[0] * -0.5
     x = obs @ xo
     d = x - a
-    h2 = float(np.median(r2 - ((d * d) @ _ONES3)))
-    h = max(sqrt(max(h2, 0.0)), MIN_LIFT * float(np.median(rho)))
+    h2 = _median(r2 - ((d * d) @ _ONES3))
+    h = max(sqrt(max(h2, 0.0)), MIN_LIFT * (_median(rho)))
     null = vec[:, : 3 - rank]
     direction = null.T @ reference
-    norm = float(np.linalg.norm(direction))
+    norm = sqrt(float(direction @ direction))
     if norm > 1e-9:
         return x + h * (null @ (direction / norm))
     return x + h * _oriented_normal(null[:, 0], reference)
 
 
-def _refine(x: np.ndarray, a: np.ndarray, rho: np.ndarray, inv_var: np.ndarray | None, huber: bool) -> np.ndarray:
+def _refine(
+    x: np.ndarray,
+    a: np.ndarray,
+    rho: np.ndarray,
+    inv_var: np.ndarray | None,
+    huber: bool,
+    iterations: int = GN_ITERATIONS,
+) -> np.ndarray:
     """Minimise sum_i w_i (|x - a_i| - rho_i)^2 (``huber`` False) or sum_i huber(e_i / sigma_i) from x.
 
     Iteratively reweighted Newton steps: with the weights w_i of the current residuals (1 / var_i,
@@ -765,7 +792,7 @@ def _refine(x: np.ndarray, a: np.ndarray, rho: np.ndarray, inv_var: np.ndarray |
     matrix plus the curvature of the range equations, which makes convergence quadratic where plain
     Gauss-Newton is linear (slow for one-sided anchors and noisy ranges). When that matrix is not
     positive definite the Gauss-Newton step sum w_i u_i u_i^T is taken. A step that raises the cost
-    is halved (up to 4 times). At most GN_ITERATIONS steps. ``inv_var`` None: equal weights; for the
+    is halved (up to 4 times). At most ``iterations`` steps. ``inv_var`` None: equal weights; for the
     Huber loss one sigma, re-estimated every iteration from the residuals' median absolute deviation
     (corrected for the 3 fitted unknowns, floored at MIN_SIGMA).
     """
@@ -777,7 +804,7 @@ def _refine(x: np.ndarray, a: np.ndarray, rho: np.ndarray, inv_var: np.ndarray |
     prev_x = x
     step = (0.0, 0.0, 0.0)
     halvings = 0
-    for _ in range(GN_ITERATIONS):
+    for _ in range(iterations):
         d = x - a
         dist = np.maximum(np.sqrt((d * d) @ _ONES3), 1e-12)
         e = dist - rho
@@ -786,7 +813,7 @@ def _refine(x: np.ndarray, a: np.ndarray, rho: np.ndarray, inv_var: np.ndarray |
             cost = float(we @ e)
         else:
             if sq is None:
-                sigma = max(1.4826 * float(np.median(np.abs(e))) * sqrt(n / max(n - 3, 1)), MIN_SIGMA)
+                sigma = max(1.4826 * (_median(np.abs(e))) * sqrt(n / max(n - 3, 1)), MIN_SIGMA)
                 z = e * (1.0 / sigma)
                 hub = HUBER_K / np.maximum(np.abs(z), HUBER_K)
                 w = hub * (1.0 / (sigma * sigma))
@@ -822,7 +849,7 @@ def _refine(x: np.ndarray, a: np.ndarray, rho: np.ndarray, inv_var: np.ndarray |
 
 def _scale(e: np.ndarray, n: int) -> float:
     """Robust common range sigma from residuals e: 1.4826 MAD, corrected for 3 unknowns, floored."""
-    return max(1.4826 * float(np.median(np.abs(e))) * sqrt(n / max(n - 3, 1)), MIN_SIGMA)
+    return max(1.4826 * (_median(np.abs(e))) * sqrt(n / max(n - 3, 1)), MIN_SIGMA)
 
 
 def _huber2(e: np.ndarray, inv_sig: np.ndarray) -> float:
@@ -847,32 +874,30 @@ def _resolve_mirror(
     vec: np.ndarray,
     reference: np.ndarray,
     box: np.ndarray | None,
-    flat: bool,
+    restart: bool,
 ) -> np.ndarray:
     """x, or a solution on the other side of the anchors' plane (through the origin, normal
-    ``vec[:, 0]``) when that one is preferred by :func:`_pick_side`. ``e`` are the residuals at x.
+    ``vec[:, 0]``) when :func:`_pick_side` prefers it. ``e`` are the residuals at x.
 
-    ``flat`` anchors (thinner than FLAT_START_THICKNESS): the plane is a critical surface of the
-    cost (the gradient along the normal vanishes there), so a solve that reached it stays; both
-    sides are solved afresh from the lifted linear start of these ranges and its reflection, and x
-    is kept only if clearly cheaper. Otherwise the reflection of x is refined only when its cost is
-    within MIRROR_COST_GAP of x's (else the ranges already tell the sides apart). Returns x itself
-    when it stays.
+    The reflection of x in the plane, after MIRROR_PROBE_ITERATIONS Newton steps (its cost is then
+    within a fraction of a chi-square unit of its converged one), is compared with x and refined to
+    convergence only if chosen. ``restart`` (thin anchors, after a
+    range was rejected): the plane is a critical surface of the cost (the gradient along its normal
+    vanishes there), so a re-solve from a start near it may have stayed; the side is then solved
+    afresh from the lifted linear start of these ranges, and x kept only if clearly cheaper.
+    Returns x itself when it stays.
     """
     normal = vec[:, 0]
     n = len(rho)
     sig_x = None if inv_var is not None else _scale(e, n)
     inv_sig = np.sqrt(inv_var) if inv_var is not None else np.full(n, 1.0 / sig_x)
     cost_x = _huber2(e, inv_sig)
-    if flat:
+    one, cost_one = x, cost_x
+    if restart:
         start = _linear_start(a, rho, np.ones(n) if inv_var is None else inv_var, vec, 2, reference)
         one = _refine(start, a, rho, inv_var, False)
-        other = _refine(start - (2.0 * float(normal @ start)) * normal, a, rho, inv_var, False)
-    else:
-        other = x - (2.0 * float(normal @ x)) * normal
-        if _robust_cost(other, a, rho, inv_sig) - cost_x >= MIRROR_COST_GAP:
-            return x
-        one, other = x, _refine(other, a, rho, inv_var, False)
+        cost_one = _robust_cost(one, a, rho, inv_sig)
+    other = _refine(one - (2.0 * float(normal @ one)) * normal, a, rho, inv_var, False, MIRROR_PROBE_ITERATIONS)
     if inv_var is None:  # the candidates judged at one scale, the best fit's
         scales = [sig_x]
         for c in (one, other):
@@ -880,10 +905,11 @@ def _resolve_mirror(
             scales.append(_scale(np.sqrt((d * d) @ _ONES3) - rho, n))
         inv_sig = np.full(n, 1.0 / min(scales))
         cost_x = _huber2(e, inv_sig)
-    cost_one = cost_x if one is x else _robust_cost(one, a, rho, inv_sig)
-    cost_other = _robust_cost(other, a, rho, inv_sig)
-    best = _pick_side(one, other, cost_one, cost_other, normal, reference, box)
-    if flat and cost_x < (cost_one if best is one else cost_other) - MIRROR_COST_GAP:
+        cost_one = cost_x if one is x else _robust_cost(one, a, rho, inv_sig)
+    best = _pick_side(one, other, cost_one, _robust_cost(other, a, rho, inv_sig), normal, reference, box)
+    if best is other:
+        best = _refine(other, a, rho, inv_var, False)
+    if restart and cost_x < _robust_cost(best, a, rho, inv_sig) - MIRROR_COST_GAP:
         return x
     return best
 
@@ -893,14 +919,14 @@ def _solve_robust(
 ) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, float]:
     """Robust weighted nonlinear least squares on the ranges (Eq. 8) with their variances.
 
-    1. Start: the weighted linear solution in (x, |x|^2) (:func:`_linear_start`); anchors thinner
-       than FLAT_START_THICKNESS are solved in their plane and lifted to the reference side.
+    1. Start: the weighted linear solution in (x, |x|^2) (:func:`_linear_start`); for anchors
+       thinner than FLAT_START_THICKNESS also the one solved in their plane and lifted to the
+       reference side, the one that fits the ranges better taken.
     2. Weighted least squares sum_i (|x - a_i| - rho_i)^2 / var_i by Newton steps (:func:`_refine`).
     3. Mirror: for anchors thinner than MIRROR_CHECK_THICKNESS, the solution reflected in their
-       plane is refined too (always for anchors thinner than FLAT_START_THICKNESS, else when its
-       cost is within MIRROR_COST_GAP); the workspace (a candidate inside it against one outside),
-       else a clear cost gap, else the side convention of the module docstring decides
-       (:func:`_resolve_mirror`, :func:`_pick_side`).
+       plane is probed with a few Newton steps and, unless clearly costlier, refined; the
+       workspace (a candidate nearer it), else a clear cost gap, else the side convention of the
+       module docstring decides (:func:`_resolve_mirror`, :func:`_pick_side`).
     4. Gating (chi-square, 1 dof per range): the standardised residual e_i / (sigma_i sqrt(1 - h_i)),
        h_i = u_i^T F^-1 u_i / var_i the leverage, is standard normal for a correct range. While the
        largest exceeds GATE and more than MIN_INLIERS ranges remain, one range is rejected: of the
@@ -919,18 +945,24 @@ def _solve_robust(
     n = len(rho)
     lam, vec, thickness = _plane(a)
     span = int(np.count_nonzero(lam > (RANK_RCOND**2) * lam[2])) if lam[2] > 0.0 else 0
-    start_rank = max(min(span, 2), 1) if thickness < FLAT_START_THICKNESS else 3
     inv_var = None if var is None else 1.0 / var
-    x = _linear_start(a, rho, np.ones(n) if inv_var is None else inv_var, vec, start_rank, reference)
+    w = np.ones(n) if inv_var is None else inv_var
+    x = _linear_start(a, rho, w, vec, 3 if span == 3 else max(span, 1), reference)
+    if thickness < FLAT_START_THICKNESS:
+        # thin anchors: the 3D linear solve is ill-conditioned off their plane; the start solved in
+        # the plane and lifted off it is tried too, and the one fitting the ranges better taken
+        lifted = _linear_start(a, rho, w, vec, max(min(span, 2), 1), reference)
+        if span < 3 or _chi2(lifted, a, rho, w) < _chi2(x, a, rho, w):
+            x = lifted
     x = _refine(x, a, rho, inv_var, False)
     check_mirror = thickness < MIRROR_CHECK_THICKNESS and span >= 2
-    always = thickness < FLAT_START_THICKNESS
+    thin = thickness < FLAT_START_THICKNESS
 
     mask = np.ones(n, dtype=bool)
     ai, ri, ivi = a, rho, inv_var
     u, e, iv, F = _fisher(x, ai, ri, ivi)
     if check_mirror:
-        x_m = _resolve_mirror(x, e, ai, ri, ivi, vec, reference, box, always)
+        x_m = _resolve_mirror(x, e, ai, ri, ivi, vec, reference, box, False)
         if x_m is not x:
             x = x_m
             u, e, iv, F = _fisher(x, ai, ri, ivi)
@@ -940,7 +972,7 @@ def _solve_robust(
             Finv = np.linalg.pinv(F, rcond=RANK_RCOND, hermitian=True)
         t2 = e * e / np.maximum(1.0 - (((u @ Finv) * u) @ _ONES3) * iv, 1e-6)
         if ivi is None:
-            t2 = t2 * (1.0 / max(1.4826**2 * float(np.median(t2)), MIN_SIGMA**2))
+            t2 = t2 * (1.0 / max(1.4826**2 * (_median(t2)), MIN_SIGMA**2))
             rejected = _deletion_test(x, t2, ai, ri)
         else:
             rejected = _deletion_choice(x, t2 * iv, ai, ri, ivi, iv)
@@ -952,7 +984,7 @@ def _solve_robust(
         ivi = None if inv_var is None else inv_var[mask]
         u, e, iv, F = _fisher(x, ai, ri, ivi)
         if check_mirror:
-            x_m = _resolve_mirror(x, e, ai, ri, ivi, vec, reference, box, always)
+            x_m = _resolve_mirror(x, e, ai, ri, ivi, vec, reference, box, thin)
             if x_m is not x:
                 x = x_m
                 u, e, iv, F = _fisher(x, ai, ri, ivi)
@@ -1026,6 +1058,12 @@ def _deletion_test(x: np.ndarray, t2: np.ndarray, a: np.ndarray, rho: np.ndarray
     return (best[1], best[2]) if best[0] > limit else None
 
 
+def _chi2(x: np.ndarray, a: np.ndarray, rho: np.ndarray, w: np.ndarray) -> float:
+    d = x - a
+    e = np.sqrt((d * d) @ _ONES3) - rho
+    return float((w * e) @ e)
+
+
 def _fisher(
     x: np.ndarray, a: np.ndarray, rho: np.ndarray, inv_var: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -1053,7 +1091,7 @@ def _pick_side(
     inside are), else the clearly cheaper (by MIRROR_COST_GAP), else the one on the reference side
     of the anchors' plane."""
     if box is not None:
-        out_x, out_m = _box_distance(np.stack([x, mirror]), box)
+        out_x, out_m = float(_box_distance(x, box)), float(_box_distance(mirror, box))
         if abs(out_x - out_m) > 1e-9:
             return x if out_x < out_m else mirror
     if abs(cost_x - cost_m) > MIRROR_COST_GAP:
