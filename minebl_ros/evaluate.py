@@ -407,50 +407,76 @@ def run_offline_bag(
 ) -> tuple[list[PoseSample], list[TargetSample], int]:
     """The nodes' core pipeline in this process on a bag's frames (detector -> ranging -> solver).
 
-    The same functions the nodes call, in their order, with each pose feeding the next frame's
-    anchor prediction as /minebl/pose feeds the ranging node. Deterministic.
+    Detection and ranging as the detector and ranging nodes call them, then
+    :class:`minebl_ros.core.offline.OfflinePipeline` (identification, tracking, pose and targets,
+    each pose fed back as /minebl/pose feeds the ranging node); where the core has no
+    OfflinePipeline, the same steps from the localizer functions. Deterministic.
     """
     from minebl_ros.bag.reader import iter_frames
-    from minebl_ros.core.association import PosePredictor, TargetTracker
-    from minebl_ros.core.detection.classical import detect_nodes
-    from minebl_ros.core.localizer import label_nodes, node_ranges, solve_pose, solve_targets
-    from minebl_ros.core.offline import OfflineConfig, depth_mm_to_m
-    from minebl_ros.core.ranging import measure_nodes
+    from minebl_ros.core import offline
+    from minebl_ros.core.detection.classical import ClassicalParams, detect_nodes
+    from minebl_ros.core.ranging import RangingParams, measure_nodes
 
-    cfg = config or OfflineConfig()
-    predictor = PosePredictor(setup.initial_pose, cfg.reinit_after_s)
-    tracker = TargetTracker(gate=cfg.target_gate, prefix="target_")
-    anchors = setup.anchors
+    pipeline_cls = getattr(offline, "OfflinePipeline", None)
+    cfg = config if config is not None else (offline.OfflineConfig() if pipeline_cls else None)
+    detector = getattr(cfg, "detector", None) or ClassicalParams()
+    ranging = getattr(cfg, "ranging", None) or RangingParams()
+    step = None
     poses, targets, ranges_count = [], [], 0
     for f in iter_frames(bag):
-        dets = [d for d in detect_nodes(f.color, cfg.detector) if d.score >= setup.min_score]
+        dets = [d for d in detect_nodes(f.color, detector) if d.score >= setup.min_score]
         dets = sorted(dets, key=lambda d: -d.score)[: setup.max_detections]
         uvr = np.array([(d.u, d.v, d.radius) for d in dets], dtype=float).reshape(-1, 3)
-        measured = [
-            m for m in measure_nodes(uvr, depth_mm_to_m(f.depth_mm), f.intrinsics, cfg.ranging) if m is not None
-        ]
+        measured = measure_nodes(uvr, offline.depth_mm_to_m(f.depth_mm), f.intrinsics, ranging)
+        measured = [m for m in measured if m is not None]
         t = f.stamp_ns * 1e-9
-        base, age, dropped = predictor.predict(t)
-        if dropped:
-            tracker.reset()
-        gate = cfg.association_gate + cfg.max_speed * age
-        nodes = label_nodes(measured, base @ setup.camera_in_base, anchors, gate, tracker, t)
-        ranges = node_ranges(nodes, set(anchors.ids))
+        if step is None:
+            if pipeline_cls is not None:
+                pipe = pipeline_cls(setup.anchors, setup.camera_in_base, setup.initial_pose, cfg, f.intrinsics)
+                step = pipe.process
+            else:
+                step = _legacy_steps(setup)
+        pose, sols = step(t, measured) if pipeline_cls is None else _from_step(step(t, measured))
         ranges_count += 1
-        try:
-            pose = solve_pose(
-                nodes,
-                ranges,
-                anchors,
-                setup.camera_in_base,
-                method=cfg.method,
-                pose_method=cfg.pose_method,
-                min_anchors=cfg.min_anchors,
-            )
-            sols = solve_targets(ranges, anchors, method=cfg.method, min_anchors=cfg.min_anchors)
-        except ValueError:
+        if pose is None:
             continue
-        predictor.update(pose.base_in_map, t)
         poses.append(_pose_sample(f.stamp_ns, pose.base_in_map, np.asarray(pose.covariance, dtype=float)))
         targets += [TargetSample(f.stamp_ns, str(s.id), np.asarray(s.position, dtype=float)) for s in sols]
     return poses, targets, ranges_count
+
+
+def _from_step(result: Any) -> tuple[Any, list]:
+    return result.pose, list(result.targets) if result.pose is not None else []
+
+
+LEGACY = {"association_gate": 0.6, "max_speed": 1.0, "reinit_after_s": 2.0, "target_gate": 0.6, "min_anchors": 4}
+"""The ranging and pose-solver nodes' defaults for the pre-OfflinePipeline core."""
+
+
+def _legacy_steps(setup: OfflineSetup):
+    from minebl_ros.core.association import PosePredictor, TargetTracker
+    from minebl_ros.core.localizer import label_nodes, node_ranges, solve_pose, solve_targets
+
+    predictor = PosePredictor(setup.initial_pose, LEGACY["reinit_after_s"])
+    tracker = TargetTracker(gate=LEGACY["target_gate"], prefix="target_")
+    anchors = setup.anchors
+
+    def step(t: float, measured: list) -> tuple[Any, list]:
+        base, age, dropped = predictor.predict(t)
+        if dropped:
+            tracker.reset()
+        gate = LEGACY["association_gate"] + LEGACY["max_speed"] * age
+        nodes = label_nodes(measured, base @ setup.camera_in_base, anchors, gate, tracker, t)
+        ranges = node_ranges(nodes, set(anchors.ids))
+        n = LEGACY["min_anchors"]
+        try:
+            pose = solve_pose(
+                nodes, ranges, anchors, setup.camera_in_base, method="wls", pose_method="rigid", min_anchors=n
+            )
+            sols = solve_targets(ranges, anchors, method="wls", min_anchors=n)
+        except ValueError:
+            return None, []
+        predictor.update(pose.base_in_map, t)
+        return pose, sols
+
+    return step
