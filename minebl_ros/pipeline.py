@@ -102,7 +102,7 @@ class Pipeline:
         """Nodes that have exited, with their exit codes."""
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
 
-    def stop(self, timeout: float = 5.0) -> dict[str, int]:
+    def stop(self, timeout: float = 15.0) -> dict[str, int]:
         """SIGINT every node, wait, then SIGKILL stragglers; returns exit codes."""
         for p in self.procs.values():
             if p.poll() is None:
