@@ -7,6 +7,7 @@ import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.parameter import Parameter
 from std_msgs.msg import Header
+from visualization_msgs.msg import Marker, MarkerArray
 
 from minebl_msgs.msg import AnchorMap, RangeArray, TargetArray
 from minebl_ros.core.ranging import NodeMeasurement, point_range
@@ -103,6 +104,8 @@ def test_pose_and_target_from_ranges(ros) -> None:
     targets: list[TargetArray] = []
     probe.create_subscription(PoseWithCovarianceStamped, "/minebl/pose", poses.append, qos.RELIABLE)
     probe.create_subscription(TargetArray, "/minebl/targets", targets.append, qos.RELIABLE)
+    markers: list[MarkerArray] = []
+    probe.create_subscription(MarkerArray, "/minebl/markers", markers.append, qos.RELIABLE)
     pub = probe.create_publisher(RangeArray, "/minebl/ranges", qos.RELIABLE)
     base = Transform(yaw_to_rotation(0.15), np.array([1.5, 0.3, 0.0]))
     target = np.array([6.5, -0.5, 1.4])
@@ -120,6 +123,9 @@ def test_pose_and_target_from_ranges(ros) -> None:
     t = targets[0].targets[0]
     assert t.id == "target_1" and t.num_anchors == 6
     assert np.linalg.norm([t.position.x - target[0], t.position.y - target[1], t.position.z - target[2]]) < 0.08
+    assert ros.spin_until(lambda: bool(markers))
+    kinds = {(m.ns, m.type) for m in markers[0].markers}
+    assert ("robot", Marker.ARROW) in kinds and ("targets", Marker.SPHERE) in kinds
 
 
 def test_too_few_anchors_publishes_nothing(ros) -> None:

@@ -17,6 +17,7 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Header
+from visualization_msgs.msg import MarkerArray
 
 from minebl_msgs.msg import AnchorMap, RangeArray, TargetArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
@@ -32,6 +33,7 @@ from minebl_ros.ros.convert import (
     target_array,
     target_msg,
 )
+from minebl_ros.ros.markers import anchor_markers, pose_and_target_markers
 from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty
 from minebl_ros.ros.runtime import spin_node
 
@@ -82,6 +84,8 @@ class PoseSolverNode(Node):
         self._anchor_pub = self.create_publisher(AnchorMap, "/minebl/anchors", qos.LATCHED)
         self._pose_pub = self.create_publisher(PoseWithCovarianceStamped, "/minebl/pose", qos.RELIABLE)
         self._target_pub = self.create_publisher(TargetArray, "/minebl/targets", qos.RELIABLE)
+        self._marker_pub = self.create_publisher(MarkerArray, "/minebl/markers", qos.RELIABLE)
+        self._anchor_marker_pub = self.create_publisher(MarkerArray, "/minebl/markers/anchors", qos.LATCHED)
         self._params = ParamBinding(self, SPECS, SolverConfig.build, self._on_config)
         self._on_config(self._params.snapshot)
         self.create_subscription(RangeArray, "/minebl/ranges", self._on_ranges, qos.RELIABLE)
@@ -95,6 +99,7 @@ class PoseSolverNode(Node):
             self.get_logger().warning(f"anchor map is {deg.kind}: {deg.message}")
         header = Header(frame_id=cfg.map_frame, stamp=self.get_clock().now().to_msg())
         self._anchor_pub.publish(anchor_map_msg(cfg.anchors, header))
+        self._anchor_marker_pub.publish(anchor_markers(cfg.anchors, header))
         self.get_logger().info(f"anchor map in force: {len(cfg.anchors)} anchors")
 
     def _on_ranges(self, msg: RangeArray) -> None:
@@ -125,6 +130,7 @@ class PoseSolverNode(Node):
                 header,
             )
         )
+        self._marker_pub.publish(pose_and_target_markers(pose.base_in_map, targets, header))
 
 
 def main(args: list[str] | None = None) -> int:
