@@ -1,0 +1,245 @@
+"""Persistent target ids: the balls that are not anchors, tracked in the map frame across frames.
+
+Each track is a small constant-velocity Kalman filter (position and velocity, map frame, the
+velocity a random walk of strength ``accel_sigma``). Per frame, the targets' measured positions
+(with their map-frame covariances: the point's own plus the camera pose's) are assigned to the
+predicted tracks by gated minimum-cost matching on the Mahalanobis distance of the innovation
+(chi-square gate, 3 dof); unmatched measurements start tentative tracks. A track is *confirmed*
+once it has been seen in ``confirm_hits`` of its last ``confirm_window`` updates, and is dropped
+when not seen for ``timeout_s`` (a tentative track also when it can no longer reach
+``confirm_hits`` within its first window). Only confirmed tracks should be published as targets.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from scipy import stats
+from scipy.optimize import linear_sum_assignment
+
+
+class TrackingError(ValueError):
+    """Tracker parameters or inputs that cannot be used."""
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Parameters of :class:`TargetTracker` (ranging node parameters ``target_*``).
+
+    ``gate_probability``: a target's measurement falls inside its track's gate with this
+    probability (chi-square, 3 dof). ``confirm_hits`` of ``confirm_window`` updates confirm a
+    track; ``timeout_s`` without a hit drops it. ``accel_sigma`` (m/s per sqrt(s)): how fast a
+    target's velocity may change (a walking person: about 1). ``initial_speed_sigma`` (m/s):
+    velocity uncertainty of a new track. ``default_sigma`` (m): measurement standard deviation
+    used when no covariance is given. ``merge_distance`` (m): two tracks closer than this (and
+    within each other's gate) follow the same ball, since two balls cannot overlap (default: one
+    ball diameter); the younger is dropped.
+    """
+
+    gate_probability: float = 0.9999
+    confirm_hits: int = 3
+    confirm_window: int = 5
+    timeout_s: float = 1.0
+    accel_sigma: float = 1.0
+    initial_speed_sigma: float = 1.5
+    default_sigma: float = 0.05
+    merge_distance: float = 0.07
+    prefix: str = "target_"
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.gate_probability < 1.0:
+            raise TrackingError(f"gate_probability must lie in (0, 1), got {self.gate_probability}")
+        if not 1 <= self.confirm_hits <= self.confirm_window:
+            raise TrackingError(
+                f"need 1 <= confirm_hits <= confirm_window, got {self.confirm_hits} of {self.confirm_window}"
+            )
+        for name in ("timeout_s", "initial_speed_sigma", "default_sigma", "merge_distance"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise TrackingError(f"{name} must be finite and positive, got {v}")
+        if not (math.isfinite(self.accel_sigma) and self.accel_sigma >= 0.0):
+            raise TrackingError(f"accel_sigma must be finite and >= 0, got {self.accel_sigma}")
+
+    @property
+    def gate(self) -> float:
+        return float(stats.chi2.ppf(self.gate_probability, 3))
+
+
+class TrackState(NamedTuple):
+    """A track after an update: filtered position, velocity (map frame) and their covariance."""
+
+    id: str
+    confirmed: bool
+    position: np.ndarray
+    velocity: np.ndarray
+    covariance: np.ndarray  # 3x3 of the position
+    hits: int  # updates with a measurement since the track began
+    age: float  # seconds since the track began
+    stamp: float  # last time it was seen
+
+
+@dataclass(eq=False)
+class _Track:
+    id: str
+    x: np.ndarray  # [p, v]
+    P: np.ndarray  # 6x6
+    born: float
+    seen: float
+    stamp: float
+    history: deque = field(default_factory=deque)
+    hits: int = 1
+    confirmed: bool = False
+
+    def state(self) -> TrackState:
+        return TrackState(
+            self.id,
+            self.confirmed,
+            self.x[:3].copy(),
+            self.x[3:].copy(),
+            self.P[:3, :3].copy(),
+            self.hits,
+            self.seen - self.born,
+            self.seen,
+        )
+
+
+class TargetTracker:
+    """Gives the non-anchor balls persistent ids (see the module docstring)."""
+
+    def __init__(self, config: TrackerConfig = TrackerConfig()) -> None:
+        self.config = config
+        self._tracks: list[_Track] = []
+        self._next = 1
+        self._stamp: float | None = None
+
+    def reset(self) -> None:
+        """Drop every track (ids keep counting up, so an old id never names a new target)."""
+        self._tracks.clear()
+        self._stamp = None
+
+    @property
+    def tracks(self) -> list[TrackState]:
+        """Every live track, confirmed or not."""
+        return [t.state() for t in self._tracks]
+
+    @property
+    def confirmed(self) -> list[TrackState]:
+        return [t.state() for t in self._tracks if t.confirmed]
+
+    def _predict(self, tr: _Track, stamp: float) -> tuple[np.ndarray, np.ndarray]:
+        dt = max(0.0, stamp - tr.stamp)
+        F = np.eye(6)
+        F[:3, 3:] = dt * np.eye(3)
+        q = self.config.accel_sigma**2
+        Q = np.zeros((6, 6))
+        Q[:3, :3] = q * dt**3 / 3.0 * np.eye(3)
+        Q[:3, 3:] = Q[3:, :3] = q * dt**2 / 2.0 * np.eye(3)
+        Q[3:, 3:] = q * dt * np.eye(3)
+        return F @ tr.x, F @ tr.P @ F.T + Q
+
+    def update(
+        self,
+        positions_map: np.ndarray,
+        stamp: float,
+        covariances_map: np.ndarray | Sequence[np.ndarray] | None = None,
+    ) -> list[TrackState]:
+        """Assign this frame's target positions (M, 3) to tracks; one TrackState per position, in order.
+
+        ``covariances_map`` (M, 3, 3): measurement covariances in the map frame (default
+        isotropic ``default_sigma``). Time going back resets the tracker first.
+        """
+        cfg = self.config
+        z = np.asarray(positions_map, dtype=float).reshape(-1, 3)
+        if not np.all(np.isfinite(z)):
+            raise TrackingError("target positions contain NaN or inf")
+        if covariances_map is None:
+            Rz = np.broadcast_to(cfg.default_sigma**2 * np.eye(3), (len(z), 3, 3))
+        else:
+            Rz = np.asarray(covariances_map, dtype=float).reshape(-1, 3, 3)
+            if len(Rz) != len(z):
+                raise TrackingError(f"{len(Rz)} covariances for {len(z)} positions")
+        if self._stamp is not None and stamp < self._stamp - 1e-6:
+            self.reset()
+        self._stamp = stamp
+        # Drop tracks not seen for too long.
+        self._tracks = [t for t in self._tracks if stamp - t.seen <= cfg.timeout_s]
+        preds = [self._predict(t, stamp) for t in self._tracks]
+        assigned = np.full(len(z), -1)
+        if self._tracks and len(z):
+            d2 = np.full((len(z), len(self._tracks)), np.inf)
+            for j, (x, P) in enumerate(preds):
+                e = z - x[:3]
+                S = P[:3, :3] + Rz
+                d2[:, j] = np.einsum("ni,ni->n", e, np.linalg.solve(S, e[..., None])[..., 0])
+            gate = cfg.gate
+            cost = np.where(d2 <= gate, d2, 1e12)
+            r, c = linear_sum_assignment(cost)
+            ok = cost[r, c] <= gate
+            assigned[r[ok]] = c[ok]
+        hit = np.zeros(len(self._tracks), bool)
+        out: list[TrackState | None] = [None] * len(z)
+        for i in np.flatnonzero(assigned >= 0):
+            j = int(assigned[i])
+            tr = self._tracks[j]
+            x, P = preds[j]
+            S = P[:3, :3] + Rz[i]
+            K = np.linalg.solve(S, P[:3, :]).T
+            tr.x = x + K @ (z[i] - x[:3])
+            P = P - K @ S @ K.T
+            tr.P = 0.5 * (P + P.T)
+            tr.stamp = tr.seen = stamp
+            tr.hits += 1
+            hit[j] = True
+        for j, tr in enumerate(self._tracks):
+            if not hit[j]:
+                tr.x, tr.P = preds[j]
+                tr.stamp = stamp
+            tr.history.append(bool(hit[j]))
+            while len(tr.history) > cfg.confirm_window:
+                tr.history.popleft()
+            if not tr.confirmed and sum(tr.history) >= cfg.confirm_hits:
+                tr.confirmed = True
+        # A tentative track that can no longer reach confirm_hits within its first confirm_window updates
+        # is dropped (this only happens on a miss, so no measurement loses its track here).
+        keep = []
+        for j, tr in enumerate(self._tracks):
+            if tr.confirmed or sum(tr.history) + cfg.confirm_window - len(tr.history) >= cfg.confirm_hits:
+                keep.append(tr)
+            if hit[j]:
+                out[int(np.flatnonzero(assigned == j)[0])] = tr.state()
+        for i in np.flatnonzero(assigned < 0):
+            P = np.zeros((6, 6))
+            P[:3, :3] = Rz[i]
+            P[3:, 3:] = cfg.initial_speed_sigma**2 * np.eye(3)
+            tr = _Track(f"{cfg.prefix}{self._next}", np.concatenate([z[i], np.zeros(3)]), P, stamp, stamp, stamp)
+            tr.history.append(True)
+            tr.confirmed = cfg.confirm_hits <= 1
+            self._next += 1
+            keep.append(tr)
+            out[i] = tr.state()
+        self._tracks = self._merge(keep)
+        return [s for s in out if s is not None]
+
+    def _merge(self, tracks: list[_Track]) -> list[_Track]:
+        """Drop the younger of two tracks on the same ball (closer than merge_distance and within the gate)."""
+        cfg = self.config
+        order = sorted(tracks, key=lambda t: (-t.confirmed, t.born, -t.hits))
+        kept: list[_Track] = []
+        for tr in order:
+            same = False
+            for k in kept:
+                d = tr.x[:3] - k.x[:3]
+                if (
+                    np.linalg.norm(d) < cfg.merge_distance
+                    and d @ np.linalg.solve(tr.P[:3, :3] + k.P[:3, :3], d) <= cfg.gate
+                ):
+                    same = True
+                    break
+            if not same:
+                kept.append(tr)
+        return [t for t in tracks if any(t is k for k in kept)]
