@@ -2,6 +2,13 @@
 
 These are the functions the ranging and pose-solver nodes call between their message
 conversions, and what an offline (no DDS) run calls directly, so both compute the same thing.
+
+- Ranging node: :func:`label_frame` turns an :class:`~minebl_ros.core.association.Identification`
+  and a :class:`~minebl_ros.core.tracking.TargetTracker` into labelled nodes (anchors and confirmed
+  targets), :func:`node_ranges` into Eq. 7 ranges.
+- Pose-solver node: :func:`solve_pose` (6-DoF robot pose) and :func:`solve_targets`: each target
+  by multilateration of its anchor ranges (the paper's route) and, given the labelled nodes, also
+  through the camera pose, the two fused by their joint covariance (they share measurements).
 """
 
 from __future__ import annotations
@@ -14,10 +21,11 @@ import numpy as np
 from scipy import stats
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.association import TargetTracker, associate_anchors
-from minebl_ros.core.pose import compose_base_pose, estimate_camera_pose
+from minebl_ros.core.association import Identification, LegacyTargetTracker, associate_anchors, points_to_map
+from minebl_ros.core.pose import PoseError, compose_base_pose, estimate_camera_pose
 from minebl_ros.core.ranging import NodeMeasurement, point_range
 from minebl_ros.core.solver import locate
+from minebl_ros.core.tracking import TargetTracker, TrackState
 from minebl_ros.core.transforms import Transform
 
 CAMERA_ID = "camera"
@@ -47,22 +55,82 @@ class RangeRecord(NamedTuple):
 
 @dataclass(frozen=True, eq=False)
 class PoseSolution:
-    """base_link and camera in map, 6x6 covariance of base_link ([x y z rx ry rz], map axes)."""
+    """base_link and camera in map, 6x6 covariance of base_link ([x y z rx ry rz], map axes).
+
+    ``camera_covariance``: the 6x6 covariance of ``camera_in_map`` (same convention).
+    """
 
     base_in_map: Transform
     camera_in_map: Transform
     covariance: np.ndarray
     num_anchors: int
     residual: float
+    camera_covariance: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
 class TargetSolution:
+    """A located target (map frame).
+
+    ``source``: "fused" (both routes), "ranges" (multilateration only) or "pose" (through the
+    camera pose only, when the ranges' fix was unusable or disagreed with it). The per-route
+    estimates are kept in ``ranges_fix`` / ``pose_fix`` as (position, covariance) or None.
+    ``covariance`` is the reported one: for "fused" and "pose" it accounts for the measurements
+    the routes share; for "ranges" without nodes it is the multilateration's own.
+    """
+
     id: str
     position: np.ndarray
     covariance: np.ndarray
     residual: float
     num_anchors: int
+    source: str = "ranges"
+    ranges_fix: tuple[np.ndarray, np.ndarray] | None = None
+    pose_fix: tuple[np.ndarray, np.ndarray] | None = None
+    consistency: float = float("nan")
+    """Chi-square (3 dof) of the difference between the two routes, under its covariance."""
+
+
+class FrameLabels(NamedTuple):
+    """What the ranging node publishes for one frame, and the tracks behind it.
+
+    ``nodes``: anchors and *confirmed* targets (empty when the identification failed);
+    ``tracks``: one TrackState per target measurement, confirmed or tentative, with
+    ``target_indices`` the measurement index of each.
+    """
+
+    nodes: list[LabelledNode]
+    identification: Identification
+    tracks: list[TrackState]
+    target_indices: list[int]
+
+
+def label_frame(
+    measurements: Sequence[NodeMeasurement],
+    identification: Identification,
+    tracker: TargetTracker,
+    stamp: float,
+) -> FrameLabels:
+    """Anchor labels from the identification; balls that are not anchors tracked in the map frame.
+
+    Target positions are mapped through the identification's camera pose, with its uncertainty
+    added to each point's covariance. Only confirmed tracks become labelled nodes. When the
+    identification failed (or was ambiguous) nothing is labelled and the tracker is not updated.
+    """
+    if not identification.ok or not measurements:
+        return FrameLabels([], identification, [], [])
+    nodes = [
+        LabelledNode(lab, m) for lab, m in zip(identification.labels, measurements, strict=True) if lab is not None
+    ]
+    free = identification.target_indices
+    tracks: list[TrackState] = []
+    if free:
+        pts = np.array([measurements[i].position for i in free])
+        covs = np.array([measurements[i].covariance for i in free])
+        pos, cov = points_to_map(pts, covs, identification.camera_in_map, identification.covariance)
+        tracks = tracker.update(pos, stamp, cov)
+        nodes += [LabelledNode(t.id, measurements[i]) for i, t in zip(free, tracks, strict=True) if t.confirmed]
+    return FrameLabels(nodes, identification, tracks, free)
 
 
 def label_nodes(
@@ -70,10 +138,14 @@ def label_nodes(
     camera_in_map: Transform,
     anchors: AnchorMap,
     gate: float,
-    tracker: TargetTracker,
+    tracker: LegacyTargetTracker,
     stamp: float,
 ) -> list[LabelledNode]:
-    """Anchor id for balls near a predicted anchor, a tracked target id for the others."""
+    """Anchor id for balls near a predicted anchor, a tracked target id for the others.
+
+    The first labeller (metric gate, nearest-neighbour target ids), kept for ranging_node until it
+    uses AnchorIdentifier and :func:`label_frame`.
+    """
     if not measurements:
         return []
     points = np.array([m.position for m in measurements])
@@ -144,7 +216,7 @@ def solve_pose(
         cov6[3:, 3:] = rigid.covariance[3:, 3:]
         residual = fix.residual
     base_in_map, cov_base = compose_base_pose(camera_in_map, camera_in_base, cov6)
-    return PoseSolution(base_in_map, camera_in_map, cov_base, len(seen), residual)
+    return PoseSolution(base_in_map, camera_in_map, cov_base, len(seen), residual, cov6)
 
 
 def _alignment_chi2(
@@ -159,18 +231,187 @@ def _alignment_chi2(
 
 
 def solve_targets(
-    ranges: Sequence[RangeRecord], anchors: AnchorMap, *, method: str = "wls", min_anchors: int = 4
+    ranges: Sequence[RangeRecord],
+    anchors: AnchorMap,
+    *,
+    method: str = "wls",
+    min_anchors: int = 4,
+    nodes: Sequence[LabelledNode] | None = None,
+    workspace: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> list[TargetSolution]:
-    """Each target located by multilateration of its ranges to the anchors (targets with too few skipped)."""
+    """Each target located from its ranges to the anchors and, given ``nodes``, through the camera pose.
+
+    Without ``nodes``: multilateration of the target's anchor ranges with ``locate(..., method)``
+    (targets with fewer than ``min_anchors`` ranges skipped), as before. With ``nodes`` (the frame's
+    labelled nodes, anchors and targets, as the pose solver receives them) and at least
+    ``min_anchors`` anchors among them, each target is also mapped through the camera pose of a
+    covariance-weighted rigid alignment of the anchors, and the two estimates are fused by their
+    joint covariance: both are linearised in the measured points (the target's and the anchors',
+    independent with their 3x3 covariances), which gives each route's covariance and the
+    cross-covariance between them, then the best linear unbiased combination. A ranges' fix that
+    disagrees with the pose route beyond chi-square (3 dof, p = CONSISTENCY_P) or leaves a direction
+    unobserved is dropped and the pose route reported alone.
+    """
     per_target: dict[str, list[RangeRecord]] = {}
     for r in ranges:
         if r.target_id != CAMERA_ID and r.anchor_id in anchors.ids:
             per_target.setdefault(r.target_id, []).append(r)
+    frame = _FrameGeometry.build(nodes, anchors, min_anchors) if nodes is not None else None
+    targets = {n.id: n.measurement for n in nodes or () if n.id not in anchors.ids and n.id != CAMERA_ID}
     out = []
-    for tid, rs in sorted(per_target.items()):
-        if len(rs) < min_anchors:
+    for tid in sorted(set(per_target) | (set(targets) if frame is not None else set())):
+        rs = per_target.get(tid, [])
+        fix = None
+        if len(rs) >= min_anchors:
+            pos = np.array([anchors.position(r.anchor_id) for r in rs])
+            try:
+                fix = locate(pos, [r.range for r in rs], [r.variance for r in rs], method=method, workspace=workspace)
+            except ValueError:
+                fix = None
+        if frame is None or tid not in targets:
+            if fix is not None:
+                out.append(TargetSolution(tid, fix.position, fix.covariance, fix.residual, fix.num_anchors, "ranges"))
             continue
-        pos = np.array([anchors.position(r.anchor_id) for r in rs])
-        fix = locate(pos, [r.range for r in rs], [r.variance for r in rs], method=method)
-        out.append(TargetSolution(tid, fix.position, fix.covariance, fix.residual, fix.num_anchors))
+        out.append(frame.fuse(tid, targets[tid], fix, rs, anchors, method, workspace))
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class _FrameGeometry:
+    """The camera pose of one frame's anchors and its sensitivity to each anchor point."""
+
+    points: np.ndarray  # (K, 3) anchor centres, camera frame
+    covs: np.ndarray  # (K, 3, 3)
+    ids: list[str]
+    camera_in_map: Transform
+    pose_cov: np.ndarray  # (6, 6)
+    gains: np.ndarray  # (K, 6, 3): d pose / d point_k
+
+    @classmethod
+    def build(cls, nodes: Sequence[LabelledNode], anchors: AnchorMap, min_anchors: int) -> _FrameGeometry | None:
+        seen = [n for n in nodes if n.id in anchors.ids]
+        if len(seen) < max(min_anchors, 3):
+            return None
+        p = np.array([n.measurement.position for n in seen])
+        C = np.array([n.measurement.covariance for n in seen])
+        a = np.array([anchors.position(n.id) for n in seen])
+        try:
+            est = estimate_camera_pose(p, a, C)
+        except PoseError:
+            return None
+        R = est.transform.rotation
+        q = p @ R.T
+        J = np.zeros((len(p), 3, 6))
+        J[:, :, :3] = np.eye(3)
+        J[:, :, 3:] = -_skew_rows(q)
+        W = np.linalg.inv(np.einsum("ij,njk,lk->nil", R, C, R))
+        # Optimality sum_k J_k^T W_k r_k = 0 with r_k = R p_k + t - a_k: d pose = -Lambda^-1 J_k^T W_k R d p_k.
+        gains = -np.einsum("ij,njk,nkl,lm->nim", est.covariance, J.transpose(0, 2, 1), W, R)
+        return cls(p, C, [n.id for n in seen], est.transform, est.covariance, gains)
+
+    def fuse(
+        self,
+        tid: str,
+        target: NodeMeasurement,
+        fix,
+        rs: Sequence[RangeRecord],
+        anchors: AnchorMap,
+        method: str,
+        workspace: tuple[np.ndarray, np.ndarray] | None,
+    ) -> TargetSolution:
+        R, t = self.camera_in_map.rotation, self.camera_in_map.translation
+        k_of = {aid: k for k, aid in enumerate(self.ids)}
+        K = len(self.ids)
+        Cq = np.asarray(target.covariance, dtype=float)
+        # Measurement vector z = [q, p_1 .. p_K] (camera frame), block-diagonal covariance.
+        Sz = np.zeros((3 * (K + 1), 3 * (K + 1)))
+        Sz[:3, :3] = Cq
+        for k in range(K):
+            Sz[3 * (k + 1) : 3 * (k + 2), 3 * (k + 1) : 3 * (k + 2)] = self.covs[k]
+        # Route B: x = R q + t, pose from the anchors.
+        rq = R @ target.position
+        Jq = np.hstack([np.eye(3), -_skew_rows(rq[None])[0]])
+        JB = np.zeros((3, 3 * (K + 1)))
+        JB[:, :3] = R
+        for k in range(K):
+            JB[:, 3 * (k + 1) : 3 * (k + 2)] = Jq @ self.gains[k]
+        xB = rq + t
+        PB = _sym(JB @ Sz @ JB.T)
+        usable = [r for r in rs if r.anchor_id in k_of]
+        if fix is None or getattr(fix, "rank", 3) < 3 or not getattr(fix, "in_workspace", True) or len(usable) < 3:
+            return TargetSolution(tid, xB, PB, 0.0, K, "pose", None, (xB, PB))
+        # Route A: multilateration; its sensitivity to each range by finite differences of the same
+        # ``locate`` call, so the linearisation is that of the method actually used.
+        xA = np.asarray(fix.position, dtype=float)
+        L = _range_jacobian(fix, rs, usable, anchors, method, workspace)
+        if L is None:
+            return TargetSolution(tid, xB, PB, fix.residual, K, "pose", None, (xB, PB))
+        JA = np.zeros((3, 3 * (K + 1)))
+        for i, r in enumerate(usable):
+            k = k_of[r.anchor_id]
+            v = target.position - self.points[k]
+            v = v / np.linalg.norm(v)
+            JA[:, :3] += np.outer(L[:, i], v)
+            JA[:, 3 * (k + 1) : 3 * (k + 2)] -= np.outer(L[:, i], v)
+        PA = _sym(JA @ Sz @ JA.T)
+        PAB = JA @ Sz @ JB.T
+        D = _sym(PA + PB - PAB - PAB.T)
+        d = xB - xA
+        try:
+            chi = float(d @ np.linalg.solve(D, d))
+            gain = np.linalg.solve(D, (PA - PAB).T).T
+        except np.linalg.LinAlgError:
+            chi, gain = float("inf"), None
+        if gain is None or chi > stats.chi2.isf(CONSISTENCY_P, 3):
+            return TargetSolution(tid, xB, PB, fix.residual, K, "pose", (xA, PA), (xB, PB), chi)
+        x = xA + gain @ d
+        P = _sym(PA - gain @ (PA - PAB.T))
+        return TargetSolution(tid, x, P, fix.residual, fix.num_anchors, "fused", (xA, PA), (xB, PB), chi)
+
+
+FD_STEP = 1e-5
+"""Range step (m) of the finite differences through ``locate``: far below any range noise."""
+
+
+def _range_jacobian(
+    fix,
+    rs: Sequence[RangeRecord],
+    usable: Sequence[RangeRecord],
+    anchors: AnchorMap,
+    method: str,
+    workspace: tuple[np.ndarray, np.ndarray] | None,
+) -> np.ndarray | None:
+    """d position / d range (3, len(usable)) of ``locate`` at the target's ranges ``rs``; None if unstable."""
+    pos = np.array([anchors.position(r.anchor_id) for r in rs])
+    rho = np.array([r.range for r in rs])
+    var = np.array([r.variance for r in rs])
+    x0 = np.asarray(fix.position, dtype=float)
+    col = {id(r): i for i, r in enumerate(rs)}
+    L = np.zeros((3, len(usable)))
+    for j, r in enumerate(usable):
+        d = rho.copy()
+        d[col[id(r)]] += FD_STEP
+        try:
+            x1 = locate(pos, d, var, method=method, workspace=workspace).position
+        except ValueError:
+            return None
+        L[:, j] = (x1 - x0) / FD_STEP
+    if not np.all(np.isfinite(L)) or np.max(np.abs(L)) > 1e3:
+        return None
+    return L
+
+
+def _skew_rows(v: np.ndarray) -> np.ndarray:
+    z = np.zeros(len(v))
+    return np.stack(
+        [
+            np.stack([z, -v[:, 2], v[:, 1]], -1),
+            np.stack([v[:, 2], z, -v[:, 0]], -1),
+            np.stack([-v[:, 1], v[:, 0], z], -1),
+        ],
+        -2,
+    )
+
+
+def _sym(P: np.ndarray) -> np.ndarray:
+    return 0.5 * (P + P.T)
