@@ -1,48 +1,75 @@
 """The whole pipeline in one process, without DDS: simulator frame -> detection -> ranging -> pose.
 
-Runs the same core functions the nodes call, in the same order, with the latest pose feeding
-the next frame's anchor prediction as /minebl/pose feeds the ranging node. Deterministic; used by
-the benchmarks and for checking the live pipeline against.
+Runs the same core calls the nodes make, in the same order: the ranging node's
+:class:`~minebl_ros.core.association.AnchorIdentifier` (tracked identification from its own
+poses, global identification at start-up and after loss), target tracking and
+:func:`~minebl_ros.core.localizer.label_frame`, then the pose solver's :func:`solve_pose` and
+:func:`solve_targets`, whose pose is fed back as /minebl/pose feeds the ranging node.
+Deterministic; used by the benchmarks and for checking the live pipeline against.
+:class:`OfflinePipeline` is the part after ranging, for feeding measurements from elsewhere.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.association import PosePredictor, TargetTracker
+from minebl_ros.core.association import AnchorIdentifier, Identification, IdentifierConfig, ViewModel
+from minebl_ros.core.camera_model import CameraIntrinsics
 from minebl_ros.core.detection.classical import ClassicalParams, detect_nodes
 from minebl_ros.core.localizer import (
+    FrameLabels,
     LocalizerError,
     PoseSolution,
     TargetSolution,
-    label_nodes,
+    label_frame,
     node_ranges,
     solve_pose,
     solve_targets,
 )
-from minebl_ros.core.ranging import RangingParams, measure_nodes
+from minebl_ros.core.ranging import NodeMeasurement, RangingParams, measure_nodes
 from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
+from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
 
 
 @dataclass(frozen=True)
 class OfflineConfig:
-    """The nodes' parameters that matter to the computation, with the nodes' defaults."""
+    """The nodes' parameters that matter to the computation, with the nodes' defaults.
+
+    ``view``: give the identifier the camera's field of view and depth range (the ranging node has
+    them from camera_info), so global identification counts anchors expected but not seen.
+    """
 
     ranging: RangingParams = field(default_factory=RangingParams)
     detector: ClassicalParams = field(default_factory=ClassicalParams)
-    association_gate: float = 0.6
-    max_speed: float = 1.0
-    reinit_after_s: float = 2.0
-    target_gate: float = 0.6
+    identifier: IdentifierConfig = field(default_factory=IdentifierConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    detection_probability: float = 0.5
+    view: bool = True
+    fuse_targets: bool = True
     method: str = "wls"
     pose_method: str = "rigid"
     min_anchors: int = 4
+
+
+@dataclass(frozen=True, eq=False)
+class StepResult:
+    """One frame after ranging: identification, labels and tracks, pose (or why not), targets, times (s)."""
+
+    labels: FrameLabels
+    pose: PoseSolution | None
+    reason: str
+    targets: list[TargetSolution]
+    timings: dict[str, float]
+
+    @property
+    def identification(self) -> Identification:
+        return self.labels.identification
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,6 +81,12 @@ class FrameResult:
     reason: str
     targets: list[TargetSolution]
     timings: dict[str, float]
+    labels: FrameLabels | None = None
+    measurements: tuple[NodeMeasurement, ...] = ()
+
+    @property
+    def identification(self) -> Identification | None:
+        return None if self.labels is None else self.labels.identification
 
 
 def depth_mm_to_m(depth_mm: np.ndarray) -> np.ndarray:
@@ -63,17 +96,80 @@ def depth_mm_to_m(depth_mm: np.ndarray) -> np.ndarray:
     return d
 
 
+class OfflinePipeline:
+    """The ranging node's identification and tracking and the pose solver, on measured balls."""
+
+    def __init__(
+        self,
+        anchors: AnchorMap,
+        camera_in_base: Transform,
+        initial_pose: Transform | None = None,
+        config: OfflineConfig = OfflineConfig(),
+        intrinsics: CameraIntrinsics | None = None,
+    ) -> None:
+        self.anchors = anchors
+        self.camera_in_base = camera_in_base
+        self.config = config
+        idc = config.identifier
+        if idc.min_anchors != config.min_anchors:
+            from dataclasses import replace
+
+            idc = replace(idc, min_anchors=config.min_anchors)
+        self.identifier = AnchorIdentifier(anchors, camera_in_base, idc, initial_pose)
+        self.tracker = TargetTracker(config.tracker)
+        self.view = None
+        if intrinsics is not None and config.view:
+            r = config.ranging
+            self.view = ViewModel(intrinsics, r.min_depth, r.max_depth, config.detection_probability, anchors.radius)
+
+    def process(self, stamp: float, measurements: Sequence[NodeMeasurement]) -> StepResult:
+        cfg = self.config
+        t0 = time.perf_counter()
+        ident = self.identifier.identify(measurements, stamp, view=self.view)
+        t1 = time.perf_counter()
+        labels = label_frame(measurements, ident, self.tracker, stamp)
+        ranges = node_ranges(labels.nodes, set(self.anchors.ids))
+        t2 = time.perf_counter()
+        pose, reason, targets = None, ident.reason, []
+        if ident.ok:
+            try:
+                pose = solve_pose(
+                    labels.nodes,
+                    ranges,
+                    self.anchors,
+                    self.camera_in_base,
+                    method=cfg.method,
+                    pose_method=cfg.pose_method,
+                    min_anchors=cfg.min_anchors,
+                )
+                targets = solve_targets(
+                    ranges,
+                    self.anchors,
+                    method=cfg.method,
+                    min_anchors=cfg.min_anchors,
+                    nodes=labels.nodes if cfg.fuse_targets else None,
+                )
+                # As /minebl/pose reaches the ranging node (ignored there when it already holds this frame).
+                self.identifier.update_pose(pose.base_in_map, pose.covariance, stamp)
+            except (LocalizerError, ValueError) as exc:
+                reason = str(exc)
+        t3 = time.perf_counter()
+        timings = {"identify": t1 - t0, "label": t2 - t1, "solve": t3 - t2}
+        return StepResult(labels, pose, reason, targets, timings)
+
+
 def run_offline(
     sim: TunnelSimulator,
     anchors: AnchorMap,
-    initial_pose: Transform,
+    initial_pose: Transform | None,
     config: OfflineConfig = OfflineConfig(),
     frames: Iterable[int] | None = None,
 ) -> list[FrameResult]:
-    """Process frames (default: all) in order; returns one FrameResult per frame."""
-    predictor = PosePredictor(initial_pose, config.reinit_after_s)
-    tracker = TargetTracker(gate=config.target_gate, prefix="target_")
-    camera_in_base = sim.camera_in_base
+    """Process frames (default: all) in order; returns one FrameResult per frame.
+
+    ``initial_pose`` (base_link in map, or None) is the identifier's start-up prior.
+    """
+    pipe = OfflinePipeline(anchors, sim.camera_in_base, initial_pose, config, sim.intrinsics)
     intr = sim.intrinsics
     out = []
     for k in range(sim.num_frames) if frames is None else frames:
@@ -84,29 +180,16 @@ def run_offline(
         t2 = time.perf_counter()
         measured = measure_nodes([(d.u, d.v, d.radius) for d in dets], depth_mm_to_m(f.depth_mm), intr, config.ranging)
         measured = [m for m in measured if m is not None]
-        base, age, dropped = predictor.predict(f.stamp)
-        if dropped:
-            tracker.reset()
-        gate = config.association_gate + config.max_speed * age
-        nodes = label_nodes(measured, base @ camera_in_base, anchors, gate, tracker, f.stamp)
-        ranges = node_ranges(nodes, set(anchors.ids))
         t3 = time.perf_counter()
-        pose, reason, targets = None, "", []
-        try:
-            pose = solve_pose(
-                nodes,
-                ranges,
-                anchors,
-                camera_in_base,
-                method=config.method,
-                pose_method=config.pose_method,
-                min_anchors=config.min_anchors,
-            )
-            targets = solve_targets(ranges, anchors, method=config.method, min_anchors=config.min_anchors)
-            predictor.update(pose.base_in_map, f.stamp)
-        except (LocalizerError, ValueError) as exc:
-            reason = str(exc)
-        t4 = time.perf_counter()
-        timings = {"render": t1 - t0, "detect": t2 - t1, "range": t3 - t2, "solve": t4 - t3}
-        out.append(FrameResult(f, pose, reason, targets, timings))
+        step = pipe.process(f.stamp, measured)
+        tm = step.timings
+        # "range" is the ranging node's share (measure, identify, label); "solve" the pose solver's.
+        timings = {
+            "render": t1 - t0,
+            "detect": t2 - t1,
+            "range": t3 - t2 + tm["identify"] + tm["label"],
+            "identify": tm["identify"],
+            "solve": tm["solve"],
+        }
+        out.append(FrameResult(f, step.pose, step.reason, step.targets, timings, step.labels, tuple(measured)))
     return out
