@@ -25,7 +25,11 @@ from minebl_ros.ros import qos
 
 CAMERA_PREFIX = "/camera/"
 LATCHED_TOPICS = ("/minebl/anchors",)
-PIPELINE_INPUTS = ("/camera/camera/color/image_raw", "/camera/camera/aligned_depth_to_color/image_raw")
+PIPELINE_INPUTS = (
+    "/camera/camera/color/image_raw",
+    "/camera/camera/aligned_depth_to_color/image_raw",
+    "/camera/camera/aligned_depth_to_color/camera_info",
+)
 COLOR_TOPIC = PIPELINE_INPUTS[0]
 CLOCK_PERIOD_S = 0.01
 """/clock is published at least this often (wall time) while waiting for the next message."""

@@ -141,6 +141,10 @@ class BagRecorder(Node):
             self.receive_times[topic].append((time.monotonic(), header_stamp_ns(data)))
         self.last_message = time.monotonic()
 
+    def matched(self, topics: Iterable[str]) -> bool:
+        """True once every one of these topics is subscribed and matched to a publisher."""
+        return all(t in self._subs and self._subs[t].get_publisher_count() > 0 for t in topics)
+
     @property
     def total(self) -> int:
         return sum(self.counts.values())
@@ -189,9 +193,11 @@ def replay_and_record(
     try:
         recorder = BagRecorder(out, topics=topics, context=ctx)
         executor.add_node(recorder)
-        pipe.start()
+        # The player's publishers exist before the nodes start, so each node's camera readers find
+        # them in the first discovery exchange rather than racing the first (best-effort) frame.
         player = player_factory(ctx)
         executor.add_node(player)
+        pipe.start()
 
         def spin() -> None:
             executor.spin_once(timeout_sec=0.05)
@@ -201,7 +207,7 @@ def replay_and_record(
             if time.monotonic() - t0 > timeout:
                 raise ReplayError(f"the bag was not played out within {timeout:.0f} s (logs in {pipe.log_dir})")
 
-        while not (player.subscribed() and all(t in recorder.counts for t in topics)):
+        while not (player.subscribed() and recorder.matched(topics)):
             spin()
         player.start()
         while not (player.done.is_set() and time.monotonic() - max(recorder.last_message, _done_at(player)) > quiet_s):
