@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rosbags.highlevel import AnyReader
@@ -65,3 +67,44 @@ def ros_node(ros):
     from rclpy.node import Node
 
     return Node("minebl_test_recorder_pub", context=ros.context)
+
+
+BAGS = Path(__file__).resolve().parents[1] / "bags"
+
+
+def test_play_at_1x_delivers_every_message_and_records_it_back(ros, tmp_path) -> None:
+    from minebl_ros.ros.player import BagPlayer
+
+    info = bag_info(BAGS / "corridor")
+    out = tmp_path / "replayed"
+    rec = ros.add(BagRecorder(out, topics=list(info.topics) + ["/clock"], context=ros.context))
+    player = ros.add(BagPlayer(BAGS / "corridor", clock=True, context=ros.context))
+    assert ros.spin_until(lambda: rec.matched(info.topics), timeout=10.0), rec.counts
+    player.start()
+    assert ros.spin_until(player.done.is_set, timeout=info.duration_s + 10.0)
+    want = {t: s.count for t, s in info.topics.items()}
+    assert ros.spin_until(lambda: all(rec.counts.get(t) == n for t, n in want.items()), timeout=5.0), rec.counts
+    assert player.published == info.message_count
+    # /clock ticked through the bag's time while waiting between frames.
+    assert rec.counts["/clock"] > info.duration_s / 0.05
+    rec.close()
+    replayed = bag_info(out)
+    assert {t: replayed.count(t) for t in want} == want
+    # The recorded QoS follows what the player offered: the bag's (camera best effort, anchors latched).
+    assert replayed.topics["/camera/camera/color/image_raw"].qos[0].reliability.name == "BEST_EFFORT"
+    assert replayed.topics["/minebl/anchors"].qos[0].durability.name == "TRANSIENT_LOCAL"
+    assert len(player.frame_times) == 12
+
+
+def test_play_window_start_and_duration(ros) -> None:
+    from minebl_ros.ros.player import BagPlayer, PlayerError
+
+    player = ros.add(
+        BagPlayer(BAGS / "corridor", topics=["/minebl/ground_truth/pose"], start=1.0, duration=1.0, context=ros.context)
+    )
+    player.start()
+    assert ros.spin_until(player.done.is_set, timeout=10.0)
+    # 3 Hz ground truth: the frames at 1.0, 1.33 and 1.67 s of the bag (the window is [start, start + duration)).
+    assert player.published == 3
+    with pytest.raises(PlayerError, match="rate"):
+        BagPlayer(BAGS / "corridor", rate=0, context=ros.context)
