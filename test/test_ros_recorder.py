@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.duration import Duration
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import Header
 
@@ -108,3 +109,37 @@ def test_play_window_start_and_duration(ros) -> None:
     assert player.published == 3
     with pytest.raises(PlayerError, match="rate"):
         BagPlayer(BAGS / "corridor", rate=0, context=ros.context)
+
+
+def test_minebl_record_cli_duration_and_sigint(ros, tmp_path) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    from rclpy.node import Node
+
+    from minebl_ros.pipeline import ros_env
+
+    node = ros.add(Node("minebl_test_record_cli", context=ros.context))
+    pub = node.create_publisher(PoseWithCovarianceStamped, POSE, qos.RELIABLE)
+    out = tmp_path / "cli"
+    cmd = [sys.executable, "-m", "minebl_ros.cli", "record", str(out), "--topics", POSE, "--duration", "20"]
+    proc = subprocess.Popen(cmd, env=ros_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert ros.spin_until(lambda: pub.get_subscription_count() > 0, timeout=20.0)
+        for k in range(3):
+            p = PoseWithCovarianceStamped(header=Header(frame_id="map", stamp=sec_to_stamp(10.0 + k)))
+            p.pose.pose.orientation.w = 1.0
+            pub.publish(p)
+        # Ctrl-C ends the recording cleanly: the bag is closed and readable. The reliable samples are
+        # acknowledged before SIGINT is sent.
+        assert pub.wait_for_all_acked(Duration(seconds=5))
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    assert "Traceback" not in stderr
+    assert "wrote 3 messages" in stdout
+    assert bag_info(out).count(POSE) == 3
