@@ -134,3 +134,18 @@ def test_report_files_written(tmp_path) -> None:
 def test_cdr_header_stamp() -> None:
     raw = bytes([0, 1, 0, 0]) + (12).to_bytes(4, "little") + (345).to_bytes(4, "little") + b"\0" * 8
     assert ev.cdr_header_stamp(raw) == 12 * S + 345
+
+
+def test_foxglove_layout_names_the_pipeline_topics() -> None:
+    from pathlib import Path
+
+    layout = json.loads((Path(__file__).resolve().parents[1] / "params" / "foxglove_layout.json").read_text())
+    text = json.dumps(layout["configById"])
+    for topic in ("/camera/camera/color/image_raw", "/minebl/pose", "/minebl/ground_truth/pose", "/minebl/targets"):
+        assert topic in text
+    panels = set(layout["configById"])
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    assert set(leaves(layout["layout"])) == panels
