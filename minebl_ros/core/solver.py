@@ -247,7 +247,7 @@ def _result(
 ) -> LocateResult:
     in_ws = True
     if box is not None:
-        in_ws = bool(np.all(position >= box[0] - WORKSPACE_MARGIN) and np.all(position <= box[1] + WORKSPACE_MARGIN))
+        in_ws = float(_box_distance(position, box - np.array([[WORKSPACE_MARGIN], [-WORKSPACE_MARGIN]]))) == 0.0
     return LocateResult(
         position=position,
         covariance=cov,
@@ -279,15 +279,16 @@ def crb(anchors: np.ndarray, position: np.ndarray, variances: np.ndarray | float
         var = _as_float("variances", variances)
         if var.shape != (len(a),):
             raise SolverError(f"variances must have shape ({len(a)},) to match {len(a)} anchors, got {var.shape}")
-    _check_finite_rows("anchors", a)
-    _check_finite("position", x)
-    _check_finite("variances", var)
-    nonpos = np.flatnonzero(var <= 0.0)
-    if nonpos.size:
-        raise SolverError(f"variances[{nonpos[0]}] = {float(var[nonpos[0]])} is not positive")
+    if not isfinite(float(a.sum() + x.sum() + var.sum())):
+        _check_finite_rows("anchors", a)
+        _check_finite("position", x)
+        _check_finite("variances", var)
+    if var.min() <= 0.0:
+        nonpos = int(np.flatnonzero(var <= 0.0)[0])
+        raise SolverError(f"variances[{nonpos}] = {float(var[nonpos])} is not positive")
     d = x - a
-    dist = np.linalg.norm(d, axis=1)
-    if np.any(dist <= 0.0):
+    dist = np.sqrt((d * d) @ _ONES3)
+    if dist.min() <= 0.0:
         raise SolverError(f"position coincides with anchors[{int(np.argmin(dist))}]; the bound is undefined there")
     u = d / dist[:, None]
     cov, _ = _information_covariance((u / var[:, None]).T @ u)
@@ -549,6 +550,15 @@ def _groups(n: int) -> np.ndarray:
     return _sample(n, k)
 
 
+def _scatter_columns(blocks: np.ndarray, idx: np.ndarray, n: int) -> np.ndarray:
+    """G (3, n) = sum over m of blocks[m] (3, k) added into the columns idx[m] (k,) (np.add.at, by a
+    one-hot product: several times faster)."""
+    m, k = idx.shape
+    onehot = np.zeros((m * k, n))
+    onehot[np.arange(m * k), idx.ravel()] = 1.0
+    return np.transpose(blocks, (1, 0, 2)).reshape(3, m * k) @ onehot
+
+
 def _solve_centroid(
     a: np.ndarray, rho: np.ndarray, var: np.ndarray | None, weighted: bool
 ) -> tuple[np.ndarray, np.ndarray, int]:
@@ -564,13 +574,15 @@ def _solve_centroid(
     """
     n = len(rho)
     idx = _groups(n)
-    _, _, map_rank = _pseudo_inverse(_linear_system(a, rho)[0])
     ga, gr = a[idx], rho[idx]
     ref = ga[:, -1:, :]
     A = 2.0 * (ga[:, :-1] - ref)
     b = gr[:, -1:] ** 2 - gr[:, :-1] ** 2 + np.sum(ga[:, :-1] ** 2, axis=2) - np.sum(ref**2, axis=2)
     u, s, vt = np.linalg.svd(A, full_matrices=False)
     ranks = np.count_nonzero(s > SUBSET_RCOND * s[:, :1], axis=1)
+    # the map's rank is the groups' largest: leaving one of five or more anchors out never lowers
+    # the rank of all of them (some anchor is not needed to span the others' affine hull)
+    map_rank = int(ranks.max())
     ok = ranks == map_rank
     if map_rank == 0 or not np.any(ok):
         return _solve_ls(a, rho, var)
@@ -586,17 +598,16 @@ def _solve_centroid(
     wts = wts / wts.sum()
     x = wts @ xs
     # d b_i / d rho: -2 rho_j on the group's first k-1 anchors, +2 rho_ref on its reference, per row
-    G = np.zeros((3, n))
     wp = pinv * wts[:, None, None]
-    np.add.at(G.T, idx[:, :-1], np.transpose(wp * (-2.0 * gr[:, None, :-1]), (0, 2, 1)))
-    np.add.at(G.T, idx[:, -1], (wp.sum(axis=2) * (2.0 * gr[:, -1:])))
+    G = _scatter_columns(wp * (-2.0 * gr[:, None, :-1]), idx[:, :-1], n)
+    G = G + _scatter_columns((wp.sum(axis=2) * (2.0 * gr[:, -1:]))[:, :, None], idx[:, -1:], n)
     if var is None:
         A_all, L_all, D_all = _linear_system(a, rho)
         pinv_all, _, rank_all = _pseudo_inverse(A_all)
         Crho = _ls_sigma2(A_all, L_all, D_all, pinv_all @ L_all, rank_all) * np.eye(n)
+        cov = G @ Crho @ G.T
     else:
-        Crho = np.diag(var)
-    cov = G @ Crho @ G.T
+        cov = (G * var) @ G.T
     if weighted:
         dev = xs - x
         cov = cov + (dev * wts[:, None]).T @ dev
@@ -629,15 +640,19 @@ def _sphere_intersections(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.
     p1 = p[:, 0]
     v2 = p[:, 1] - p1
     v3 = p[:, 2] - p1
-    d = np.linalg.norm(v2, axis=1)
+    d = np.sqrt(np.einsum("mi,mi->m", v2, v2))
     ex = v2 / np.maximum(d, 1e-300)[:, None]
     i = np.einsum("mi,mi->m", ex, v3)
     w = v3 - i[:, None] * ex
-    j = np.linalg.norm(w, axis=1)
-    usable = (d > 0.0) & (j > TRIPLE_MIN_SINE * np.maximum(np.linalg.norm(v3, axis=1), d))
+    j = np.sqrt(np.einsum("mi,mi->m", w, w))
+    usable = (d > 0.0) & (j > TRIPLE_MIN_SINE * np.maximum(np.sqrt(np.einsum("mi,mi->m", v3, v3)), d))
     jj = np.where(usable, j, 1.0)
     ey = w / jj[:, None]
-    ez = np.cross(ex, ey)
+    ez = np.c_[
+        ex[:, 1] * ey[:, 2] - ex[:, 2] * ey[:, 1],
+        ex[:, 2] * ey[:, 0] - ex[:, 0] * ey[:, 2],
+        ex[:, 0] * ey[:, 1] - ex[:, 1] * ey[:, 0],
+    ]
     r1s, r2s, r3s = r[:, 0] ** 2, r[:, 1] ** 2, r[:, 2] ** 2
     x = (r1s - r2s + d**2) / (2.0 * np.where(usable, d, 1.0))
     y = (r1s - r3s + i**2 + j**2) / (2.0 * jj) - x * i / jj
@@ -677,7 +692,8 @@ def _solve_trilateration(
         decided |= differ
     if n > 3:
         w = 1.0 / (var if var is not None else np.full(n, DEFAULT_RANGE_VARIANCE))
-        dist = np.linalg.norm(roots[:, :, None, :] - a[None, None, :, :], axis=3)
+        diff = roots[:, :, None, :] - a[None, None, :, :]
+        dist = np.sqrt(np.einsum("mkni,mkni->mkn", diff, diff))
         other = np.ones((m, n), dtype=bool)
         np.put_along_axis(other, idx, False, axis=1)
         cost = np.einsum("mkn,n,mn->mk", (dist - rho) ** 2, w, other.astype(float))
@@ -696,17 +712,13 @@ def _solve_trilateration(
     chosen = roots[np.arange(m), choice]
     x = chosen.mean(axis=0)
     d = chosen[:, None, :] - a[idx]
-    U = d / np.maximum(np.linalg.norm(d, axis=2), 1e-300)[:, :, None]
+    U = d / np.maximum(np.sqrt(np.einsum("mki,mki->mk", d, d)), 1e-300)[:, :, None]
     # d root = U^-1 d rho_triple (U: unit vectors from the triple's anchors); a root in its triple's
-    # plane (the spheres only touch) has a singular U and gets the pseudo-inverse
-    det = np.abs(np.linalg.det(U))
-    flat = det < 1e-9
-    Uinv = np.empty_like(U)
-    Uinv[~flat] = np.linalg.inv(U[~flat])
-    if np.any(flat):
-        Uinv[flat] = np.linalg.pinv(U[flat], rcond=RANK_RCOND)
-    G = np.zeros((3, n))
-    np.add.at(G.T, idx, np.transpose(Uinv, (0, 2, 1)) / m)
+    # plane (the spheres only touch) has a singular U: (U^T U + eps I)^-1 U^T is its pseudo-inverse
+    # to O(eps) (U^T d rho has no component along the null direction)
+    Ut = np.transpose(U, (0, 2, 1))
+    Uinv = np.linalg.solve(Ut @ U + 1e-12 * np.eye(3), Ut)
+    G = _scatter_columns(Uinv / m, idx, n)
     if var is None:
         r = np.linalg.norm(x - a, axis=1) - rho
         sigma2 = max(float(r @ r) / (n - 3), MIN_RANGE_VARIANCE) if n > 3 else DEFAULT_RANGE_VARIANCE
@@ -920,8 +932,9 @@ def _solve_robust(
     """Robust weighted nonlinear least squares on the ranges (Eq. 8) with their variances.
 
     1. Start: the weighted linear solution in (x, |x|^2) (:func:`_linear_start`); for anchors
-       thinner than FLAT_START_THICKNESS also the one solved in their plane and lifted to the
-       reference side, the one that fits the ranges better taken.
+       thinner than FLAT_START_THICKNESS whose start does not fit the ranges (chi-square above
+       N + 4 sqrt(2N)), also the one solved in their plane and lifted to the reference side, the
+       one that fits better taken; coplanar anchors: only the lifted one.
     2. Weighted least squares sum_i (|x - a_i| - rho_i)^2 / var_i by Newton steps (:func:`_refine`).
     3. Mirror: for anchors thinner than MIRROR_CHECK_THICKNESS, the solution reflected in their
        plane is probed with a few Newton steps and, unless clearly costlier, refined; the
@@ -947,13 +960,18 @@ def _solve_robust(
     span = int(np.count_nonzero(lam > (RANK_RCOND**2) * lam[2])) if lam[2] > 0.0 else 0
     inv_var = None if var is None else 1.0 / var
     w = np.ones(n) if inv_var is None else inv_var
-    x = _linear_start(a, rho, w, vec, 3 if span == 3 else max(span, 1), reference)
-    if thickness < FLAT_START_THICKNESS:
-        # thin anchors: the 3D linear solve is ill-conditioned off their plane; the start solved in
-        # the plane and lifted off it is tried too, and the one fitting the ranges better taken
-        lifted = _linear_start(a, rho, w, vec, max(min(span, 2), 1), reference)
-        if span < 3 or _chi2(lifted, a, rho, w) < _chi2(x, a, rho, w):
-            x = lifted
+    x = _linear_start(a, rho, w, vec, max(min(span, 2), 1) if span < 3 else 3, reference)
+    if span < 3:
+        pass
+    elif thickness < FLAT_START_THICKNESS:
+        # thin anchors: the 3D linear solve is ill-conditioned off their plane; unless it already
+        # fits the ranges, the start solved in the plane and lifted off it is tried too, and the
+        # one fitting better taken
+        cost = _chi2(x, a, rho, w) if inv_var is not None else np.inf
+        if cost > n + 4.0 * sqrt(2.0 * n):
+            lifted = _linear_start(a, rho, w, vec, 2, reference)
+            if _chi2(lifted, a, rho, w) < _chi2(x, a, rho, w):
+                x = lifted
     x = _refine(x, a, rho, inv_var, False)
     check_mirror = thickness < MIRROR_CHECK_THICKNESS and span >= 2
     thin = thickness < FLAT_START_THICKNESS
