@@ -80,11 +80,15 @@ def _bag_pipeline(args: argparse.Namespace) -> tuple[Pipeline, float, object]:
     scenario = args.scenario or info.custom_data.get("minebl.scenario")
     files, overrides = scenario_setup(scenario) if scenario else ([], {})
     overrides.pop("camera_node", None)
-    files = [anchors_file, default_param_files()[1]] if not args.params else [Path(p) for p in args.params]
+    # The bag's anchor map first, so a --params file with a map of its own overrides it.
+    files = [anchors_file, *([default_param_files()[1]] if not args.params else [Path(p) for p in args.params])]
     if "ranging_node" not in overrides and not args.params:
         raise CliError(f"bag '{bag}' names no scenario; pass --scenario for its dock pose (or --params)")
-    pipe = Pipeline(param_files=files, overrides=overrides, nodes=NODES[1:], log_dir=log_dir)
     clock = bool(getattr(args, "clock", False))
+    if clock:
+        for node in NODES[1:]:
+            overrides.setdefault(node, {})["use_sim_time"] = "true"
+    pipe = Pipeline(param_files=files, overrides=overrides, nodes=NODES[1:], log_dir=log_dir)
 
     def player(ctx):
         return BagPlayer(bag, rate=args.rate, exclude=["/minebl/anchors"], clock=clock, context=ctx)
