@@ -22,10 +22,10 @@ ranging_node:
     # base_link in map before the first pose: the robot's dock at the tunnel mouth.
     initial_pose: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
     ball_radius: 0.035
-    association_gate: 0.6
+    gate_probability: 0.9999
 
 pose_solver_node:
   ros__parameters:
-    solver_method: wls
+    solver_method: robust
     pose_method: rigid
     min_anchors: 4

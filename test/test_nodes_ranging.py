@@ -65,13 +65,16 @@ def test_ranging_node_labels_anchors_and_ranges_them(ros) -> None:
     assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs))
     assert ros.spin_until(lambda: node._anchors is not None)
     # Detections straight from the simulator's truth: this test is about ranging and labelling.
-    dets = NodeDetectionArray(header=depth.header)
-    dets.detections = [NodeDetection(u=n.u, v=n.v, radius=n.radius_px, score=1.0, label="node") for n in f.visible]
-    depth_pub.publish(depth)
-    info_pub.publish(info)
-    det_pub.publish(dets)
-    assert ros.spin_until(lambda: bool(got))
-    msg = got[0]
+    # Three consecutive frames: a target is published once its track is confirmed (3 hits of 5).
+    for k in (45, 46, 47):
+        f, _, depth, info = frame_messages(k)
+        dets = NodeDetectionArray(header=depth.header)
+        dets.detections = [NodeDetection(u=n.u, v=n.v, radius=n.radius_px, score=1.0, label="node") for n in f.visible]
+        depth_pub.publish(depth)
+        info_pub.publish(info)
+        det_pub.publish(dets)
+        assert ros.spin_until(lambda k=k: len(got) >= k - 44)
+    msg = got[-1]
     assert msg.header.stamp == depth.header.stamp
     truth = {str(n.id): n for n in f.visible}
     anchors = [n for n in msg.nodes if n.id in bundled_anchors().ids]
@@ -83,5 +86,6 @@ def test_ranging_node_labels_anchors_and_ranges_them(ros) -> None:
     assert set(cam_ranges) == {n.id for n in anchors}
     for aid, r in cam_ranges.items():
         assert abs(r.range - truth[aid].range_m) < 0.1 and r.variance > 0
+    assert not [n for n in got[0].nodes if n.id.startswith("target_")]
     targets = [n for n in msg.nodes if n.id.startswith("target_")]
     assert len(targets) == sum(1 for n in f.visible if n.kind == "target")

@@ -34,7 +34,7 @@ from minebl_ros.ros.convert import (
     target_msg,
 )
 from minebl_ros.ros.markers import anchor_markers, pose_and_target_markers
-from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty
+from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty, workspace_from
 from minebl_ros.ros.runtime import spin_node
 
 SPECS = [
@@ -42,8 +42,10 @@ SPECS = [
     ParamSpec("anchor_positions", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Flat x, y, z per anchor, map frame (m)."),
     ParamSpec("anchor_radius", 0.035, "Radius of the anchor balls (m).", (0.005, 0.2)),
     CAMERA_IN_BASE_SPEC,
-    ParamSpec("solver_method", "wls", "Multilateration method of minebl_ros.core.solver.locate."),
+    ParamSpec("solver_method", "robust", "Multilateration method of minebl_ros.core.solver.locate."),
     ParamSpec("pose_method", "rigid", "Camera pose: 'rigid' (point alignment) or 'multilateration' (ranges)."),
+    ParamSpec("workspace_min", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Working volume low corner x y z (m)."),
+    ParamSpec("workspace_max", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Working volume high corner x y z (m)."),
     ParamSpec("min_anchors", 4, "Anchors needed before a pose is published.", (4, 64)),
     ParamSpec("map_frame", "map", "Frame of the published pose, targets and anchors."),
 ]
@@ -55,6 +57,7 @@ class SolverConfig:
     camera_in_base: Transform
     method: str
     pose_method: str
+    workspace: tuple | None
     min_anchors: int
     map_frame: str
 
@@ -73,6 +76,7 @@ class SolverConfig:
             camera_in_base=Transform.from_xyzquat(v["camera_in_base"]),
             method=v["solver_method"],
             pose_method=v["pose_method"],
+            workspace=workspace_from(list(v["workspace_min"]), list(v["workspace_max"])),
             min_anchors=int(v["min_anchors"]),
             map_frame=v["map_frame"],
         )
@@ -118,7 +122,14 @@ class PoseSolverNode(Node):
                 pose_method=cfg.pose_method,
                 min_anchors=cfg.min_anchors,
             )
-            targets = solve_targets(ranges, cfg.anchors, method=cfg.method, min_anchors=cfg.min_anchors)
+            targets = solve_targets(
+                ranges,
+                cfg.anchors,
+                method=cfg.method,
+                min_anchors=cfg.min_anchors,
+                nodes=nodes,
+                workspace=cfg.workspace,
+            )
         except ValueError as exc:
             self.get_logger().info(f"no pose: {exc}", throttle_duration_sec=5.0)
             return

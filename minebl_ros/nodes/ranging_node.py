@@ -1,8 +1,11 @@
-"""ranging_node: detections + aligned depth + camera_info -> labelled ball centres and ranges.
+"""ranging_node: detections + aligned depth + camera_info -> identified ball centres and ranges.
 
 Publishes on /minebl/ranges a RangeArray: every measured ball (camera optical frame) labelled
-with its anchor id or a target id, the range from the camera to each anchor (target_id
-"camera"), and from each target to each anchor (Eq. 7), each with its variance.
+with its anchor id or a confirmed target's id, the range from the camera to each anchor
+(target_id "camera"), and from each target to each anchor (Eq. 7), each with its variance.
+Anchors are identified without IDs (core.association.AnchorIdentifier): tracked from the pose
+prediction while /minebl/pose keeps coming, from the geometry alone at start-up or after loss;
+when two assignments fit comparably well, nothing is labelled and the reason is logged.
 """
 
 from __future__ import annotations
@@ -10,15 +13,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, Image
 
 from minebl_msgs.msg import AnchorMap, NodeDetectionArray, RangeArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
-from minebl_ros.core.association import PosePredictor, TargetTracker
-from minebl_ros.core.localizer import label_nodes, node_ranges
+from minebl_ros.core.association import AnchorIdentifier, IdentifierConfig, ViewModel
+from minebl_ros.core.camera_model import CameraIntrinsics
+from minebl_ros.core.localizer import label_frame, node_ranges
 from minebl_ros.core.ranging import RangingParams, measure_nodes
+from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
 from minebl_ros.ros import qos
 from minebl_ros.ros.convert import (
@@ -31,26 +38,28 @@ from minebl_ros.ros.convert import (
     range_array_msg,
     stamp_to_ns,
 )
-from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec
+from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty, workspace_from
 from minebl_ros.ros.runtime import spin_node
 from minebl_ros.ros.sync import StampSynchronizer
 
 SPECS = [
     CAMERA_IN_BASE_SPEC,
-    ParamSpec("initial_pose", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], "base_link in map before the first /minebl/pose."),
+    ParamSpec("initial_pose", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], "base_link in map at start-up (the dock)."),
+    ParamSpec("initial_position_sigma", 1.0, "Uncertainty of initial_pose, position (m); 0: no prior.", (0.0, 1000.0)),
+    ParamSpec("initial_rotation_sigma", 0.35, "Uncertainty of initial_pose, rotation (rad).", (0.0, 10.0)),
     ParamSpec("ball_radius", 0.035, "Radius of the reflective balls (m).", (0.005, 0.2)),
     ParamSpec("disparity_sigma_px", 0.08, "Sub-pixel disparity noise of the stereo matcher (px).", (0.001, 2.0)),
     ParamSpec("baseline", 0.095, "Stereo baseline (m); D455: 0.095.", (0.01, 1.0)),
     ParamSpec("max_depth", 10.0, "Depth readings beyond this are ignored (m).", (0.5, 50.0)),
-    ParamSpec("association_gate", 0.6, "Max distance from a predicted anchor to accept a match (m).", (0.05, 5.0)),
-    ParamSpec("max_speed", 1.0, "Fastest the robot moves; widens the gate as the pose ages (m/s).", (0.0, 10.0)),
-    ParamSpec("target_gate", 0.6, "Max frame-to-frame motion of a target keeping its id (m).", (0.05, 5.0)),
-    ParamSpec(
-        "reinit_after_s",
-        2.0,
-        "With no /minebl/pose this long (or time going back), predict from initial_pose again (s).",
-        (0.1, 3600.0),
-    ),
+    ParamSpec("gate_probability", 0.9999, "Probability an anchor falls in its chi-square gate.", (0.5, 0.999999)),
+    ParamSpec("consistency_p", 1e-4, "Alignments less probable than this are refused as mislabelled.", (1e-12, 0.5)),
+    ParamSpec("ambiguity_ratio", 1000.0, "Best assignment must be this much likelier than any other.", (1.0, 1e12)),
+    ParamSpec("max_pose_age", 2.0, "A pose older than this (s) is not used for prediction.", (0.05, 3600.0)),
+    ParamSpec("workspace_min", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Working volume low corner x y z (m)."),
+    ParamSpec("workspace_max", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Working volume high corner x y z (m)."),
+    ParamSpec("target_confirm_hits", 3, "A target track is published after this many hits ...", (1, 100)),
+    ParamSpec("target_confirm_window", 5, "... within this many frames.", (1, 100)),
+    ParamSpec("target_timeout_s", 1.0, "A target unseen this long is dropped (s).", (0.05, 60.0)),
     ParamSpec("sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)),
 ]
 
@@ -60,14 +69,13 @@ class RangingConfig:
     camera_in_base: Transform
     initial_pose: Transform
     ranging: RangingParams
-    association_gate: float
-    max_speed: float
-    target_gate: float
-    reinit_after_s: float
+    identifier: IdentifierConfig
+    tracker: TrackerConfig
     sync_slop_ns: int
 
     @classmethod
     def build(cls, v: dict[str, Any]) -> RangingConfig:
+        pos_sigma = float(v["initial_position_sigma"])
         return cls(
             camera_in_base=Transform.from_xyzquat(v["camera_in_base"]),
             initial_pose=Transform.from_xyzquat(v["initial_pose"]),
@@ -77,10 +85,20 @@ class RangingConfig:
                 disparity_sigma_px=float(v["disparity_sigma_px"]),
                 max_depth=float(v["max_depth"]),
             ),
-            association_gate=float(v["association_gate"]),
-            max_speed=float(v["max_speed"]),
-            target_gate=float(v["target_gate"]),
-            reinit_after_s=float(v["reinit_after_s"]),
+            identifier=IdentifierConfig(
+                gate_probability=float(v["gate_probability"]),
+                consistency_p=float(v["consistency_p"]),
+                ambiguity_ratio=float(v["ambiguity_ratio"]),
+                max_pose_age=float(v["max_pose_age"]),
+                initial_position_sigma=pos_sigma if pos_sigma > 0 else None,
+                initial_rotation_sigma=float(v["initial_rotation_sigma"]) if pos_sigma > 0 else None,
+                workspace=workspace_from(list(v["workspace_min"]), list(v["workspace_max"])),
+            ),
+            tracker=TrackerConfig(
+                confirm_hits=int(v["target_confirm_hits"]),
+                confirm_window=int(v["target_confirm_window"]),
+                timeout_s=float(v["target_timeout_s"]),
+            ),
             sync_slop_ns=int(float(v["sync_slop_ms"]) * 1e6),
         )
 
@@ -88,12 +106,11 @@ class RangingConfig:
 class RangingNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("ranging_node", **kwargs)
-        self._params = ParamBinding(self, SPECS, RangingConfig.build, self._on_config)
-        cfg = self._params.snapshot
         self._anchors: CoreAnchorMap | None = None
-        self._predictor = PosePredictor(cfg.initial_pose, cfg.reinit_after_s)
-        self._tracker = TargetTracker(gate=cfg.target_gate, prefix="target_")
-        self._sync = StampSynchronizer(["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns)
+        self._identifier: AnchorIdentifier | None = None
+        self._view: tuple[CameraIntrinsics, ViewModel] | None = None
+        self._params = ParamBinding(self, SPECS, RangingConfig.build, self._on_config)
+        self._on_config(self._params.snapshot)
         self._pub = self.create_publisher(RangeArray, "/minebl/ranges", qos.RELIABLE)
         self.create_subscription(NodeDetectionArray, "/minebl/detections", self._on_det, qos.RELIABLE)
         depth_ns = "/camera/camera/aligned_depth_to_color"
@@ -103,10 +120,11 @@ class RangingNode(Node):
         self.create_subscription(AnchorMap, "/minebl/anchors", self._on_anchors, qos.LATCHED)
 
     def _on_config(self, cfg: RangingConfig) -> None:
-        self._tracker.gate = cfg.target_gate
-        self._predictor.initial = cfg.initial_pose
-        self._predictor.reinit_after = cfg.reinit_after_s
+        self._tracker = TargetTracker(cfg.tracker)
         self._sync = StampSynchronizer(["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns)
+        self._view = None
+        if self._anchors is not None:
+            self._identifier = AnchorIdentifier(self._anchors, cfg.camera_in_base, cfg.identifier, cfg.initial_pose)
 
     def _on_det(self, msg: NodeDetectionArray) -> None:
         self._sync.add("det", stamp_to_ns(msg.header.stamp), msg)
@@ -118,20 +136,38 @@ class RangingNode(Node):
         self._sync.add("info", stamp_to_ns(msg.header.stamp), msg)
 
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        if self._identifier is None:
+            return
         try:
-            self._predictor.update(pose_to_transform(msg.pose.pose), stamp_to_ns(msg.header.stamp) * 1e-9)
+            base = pose_to_transform(msg.pose.pose)
+            cov = np.reshape(np.asarray(msg.pose.covariance, dtype=float), (6, 6))
         except ValueError as exc:
             self.get_logger().warning(f"/minebl/pose ignored: {exc}", throttle_duration_sec=5.0)
+            return
+        self._identifier.update_pose(base, cov, stamp_to_ns(msg.header.stamp) * 1e-9)
 
     def _on_anchors(self, msg: AnchorMap) -> None:
         try:
-            self._anchors = anchor_map_from_msg(msg)
+            anchors = anchor_map_from_msg(msg)
         except ValueError as exc:
             self.get_logger().error(f"anchor map on /minebl/anchors rejected: {exc}")
+            return
+        self._anchors = anchors
+        if self._identifier is None:
+            cfg = self._params.snapshot
+            self._identifier = AnchorIdentifier(anchors, cfg.camera_in_base, cfg.identifier, cfg.initial_pose)
+        else:
+            self._identifier.set_anchors(anchors)
+
+    def _view_model(self, intr: CameraIntrinsics, cfg: RangingConfig) -> ViewModel:
+        if self._view is None or self._view[0] != intr:
+            r = cfg.ranging
+            self._view = (intr, ViewModel(intr, r.min_depth, r.max_depth, 0.5, self._anchors.radius))
+        return self._view[1]
 
     def _on_frame(self, det: NodeDetectionArray, depth: Image, info: CameraInfo) -> None:
         cfg = self._params.snapshot
-        if self._anchors is None:
+        if self._identifier is None:
             self.get_logger().warning("no anchor map received on /minebl/anchors yet", throttle_duration_sec=5.0)
             return
         try:
@@ -143,19 +179,13 @@ class RangingNode(Node):
             self.get_logger().warning(f"frame skipped: {exc}", throttle_duration_sec=5.0)
             return
         measured = [m for m in measured if m is not None]
-        stamp_ns = stamp_to_ns(det.header.stamp)
-        base, age_s, dropped = self._predictor.predict(stamp_ns * 1e-9)
-        if dropped:
-            self.get_logger().warning(
-                "no recent pose: predicting anchors from initial_pose again", throttle_duration_sec=5.0
-            )
-            self._tracker.reset()
-        # The robot may have moved up to max_speed * age since the pose the prediction comes from.
-        gate = cfg.association_gate + cfg.max_speed * age_s
-        camera_in_map = base @ cfg.camera_in_base
-        nodes = label_nodes(measured, camera_in_map, self._anchors, gate, self._tracker, stamp_ns * 1e-9)
-        ranges = node_ranges(nodes, set(self._anchors.ids))
-        self._pub.publish(range_array_msg(nodes, ranges, det.header))
+        stamp = stamp_to_ns(det.header.stamp) * 1e-9
+        ident = self._identifier.identify(measured, stamp, view=self._view_model(intr, cfg))
+        if not ident.ok:
+            self.get_logger().info(f"anchors not identified: {ident.reason}", throttle_duration_sec=5.0)
+        labels = label_frame(measured, ident, self._tracker, stamp)
+        ranges = node_ranges(labels.nodes, set(self._anchors.ids))
+        self._pub.publish(range_array_msg(labels.nodes, ranges, det.header))
 
 
 def main(args: list[str] | None = None) -> int:

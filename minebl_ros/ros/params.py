@@ -12,6 +12,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
+import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
@@ -120,3 +121,15 @@ DEFAULT_CAMERA_IN_BASE = [0.2, 0.0, 0.5, -0.4777144, 0.4777144, -0.5213338, 0.52
 CAMERA_IN_BASE_SPEC = ParamSpec(
     "camera_in_base", DEFAULT_CAMERA_IN_BASE, "Camera optical frame in base_link: x y z qx qy qz qw."
 )
+
+
+def workspace_from(lo: list, hi: list) -> tuple[np.ndarray, np.ndarray] | None:
+    """The working volume from two 3-vectors, or None when both are empty."""
+    if not lo and not hi:
+        return None
+    if len(lo) != 3 or len(hi) != 3:
+        raise ValueError(f"workspace_min and workspace_max need 3 values each, got {len(lo)} and {len(hi)}")
+    a, b = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(a < b)):
+        raise ValueError(f"workspace_min {a.tolist()} must be finite and below workspace_max {b.tolist()}")
+    return a, b
