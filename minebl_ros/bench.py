@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 import yaml
 
+from minebl_ros.benchmarks import solvers as solver_benchmarks
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.offline import OfflineConfig, run_offline
 from minebl_ros.core.sim.render import TunnelSimulator
@@ -120,21 +121,54 @@ def _offline_errors(results) -> np.ndarray:
     )
 
 
-def bench_pipeline(frames: range = range(0, 600, 3)) -> tuple[dict, dict]:
-    """Pose methods and per-stage latency on the default scenario, in process."""
-
-    p = yaml.safe_load((params_dir() / "anchors.yaml").read_text())["/**"]["ros__parameters"]
+def _load_scene(name: str) -> tuple[TunnelSimulator, AnchorMap]:
+    sc = Scenario.from_dict(yaml.safe_load(scenario_path(name).read_text()))
+    p = yaml.safe_load((params_dir() / sc.anchor_map).read_text())["/**"]["ros__parameters"]
     amap = AnchorMap.from_flat(p["anchor_ids"], p["anchor_positions"], radius=p["anchor_radius"])
-    sc = Scenario.from_dict(yaml.safe_load(scenario_path("default").read_text()))
-    sim = TunnelSimulator(sc, list(amap.ids), amap.positions)
+    return TunnelSimulator(sc, list(amap.ids), amap.positions), amap
+
+
+def _pnp_errors(results, sim: TunnelSimulator, amap: AnchorMap) -> tuple[np.ndarray, np.ndarray]:
+    """solvePnPRansac on the same frames: identified anchors' pixel centres against their map positions.
+
+    What an AprilTag-style localizer does with 2-D points only; returns (pnp errors, ours) on the
+    frames both solved.
+    """
+    intr = sim.intrinsics
+    K, dist = intr.K, np.asarray(intr.distortion, dtype=float)
+    ours, pnp = [], []
+    for r in results:
+        if r.pose is None or r.labels is None:
+            continue
+        anchors = [n for n in r.labels.nodes if n.id in amap.ids]
+        if len(anchors) < 4:
+            continue
+        obj = np.array([amap.position(n.id) for n in anchors], dtype=np.float64)
+        img = np.array([[n.measurement.u, n.measurement.v] for n in anchors], dtype=np.float64)
+        ok, rvec, tvec, _ = cv2.solvePnPRansac(obj, img, K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+        if not ok:
+            continue
+        R_cm = cv2.Rodrigues(rvec)[0]
+        cam_in_map = Transform(R_cm.T, -R_cm.T @ tvec.reshape(3))
+        base = cam_in_map @ sim.camera_in_base.inverse()
+        truth = r.frame.base_in_map.translation
+        pnp.append(np.linalg.norm(base.translation - truth))
+        ours.append(np.linalg.norm(r.pose.base_in_map.translation - truth))
+    return np.array(pnp), np.array(ours)
+
+
+def bench_pipeline(scene: str = "tunnel", frames: range = range(0, 600, 3)) -> tuple[dict, dict, dict]:
+    """Pose methods, solvePnPRansac and per-stage latency on a scenario, in process."""
+    sim, amap = _load_scene(scene)
     start = sim.base_pose(0.0)
     variants = {
         "rigid (default)": OfflineConfig(pose_method="rigid"),
-        "multilateration wls": OfflineConfig(pose_method="multilateration", method="wls"),
+        "multilateration robust": OfflineConfig(pose_method="multilateration", method="robust"),
         "multilateration ls (paper Eq. 11)": OfflineConfig(pose_method="multilateration", method="ls"),
     }
     poses = {}
     timings = None
+    pnp = {}
     for name, cfg in variants.items():
         res = run_offline(sim, amap, Transform(start.rotation, start.translation), cfg, frames)
         e = _offline_errors(res)
@@ -147,19 +181,25 @@ def bench_pipeline(frames: range = range(0, 600, 3)) -> tuple[dict, dict]:
         }
         if timings is None:
             timings = {k: np.array([r.timings[k] for r in res]) for k in res[0].timings}
+            e_pnp, e_ours = _pnp_errors(res, sim, amap)
+            pnp = {
+                "frames": int(e_pnp.size),
+                "ours_median_m": float(np.median(e_ours)),
+                "pnp_median_m": float(np.median(e_pnp)),
+                "ours_p95_m": float(np.percentile(e_ours, 95)),
+                "pnp_p95_m": float(np.percentile(e_pnp, 95)),
+                "error_ratio_ours_vs_pnp": float(np.median(e_ours) / np.median(e_pnp)),
+            }
     ref = poses["multilateration ls (paper Eq. 11)"]["median_error_m"]
     for v in poses.values():
         v["error_ratio_vs_ls"] = v["median_error_m"] / ref
-    stages = {
-        k: {"median_ms": float(np.median(v) * 1e3), "p99_ms": float(np.percentile(v, 99) * 1e3)}
-        for k, v in timings.items()
-    }
+    stages = {k: _ms(v) for k, v in timings.items()}
     loc = timings["detect"] + timings["range"] + timings["solve"]
     stages["localization (detect+range+solve)"] = {
         **_ms(loc),
         "ratio_vs_paper_85ms": float(np.median(loc) * 1e3 / PAPER_LOCALIZATION_MS),
     }
-    return poses, stages
+    return poses, stages, pnp
 
 
 def bench_live(duration: float = 20.0) -> dict[str, float]:
@@ -187,6 +227,17 @@ def bench_live(duration: float = 20.0) -> dict[str, float]:
     }
 
 
+def _paper_tables(paper: dict) -> str:
+    """Flat tables of whatever scalar figures the paper-simulation benchmark returned."""
+    out = []
+    for key, block in paper.items():
+        if isinstance(block, dict) and block and all(isinstance(v, dict) for v in block.values()):
+            cols = sorted({c for v in block.values() for c, x in v.items() if isinstance(x, (int, float))})
+            if cols:
+                out.append(f"### {key}\n\n" + _table(block, cols))
+    return "\n".join(out) + "\n"
+
+
 def _ms(seconds: np.ndarray) -> dict[str, float]:
     return {"median_ms": float(np.median(seconds) * 1e3), "p99_ms": float(np.percentile(seconds, 99) * 1e3)}
 
@@ -203,7 +254,8 @@ def run(out_root: Path) -> int:
     cv2.setNumThreads(1)
     started = datetime.now(UTC)
     solvers = bench_solvers()
-    poses, stages = bench_pipeline()
+    poses, stages, pnp = bench_pipeline()
+    paper = solver_benchmarks.run(out_root / "bench")
     live = bench_live()
     simulator = bench_simulator()
     machine = _machine()
@@ -221,7 +273,9 @@ def run(out_root: Path) -> int:
             "machine": machine,
         },
         "solver_multilateration": solvers,
-        "pose_method_default_scenario": poses,
+        "pose_method_tunnel": poses,
+        "pose_vs_solvepnp_tunnel": pnp,
+        "paper_simulations": paper,
         "stage_latency_848x480": stages,
         "live_pipeline_dds": live,
         "simulator_render": simulator,
@@ -245,7 +299,21 @@ def run(out_root: Path) -> int:
             solvers,
             ["median_error_m", "p95_error_m", "median_time_us", "error_ratio_vs_ls", "time_ratio_vs_ls"],
         ),
-        "## Robot pose on the default scenario (in process, every 3rd frame)",
+        "## The paper's simulations (section 4.1), reproduced",
+        "",
+        "Figures 8 to 10 (40 x 5 x 3 m area, 500 runs) with the solvers side by side and the Cramer-Rao",
+        "bound; plots in `bench/solvers_fig8.png`, `solvers_fig9.png`, `solvers_fig10.png`,",
+        "`solvers_outliers.png`, `solvers_timing.png`; numbers in `bench/results.json` under",
+        "`paper_simulations`.",
+        "",
+        _paper_tables(paper),
+        "## Robot pose against solvePnPRansac (tunnel scenario, same frames, same identified anchors)",
+        "",
+        "solvePnPRansac gets the anchors' pixel centres and map positions (correct correspondences),",
+        "as an AprilTag-style localizer would; ours adds each anchor's measured depth.",
+        "",
+        _table({"tunnel": pnp}, list(pnp)),
+        "## Robot pose on the tunnel scenario (in process, every 3rd frame)",
         "",
         "Peer: camera position by the paper's Eq. 11 multilateration of the camera-to-anchor ranges.",
         "",
@@ -269,8 +337,6 @@ def run(out_root: Path) -> int:
         "rendering shares the 2 cores with the nodes, so the camera runs below 30 Hz.",
         "",
         _table({"default scenario": live}, list(live)),
-        "The simulator (issue 3 deepens it) has no distractors or systematic depth bias yet, so the",
-        "accuracy figures here flatter every method alike; the ratios are what carry over.",
         "",
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
