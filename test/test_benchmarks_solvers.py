@@ -10,7 +10,7 @@ import numpy as np
 from minebl_ros.benchmarks import solvers as bench
 from minebl_ros.core import solver
 
-STATS = ("mean_error_m", "rms_error_m", "median_error_m", "p95_error_m", "rms_over_crb")
+STATS = ("mean_error_m", "rms_error_m", "median_error_m", "p95_error_m", "rms_over_crb", "median_over_crb_median")
 
 
 def test_layout_and_nodes_are_inside_the_area_and_not_degenerate() -> None:

@@ -128,6 +128,9 @@ def _simulate(spec: dict) -> dict:
     return {"key": spec["key"], "errors": errors, "bounds": bounds}
 
 
+STATISTICS = ("mean_error_m", "rms_error_m", "median_error_m", "p95_error_m")
+
+
 def _stats(errors: dict[str, np.ndarray], bounds: np.ndarray) -> dict:
     crb_rms = float(np.sqrt(np.mean(bounds)))
     out = {"crb_rms_m": crb_rms, "crb_median_m": float(np.median(np.sqrt(bounds)))}
@@ -139,6 +142,8 @@ def _stats(errors: dict[str, np.ndarray], bounds: np.ndarray) -> dict:
     ):
         out[name] = {m: float(fn(errors[m])) for m in METHODS}
     out["rms_over_crb"] = {m: (out["rms_error_m"][m] / crb_rms if crb_rms > 0 else None) for m in METHODS}
+    med = out["crb_median_m"]
+    out["median_over_crb_median"] = {m: (out["median_error_m"][m] / med if med > 0 else None) for m in METHODS}
     return out
 
 
@@ -206,6 +211,7 @@ def time_methods(calls: int = 2000, seed: int = SEED) -> dict:
         "cases": dict(TIMING_CASES),
         "median_us": median,
         "p90_us": p90,
+        "median_over_ls": {c: {m: median[c][m] / median[c]["ls"] for m in METHODS} for c in median},
         "load_average_1min": float(os.getloadavg()[0]) if hasattr(os, "getloadavg") else None,
     }
 
@@ -227,18 +233,20 @@ def run(
     - ``setup``: area, workspace, ``anchors_fig8`` (6, 3), ``anchors_fig10`` (10, 3), ``nodes``,
       ``runs``, ``sigma_fig8_m``, ``outlier_fraction``, ``outlier_excess_m``, ``seed``, ``methods``.
     - ``fig8``: statistics at sigma 10 cm with 6 anchors over runs x nodes: ``mean_error_m``,
-      ``rms_error_m``, ``median_error_m``, ``p95_error_m``, ``rms_over_crb`` (dicts by method),
-      ``crb_rms_m`` (sqrt of the mean trace of the bound) and ``crb_median_m`` (median of its square
-      root: near-degenerate draws, e.g. four nearly coplanar anchors of Figure 10, dominate the
-      RMS); and ``per_node_mean_error_m`` (by method, one per node), ``per_node_crb_rms_m``.
+      ``rms_error_m``, ``median_error_m``, ``p95_error_m``, ``rms_over_crb``,
+      ``median_over_crb_median`` (dicts by method), ``crb_rms_m`` (sqrt of the mean trace of the
+      bound) and ``crb_median_m`` (median of its square root: near-degenerate draws, e.g. four
+      nearly coplanar anchors of Figure 10, dominate the RMS); and ``per_node_mean_error_m`` (by
+      method, one per node), ``per_node_crb_rms_m``.
     - ``fig9``: ``sigma_m`` (list) and, per sigma, lists of the same statistics: ``mean_error_m``,
-      ``rms_error_m``, ``median_error_m``, ``p95_error_m``, ``rms_over_crb`` (by method), ``crb_rms_m``,
-      ``crb_median_m``.
+      ``rms_error_m``, ``median_error_m``, ``p95_error_m``, ``rms_over_crb``, ``median_over_crb_median``
+      (by method), ``crb_rms_m``, ``crb_median_m``.
     - ``fig10``: ``anchors_used`` (list), ``deployed``, ``sigma_m`` and the same lists per count.
     - ``outliers``: the Figure 8 set-up clean and with 5 % of ranges 0.3 to 1 m long: ``clean`` and
       ``corrupted`` statistics, and ``p95_ratio`` (corrupted / clean p95, by method).
-    - ``timing``: ``anchors``, ``calls``, ``cases`` (name: description), ``median_us`` and ``p90_us``
-      (by case, then by method), ``load_average_1min``.
+    - ``timing``: ``anchors``, ``calls``, ``cases`` (name: description), ``median_us``, ``p90_us`` and
+      ``median_over_ls`` (by case, then by method; the ratio to "ls" in the same run is what machine
+      load changes least), ``load_average_1min``.
     - ``plots``: file names written into out_dir; ``elapsed_s``.
     """
     started = time.perf_counter()
@@ -321,7 +329,7 @@ def _run_all(specs: list[dict], workers: int) -> dict:
 def _sweep(parts: list[dict]) -> dict:
     stats = [_stats(p["errors"], p["bounds"]) for p in parts]
     out = {"crb_rms_m": [s["crb_rms_m"] for s in stats], "crb_median_m": [s["crb_median_m"] for s in stats]}
-    for name in ("mean_error_m", "rms_error_m", "median_error_m", "p95_error_m", "rms_over_crb"):
+    for name in (*STATISTICS, "rms_over_crb", "median_over_crb_median"):
         out[name] = {m: [s[name][m] for s in stats] for m in METHODS}
     return out
 
@@ -363,7 +371,9 @@ def _plot(out_dir, six, ten, pts, results, summary8, fig9, fig10, timing) -> dic
         ylabel="mean error (cm)",
         title=f"Figure 8 set-up: 6 anchors, sigma {SIGMA_FIG8 * 100:.0f} cm, {runs} runs",
     )
-    ax1.legend(fontsize=8)
+    top = max(max(v) for v in summary8["per_node_mean_error_m"].values()) * 100
+    ax1.set_ylim(0, top * 1.45)
+    ax1.legend(fontsize=8, ncol=2, loc="upper left")
     fig.tight_layout()
     names["fig8"] = "solvers_fig8.png"
     fig.savefig(out_dir / names["fig8"], dpi=110)
@@ -381,9 +391,12 @@ def _plot(out_dir, six, ten, pts, results, summary8, fig9, fig10, timing) -> dic
     ):
         data = fig9 if key == "fig9" else fig10
         fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(12, 4.8))
+        # Figure 10's random 4- and 5-anchor subsets are now and then nearly coplanar, and those
+        # draws dominate an RMS of the bound: compare medians there
+        stat = "rms_over_crb" if key == "fig9" else "median_over_crb_median"
         for m in METHODS:
             ax0.plot(xs, np.array(data["mean_error_m"][m]) * 100, "o-", color=COLOURS[m], label=LABELS[m])
-            ratio = [np.nan if v is None else v for v in data["rms_over_crb"][m]]
+            ratio = [np.nan if v is None else v for v in data[stat][m]]
             ax1.plot(xs, ratio, "o-", color=COLOURS[m], label=LABELS[m])
         ax0.plot(xs, np.array(data["crb_rms_m"]) * 100, "k--", label="CRB (RMS)")
         ax0.plot(xs, np.array(data["crb_median_m"]) * 100, "k:", label="CRB (median)")
@@ -391,7 +404,8 @@ def _plot(out_dir, six, ten, pts, results, summary8, fig9, fig10, timing) -> dic
         ax0.set(xlabel=xlabel, ylabel="mean error (cm)", title=title, ylim=(0, top))
         ax0.legend(fontsize=8)
         ax1.axhline(1.0, color="k", ls="--", lw=1)
-        ax1.set(xlabel=xlabel, ylabel="RMS error / CRB (RMS)", yscale="log", title="against the Cramer-Rao bound")
+        ylabel = "RMS error / CRB (RMS)" if key == "fig9" else "median error / CRB (median)"
+        ax1.set(xlabel=xlabel, ylabel=ylabel, yscale="log", title="against the Cramer-Rao bound")
         fig.tight_layout()
         names[key] = f"solvers_{key}.png"
         fig.savefig(out_dir / names[key], dpi=110)
