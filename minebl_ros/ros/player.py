@@ -146,6 +146,11 @@ class BagPlayer(Node):
             None if duration is None else t0 + int((start + duration) * 1e9),
         )
         self.total = sum(c.msgcount for c in self._connections)
+        span = self._reader.end_time - t0
+        if (start > 0 or duration is not None) and span > 0:
+            # Progress of a window: its share of the bag's messages, assuming an even rate.
+            covered = (min(start + (duration or span * 1e-9), span * 1e-9) - min(start, span * 1e-9)) / (span * 1e-9)
+            self.total = max(1, round(self.total * covered))
         self.published = 0
         self.published_by_topic: dict[str, int] = {c.topic: 0 for c in self._connections}
         self.frame_times: dict[int, float] = {}
@@ -254,7 +259,7 @@ class _Progress:
         if self._bar is not None:
             self._bar.update(n - self._bar.n)
         elif self.total and n / self.total >= self._next:
-            print(f"play: {n}/{self.total} messages, {bag_s:.1f} s of bag time", flush=True)
+            print(f"play: {n}/~{self.total} messages, {bag_s:.1f} s of bag time", flush=True)
             while n / self.total >= self._next:
                 self._next += 0.1
 

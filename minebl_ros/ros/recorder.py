@@ -209,6 +209,7 @@ def replay_and_record(
 
         while not (player.subscribed() and recorder.matched(topics)):
             spin()
+        _wait_nodes_answer(recorder, [n for n in pipe.nodes], spin)
         player.start()
         while not (player.done.is_set() and time.monotonic() - max(recorder.last_message, _done_at(player)) > quiet_s):
             spin()
@@ -221,6 +222,35 @@ def replay_and_record(
         executor.shutdown()
         rclpy.try_shutdown(context=ctx)
     return player, recorder, codes
+
+
+def _wait_nodes_answer(node: Node, names: list[str], spin: Any, retry_s: float = 0.5) -> None:
+    """Until every node has answered a get_parameters request from this process.
+
+    A reply proves the node spins and has matched our request writer, which discovery announced
+    after the player's camera writers on the same ordered channel: so its camera readers know the
+    player's writers, and the first (best-effort) frame is not dropped by a reader still matching.
+    """
+    from rcl_interfaces.srv import GetParameters
+
+    pending = {}
+    for name in names:
+        pending[name] = [node.create_client(GetParameters, f"/{name}/get_parameters"), None, 0.0]
+    try:
+        while pending:
+            for name, entry in list(pending.items()):
+                client, future, sent = entry
+                if future is not None and future.done():
+                    node.destroy_client(client)
+                    del pending[name]
+                elif client.service_is_ready() and (future is None or time.monotonic() - sent > retry_s):
+                    entry[1] = client.call_async(GetParameters.Request(names=["use_sim_time"]))
+                    entry[2] = time.monotonic()
+            if pending:
+                spin()
+    finally:
+        for client, _, _ in pending.values():
+            node.destroy_client(client)
 
 
 def _done_at(player: Any) -> float:
