@@ -24,18 +24,17 @@ DOMAIN = (int(os.environ.get("ROS_DOMAIN_ID", "42")) + 120) % 200
 MAX_MEDIAN = 0.10
 MAX_P95 = 0.30
 
-# Live and offline run the same core functions on the same frames. They differ where DDS loses a
-# frame: the first best-effort camera frame is sometimes lost to a node whose reader has not yet
-# matched the player's writer (about one run in four here), and a lost frame changes the next
-# frame's anchor prediction. While the core is being reworked the nodes may also lag the core by
-# one identification change. So: medians within 1 cm and p95 within 2 cm (an order of magnitude
-# below the bounds), the same error within 1 cm at every stamp both produced, and availability
-# within 17 points (2 of the bag's 12 frames).
+# Live and offline run the same core functions on the same frames. Playback starts only once every
+# node has answered a service call (so no camera frame is lost to a reader still matching), but a
+# frame can still be late or dropped on a loaded machine, and while the core is being reworked the
+# nodes may lag the core by one identification change (a frame refused live, solved offline). So:
+# medians within 1 cm and p95 within 2 cm (an order of magnitude below the bounds), the same error
+# within 1 cm at every stamp both produced, and availability within 10 points (1 of the bag's 12 frames).
 AGREE_MEDIAN_M = 0.01
 AGREE_P95_M = 0.02
 AGREE_STAMP_M = 0.01
-AGREE_AVAILABILITY = 2 / 12 + 1e-9
-MIN_AVAILABILITY = {"live": 0.8, "offline": 0.9}
+AGREE_AVAILABILITY = 0.10
+MIN_AVAILABILITY = {"live": 0.9, "offline": 0.9}
 
 
 def minebl(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
@@ -93,7 +92,7 @@ def test_eval_bundled_bag_within_bounds(name: str, mode: str, tmp_root: Path) ->
             counts[m.topic] = counts.get(m.topic, 0) + 1
         assert counts.get("/minebl/pose") == s["poses"]
         assert counts.get("/minebl/ranges", 0) >= s["poses"]
-        assert counts.get("/minebl/detections", 0) >= 11  # the first camera frame may be lost (see above)
+        assert counts.get("/minebl/detections", 0) == 12  # every camera frame reached the detector
         assert "/minebl/targets" in counts
         assert s["latency_s"]["count"] == s["poses"] and 0 < s["latency_s"]["median"] < 1.0
         # A 4 s bag at 1x: well under twice its duration plus the nodes' start-up.
