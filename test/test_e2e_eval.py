@@ -21,6 +21,8 @@ from minebl_ros.pipeline import ros_env
 ROOT = Path(__file__).resolve().parents[1]
 BAGS = ROOT / "bags"
 DOMAIN = (int(os.environ.get("ROS_DOMAIN_ID", "42")) + 120) % 200
+BUNDLED = sorted(p.name for p in BAGS.iterdir() if (p / "metadata.yaml").exists())
+"""Every bundled bag is gated (corridor and tunnel today)."""
 MAX_MEDIAN = 0.10
 MAX_P95 = 0.30
 
@@ -74,8 +76,9 @@ def tmp_root(tmp_path_factory) -> Path:
 
 
 @pytest.mark.parametrize("mode", ["live", "offline"])
-@pytest.mark.parametrize("name", ["corridor", "tunnel"])
+@pytest.mark.parametrize("name", BUNDLED)
 def test_eval_bundled_bag_within_bounds(name: str, mode: str, tmp_root: Path) -> None:
+    assert {"corridor", "tunnel"} <= set(BUNDLED)
     s = evaluated(name, mode, tmp_root)
     out = s["_out"]
     assert s["frames"] == 12 and s["ground_truth"]
@@ -99,7 +102,7 @@ def test_eval_bundled_bag_within_bounds(name: str, mode: str, tmp_root: Path) ->
         assert s["wall_time_s"] < 2 * s["duration_s"] + 30
 
 
-@pytest.mark.parametrize("name", ["corridor", "tunnel"])
+@pytest.mark.parametrize("name", BUNDLED)
 def test_live_and_offline_agree(name: str, tmp_root: Path) -> None:
     live, off = evaluated(name, "live", tmp_root), evaluated(name, "offline", tmp_root)
     lp, op = live["position_error_m"], off["position_error_m"]
