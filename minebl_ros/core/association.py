@@ -105,8 +105,8 @@ class IdentifierConfig:
     ambiguity_ratio: float = 1000.0
     min_anchors: int = 4
     anchor_sigma: float = 0.0
-    accel_sigma: float = 1.0
-    angular_accel_sigma: float = 1.0
+    accel_sigma: float = 0.5
+    angular_accel_sigma: float = 0.5
     speed_sigma: float = 1.0
     rate_sigma: float = 0.5
     max_pose_age: float = 2.0
@@ -811,10 +811,12 @@ def identify_global(
     cost = np.where(sig >= 0, best_d2, 0.0).sum(axis=1)
     cand = np.flatnonzero(count >= max(cfg.min_anchors, top - 1))
     cand = cand[np.lexsort((cost[cand], -count[cand]))]
+    sigs = _unique_rows(sig[cand], best_d2[cand])
+    _, first = np.unique(sigs, axis=0, return_index=True)
+    sigs = sigs[np.sort(first)]  # distinct signatures, best first
     reps: list[np.ndarray] = []
-    for h in cand:
-        s = _unique(sig[h], best_d2[h])
-        if not any(_compatible(s, r) for r in reps):
+    for s in sigs:
+        if not reps or not _compatible_any(s, np.array(reps)):
             reps.append(s)
             if len(reps) >= cfg.max_refined:
                 break
@@ -836,19 +838,24 @@ def identify_global(
     return _decide(hyps, anchors.ids, cfg, n, nh)
 
 
-def _unique(sig: np.ndarray, d2: np.ndarray) -> np.ndarray:
-    """A signature with each anchor kept only on its closest point."""
-    out = np.full_like(sig, -1)
-    for i in np.argsort(d2):
-        if sig[i] >= 0 and sig[i] not in out:
-            out[i] = sig[i]
+def _unique_rows(sig: np.ndarray, d2: np.ndarray) -> np.ndarray:
+    """Signatures (H, N) with each anchor kept only on its closest point in each row."""
+    h, n = sig.shape
+    out = sig.copy()
+    key = np.where(sig >= 0, np.arange(h)[:, None] * (int(sig.max(initial=0)) + 1) + sig, -1).ravel()
+    order = np.lexsort((d2.ravel(), key))
+    k = key[order]
+    dup = np.zeros(k.size, bool)
+    dup[1:] = (k[1:] == k[:-1]) & (k[1:] >= 0)
+    out.ravel()[order[dup]] = -1
     return out
 
 
-def _compatible(a: np.ndarray, b: np.ndarray) -> bool:
-    """Two signatures that agree wherever both label a point, on at least three points."""
-    both = (a >= 0) & (b >= 0)
-    return int(both.sum()) >= 3 and bool(np.all(a[both] == b[both]))
+def _compatible_any(s: np.ndarray, reps: np.ndarray) -> bool:
+    """Whether signature s agrees with some representative wherever both label a ball, on at least three balls."""
+    both = (s >= 0)[None, :] & (reps >= 0)
+    agree = np.all(~both | (reps == s[None, :]), axis=1)
+    return bool(np.any(agree & (both.sum(axis=1) >= 3)))
 
 
 def _decide(hyps: list[_Hypothesis], ids: Sequence[str], cfg: IdentifierConfig, n: int, nh: int) -> Identification:
@@ -891,8 +898,8 @@ class MotionPredictor:
 
     def __init__(
         self,
-        accel_sigma: float = 1.0,
-        angular_accel_sigma: float = 1.0,
+        accel_sigma: float = 0.5,
+        angular_accel_sigma: float = 0.5,
         speed_sigma: float = 1.0,
         rate_sigma: float = 0.5,
         max_age: float = 2.0,
