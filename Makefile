@@ -50,7 +50,7 @@ LDCONFIG := $(shell command -v ldconfig || echo /sbin/ldconfig)
 # entry points or messages do.
 BUILD_INPUTS := $(wildcard minebl_msgs/msg/*.msg) minebl_msgs/CMakeLists.txt minebl_msgs/package.xml \
 	$(wildcard minebl_msgs/cmake/*.cmake) setup.py setup.cfg package.xml resource/minebl_ros \
-	$(wildcard params/*.yaml params/*.xml params/scenarios/*.yaml) $(wildcard params params/scenarios)
+	$(wildcard params/*.yaml params/*.xml params/*.json params/scenarios/*.yaml) $(wildcard params params/scenarios)
 
 .PHONY: venv build lint test demo bench clean
 
