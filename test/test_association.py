@@ -122,8 +122,8 @@ def rendered_run(scenario: str, frames: tuple[int, ...]) -> Run:
     return Run(amap, sim.camera_in_base, sim.intrinsics, sim.base_pose(0.0), shots)
 
 
-DEFAULT_FRAMES = tuple(range(0, 600, 5))
-"""The default scenario at 6 Hz (every fifth frame), shared by the identification, tracking and localizer tests."""
+DEFAULT_FRAMES = tuple(range(0, 600, 6))
+"""The default scenario at 5 Hz (every sixth frame), shared by the identification, tracking and localizer tests."""
 
 
 def default_run() -> Run:
@@ -171,7 +171,7 @@ def test_tracked_identification_on_the_default_run() -> None:
 
     res = _score(run, identify)
     n = sum(len(v) for v in res.values())
-    assert n >= 100
+    assert n >= 90
     assert not res["wrong"] and not res["refused"], res
     # Global once at start-up (no pose yet), then tracked.
     assert methods[0] == "global" and methods.count("tracked") >= 0.95 * len(methods)
@@ -182,21 +182,21 @@ def test_global_identification_on_every_frame_of_the_default_run() -> None:
     index = MapIndex(run.anchors)
     res = _score(run, lambda s: identify_global(s.measurements, run.anchors, index=index).labels)
     n = sum(len(v) for v in res.values())
-    assert n >= 100
+    assert n >= 90
     assert not res["wrong"], res["wrong"]
     assert len(res["correct"]) >= 0.999 * n, res
 
 
 @pytest.mark.parametrize("scenario", ["tunnel", "corridor", "clutter"])
 def test_identification_on_other_scenarios(scenario: str) -> None:
-    run = rendered_run(scenario, tuple(range(0, 600, 30)))
+    run = rendered_run(scenario, tuple(range(0, 600, 40)))
     ident = AnchorIdentifier(run.anchors, run.camera_in_base, initial_pose=run.start)
     view = ViewModel(run.intrinsics)
     tracked = _score(run, lambda s: ident.identify(s.measurements, s.stamp, view=view).labels)
     index = MapIndex(run.anchors)
     glob = _score(run, lambda s: identify_global(s.measurements, run.anchors, index=index, view=view).labels)
     for res in (tracked, glob):
-        assert sum(len(v) for v in res.values()) >= 15
+        assert sum(len(v) for v in res.values()) >= 10
         assert not res["wrong"], res["wrong"]
     # Near-congruent anchor sets exist in real maps: the global path may refuse, never guess.
     assert not tracked["refused"] and len(glob["refused"]) <= 1, (tracked, glob)

@@ -106,7 +106,7 @@ class IdentifierConfig:
     min_anchors: int = 4
     anchor_sigma: float = 0.0
     accel_sigma: float = 0.5
-    angular_accel_sigma: float = 0.5
+    angular_accel_sigma: float = 0.2
     speed_sigma: float = 1.0
     rate_sigma: float = 0.5
     max_pose_age: float = 2.0
@@ -899,7 +899,7 @@ class MotionPredictor:
     def __init__(
         self,
         accel_sigma: float = 0.5,
-        angular_accel_sigma: float = 0.5,
+        angular_accel_sigma: float = 0.2,
         speed_sigma: float = 1.0,
         rate_sigma: float = 0.5,
         max_age: float = 2.0,
