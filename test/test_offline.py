@@ -1,4 +1,4 @@
-"""The in-process pipeline on the default scenario: accuracy, availability, honest covariance."""
+"""The in-process pipeline on the default scenario: accuracy, availability, honest covariance, ids."""
 
 from __future__ import annotations
 
@@ -6,15 +6,16 @@ import numpy as np
 from simdata import bundled_anchors, default_simulator
 
 from minebl_ros.core.offline import run_offline
-from minebl_ros.core.transforms import Transform
 
 
 def test_offline_pipeline_tracks_the_default_run() -> None:
     sim = default_simulator()
-    start = sim.base_pose(0.0)
-    results = run_offline(sim, bundled_anchors(), Transform(start.rotation, start.translation), frames=range(0, 600, 6))
+    # No initial pose: the first frame is identified from the geometry alone, later ones tracked.
+    results = run_offline(sim, bundled_anchors(), None, frames=range(0, 600, 12))
     posed = [r for r in results if r.pose is not None]
-    assert len(posed) >= 0.9 * len(results), [r.reason for r in results if r.pose is None][:5]
+    assert len(posed) >= 0.95 * len(results), [r.reason for r in results if r.pose is None][:5]
+    methods = [r.identification.method for r in results]
+    assert methods[0] == "global" and methods.count("tracked") >= 0.9 * len(methods)
     err = np.array([np.linalg.norm(r.pose.base_in_map.translation - r.frame.base_in_map.translation) for r in posed])
     assert np.median(err) < 0.05 and np.percentile(err, 95) < 0.15
     nees = [
@@ -30,3 +31,8 @@ def test_offline_pipeline_tracks_the_default_run() -> None:
         for t in r.targets
     ]
     assert len(terr) > len(posed) and np.median(terr) < 0.15
+    # Two people walk ahead of the robot: two confirmed target ids over the whole run, fused from both routes.
+    ids = {t.id for r in posed for t in r.targets}
+    assert len(ids) == 2, ids
+    assert all(t.source in ("fused", "pose") for r in posed for t in r.targets)
+    assert {"render", "detect", "range", "identify", "solve"} <= set(results[0].timings)
