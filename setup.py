@@ -4,6 +4,8 @@ from setuptools import find_packages, setup
 
 package_name = "minebl_ros"
 
+PARAM_FILES = sorted(glob("params/*.yaml") + glob("params/*.xml") + glob("params/*.json"))
+
 setup(
     name=package_name,
     version="0.1.0",
@@ -11,7 +13,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/params", sorted(glob("params/*.yaml") + glob("params/*.xml") + glob("params/*.json"))),
+        ("share/" + package_name + "/params", PARAM_FILES),
         ("share/" + package_name + "/params/scenarios", sorted(glob("params/scenarios/*.yaml"))),
     ],
     install_requires=["setuptools"],

@@ -409,34 +409,25 @@ def run_offline_bag(
 
     Detection and ranging as the detector and ranging nodes call them, then
     :class:`minebl_ros.core.offline.OfflinePipeline` (identification, tracking, pose and targets,
-    each pose fed back as /minebl/pose feeds the ranging node); where the core has no
-    OfflinePipeline, the same steps from the localizer functions. Deterministic.
+    each pose fed back as /minebl/pose feeds the ranging node). Deterministic.
     """
     from minebl_ros.bag.reader import iter_frames
     from minebl_ros.core import offline
-    from minebl_ros.core.detection.classical import ClassicalParams, detect_nodes
-    from minebl_ros.core.ranging import RangingParams, measure_nodes
+    from minebl_ros.core.detection.classical import detect_nodes
+    from minebl_ros.core.ranging import measure_nodes
 
-    pipeline_cls = getattr(offline, "OfflinePipeline", None)
-    cfg = config if config is not None else (offline.OfflineConfig() if pipeline_cls else None)
-    detector = getattr(cfg, "detector", None) or ClassicalParams()
-    ranging = getattr(cfg, "ranging", None) or RangingParams()
-    step = None
+    cfg = config if config is not None else offline.OfflineConfig()
+    pipe = None
     poses, targets, ranges_count = [], [], 0
     for f in iter_frames(bag):
-        dets = [d for d in detect_nodes(f.color, detector) if d.score >= setup.min_score]
+        dets = [d for d in detect_nodes(f.color, cfg.detector) if d.score >= setup.min_score]
         dets = sorted(dets, key=lambda d: -d.score)[: setup.max_detections]
         uvr = np.array([(d.u, d.v, d.radius) for d in dets], dtype=float).reshape(-1, 3)
-        measured = measure_nodes(uvr, offline.depth_mm_to_m(f.depth_mm), f.intrinsics, ranging)
+        measured = measure_nodes(uvr, offline.depth_mm_to_m(f.depth_mm), f.intrinsics, cfg.ranging)
         measured = [m for m in measured if m is not None]
-        t = f.stamp_ns * 1e-9
-        if step is None:
-            if pipeline_cls is not None:
-                pipe = pipeline_cls(setup.anchors, setup.camera_in_base, setup.initial_pose, cfg, f.intrinsics)
-                step = pipe.process
-            else:
-                step = _legacy_steps(setup)
-        pose, sols = step(t, measured) if pipeline_cls is None else _from_step(step(t, measured))
+        if pipe is None:
+            pipe = offline.OfflinePipeline(setup.anchors, setup.camera_in_base, setup.initial_pose, cfg, f.intrinsics)
+        pose, sols = _from_step(pipe.process(f.stamp_ns * 1e-9, measured))
         ranges_count += 1
         if pose is None:
             continue
@@ -447,36 +438,3 @@ def run_offline_bag(
 
 def _from_step(result: Any) -> tuple[Any, list]:
     return result.pose, list(result.targets) if result.pose is not None else []
-
-
-LEGACY = {"association_gate": 0.6, "max_speed": 1.0, "reinit_after_s": 2.0, "target_gate": 0.6, "min_anchors": 4}
-"""The ranging and pose-solver nodes' defaults for the pre-OfflinePipeline core."""
-
-
-def _legacy_steps(setup: OfflineSetup):
-    from minebl_ros.core.association import PosePredictor, TargetTracker
-    from minebl_ros.core.localizer import label_nodes, node_ranges, solve_pose, solve_targets
-
-    predictor = PosePredictor(setup.initial_pose, LEGACY["reinit_after_s"])
-    tracker = TargetTracker(gate=LEGACY["target_gate"], prefix="target_")
-    anchors = setup.anchors
-
-    def step(t: float, measured: list) -> tuple[Any, list]:
-        base, age, dropped = predictor.predict(t)
-        if dropped:
-            tracker.reset()
-        gate = LEGACY["association_gate"] + LEGACY["max_speed"] * age
-        nodes = label_nodes(measured, base @ setup.camera_in_base, anchors, gate, tracker, t)
-        ranges = node_ranges(nodes, set(anchors.ids))
-        n = LEGACY["min_anchors"]
-        try:
-            pose = solve_pose(
-                nodes, ranges, anchors, setup.camera_in_base, method="wls", pose_method="rigid", min_anchors=n
-            )
-            sols = solve_targets(ranges, anchors, method="wls", min_anchors=n)
-        except ValueError:
-            return None, []
-        predictor.update(pose.base_in_map, t)
-        return pose, sols
-
-    return step

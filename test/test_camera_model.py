@@ -33,9 +33,7 @@ def test_d455_defaults() -> None:
     assert hd.fx == pytest.approx(640.0)
     assert np.degrees(2 * np.arctan(hd.width / 2 / hd.fx)) == pytest.approx(90.0)
     withd = CameraIntrinsics.d455(distortion=D455_COLOUR)
-    assert (
-        withd.has_distortion and withd.distortion == D455_COLOUR and withd.pinhole().distortion == (0.0,) * 5
-    )
+    assert withd.has_distortion and withd.distortion == D455_COLOUR and withd.pinhole().distortion == (0.0,) * 5
 
 
 @pytest.mark.parametrize("bad", [(0.1, 0.0), (0.1, 0.0, 0.0, 0.0, float("nan")), (1, 2, 3, 4, 5, 6)])
@@ -61,9 +59,7 @@ def test_projection_agrees_with_opencv(dist) -> None:
     ours = project(pts, intr)
     cv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), intr.K, np.array(dist))
     assert np.max(np.abs(ours - cv[:, 0, :])) < 1e-6
-    und = cv2.undistortPoints(
-        cv.astype(np.float64), intr.K, np.array(dist), P=intr.K, criteria=(3, 50, 1e-12)
-    )
+    und = cv2.undistortPoints(cv.astype(np.float64), intr.K, np.array(dist), P=intr.K, criteria=(3, 50, 1e-12))
     mine = np.stack(undistort_pixels(ours[:, 0], ours[:, 1], intr), -1)
     assert np.max(np.abs(mine - und[:, 0, :])) < 1e-5
 

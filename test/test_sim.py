@@ -149,9 +149,7 @@ def test_rough_floor_rolls_and_pitches_only_while_driving() -> None:
 
 def test_targets_walk_within_their_bounds_and_bob() -> None:
     tun = TunnelSpec()
-    d = {
-        "targets": [{"id": 1, "start_x": 9.5, "start_y": 0, "speed": 0.6, "walk_min_x": 9, "walk_max_x": 11}]
-    }
+    d = {"targets": [{"id": 1, "start_x": 9.5, "start_y": 0, "speed": 0.6, "walk_min_x": 9, "walk_max_x": 11}]}
     d["targets"][0]["bob_amplitude"] = 0.02
     tg = Scenario.from_dict(d).targets[0]
     p = np.array([tg.position_at(t, tun) for t in np.linspace(0, 30, 400)])
@@ -248,10 +246,7 @@ def test_truth_projects_to_its_pixel(default_sim: TunnelSimulator) -> None:
     for k in (0, 200, 450):
         f = default_sim.frame(k)
         assert len(f.visible) >= 3
-        world = {
-            ("anchor", i): p
-            for i, p in zip(default_sim.anchor_ids, default_sim.anchor_positions, strict=True)
-        }
+        world = {("anchor", i): p for i, p in zip(default_sim.anchor_ids, default_sim.anchor_positions, strict=True)}
         world.update({("target", t.id): t.position for t in f.targets})
         for n in f.visible:
             pc = f.camera_in_map.inverse().apply(world[(n.kind, n.id)])
@@ -307,9 +302,7 @@ def test_fast_normal_samples_are_standard() -> None:
 def _occlusion_dict(with_person: bool) -> dict:
     d = quiet_dict()
     if with_person:
-        d["targets"] = [
-            {"id": 9, "start_x": 4.0, "start_y": 0.0, "height": 1.6, "speed": 0.0, "sway_amplitude": 0.0}
-        ]
+        d["targets"] = [{"id": 9, "start_x": 4.0, "start_y": 0.0, "height": 1.6, "speed": 0.0, "sway_amplitude": 0.0}]
     return d
 
 
@@ -360,9 +353,7 @@ def test_nearer_ball_hides_farther_ball() -> None:
 def test_half_hidden_ball_reports_its_visible_fraction() -> None:
     # The camera (x = 1.2, y = 0) grazes the body (radius 0.22 at x = 4) along y = x tan(asin(0.22 / 2.8)).
     edge_y = 5.8 * np.tan(np.arcsin(0.22 / 2.8))
-    anchor = np.array(
-        [[7.0, edge_y + 0.012, 0.8]]
-    )  # centre just clear, a good part of the ball behind the body
+    anchor = np.array([[7.0, edge_y + 0.012, 0.8]])  # centre just clear, a good part of the ball behind the body
     f = TunnelSimulator(Scenario.from_dict(_occlusion_dict(True)), [5], anchor).frame(0)
     (n,) = [n for n in f.visible if n.kind == "anchor"]
     assert 0.3 < n.visible_fraction < 0.9
@@ -395,9 +386,7 @@ def test_scenario_dict_is_not_mutated() -> None:
 def test_equipment_carries_its_ball_on_a_mast_above_the_roof() -> None:
     d = quiet_dict()
     d["robot"]["speed"] = 0.0
-    d["targets"] = [
-        {"id": "car", "kind": "equipment", "start_x": 6.0, "start_y": 0.5, "height": 1.5, "speed": 0.0}
-    ]
+    d["targets"] = [{"id": "car", "kind": "equipment", "start_x": 6.0, "start_y": 0.5, "height": 1.5, "speed": 0.0}]
     sim = TunnelSimulator(Scenario.from_dict(d), [], np.zeros((0, 3)))
     f = sim.frame(0)
     (n,) = f.visible  # 4.8 m away, seen over the roof's front edge

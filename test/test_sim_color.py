@@ -83,9 +83,7 @@ def test_depth_is_the_same_at_every_light_level(lux_sweep) -> None:
 
 
 def test_white_balance_follows_the_light() -> None:
-    sodium = TunnelSimulator(
-        Scenario.from_dict(scene(lighting={"lux": 250.0, "ambient": "sodium"})), [], BALL[:0]
-    )
+    sodium = TunnelSimulator(Scenario.from_dict(scene(lighting={"lux": 250.0, "ambient": "sodium"})), [], BALL[:0])
     f = sodium.frame(0)
     r, g, b = f.exposure.wb
     assert b > 2.0 * r and g == 1.0  # orange light: blue turned up

@@ -157,9 +157,7 @@ def _ball_scene(distance: float, **over) -> tuple[TunnelSimulator, np.ndarray]:
 
 
 def test_saturated_ball_centre_has_no_depth_but_its_rim_does() -> None:
-    sim, ball = _ball_scene(
-        1.4, noise={"sigma_d_px": SIGMA_D, "depth_dropout": 0.0, "flying_pixel_prob": 0.0}
-    )
+    sim, ball = _ball_scene(1.4, noise={"sigma_d_px": SIGMA_D, "depth_dropout": 0.0, "flying_pixel_prob": 0.0})
     f = sim.frame(0)
     (n,) = f.visible
     assert n.radius_px > 10

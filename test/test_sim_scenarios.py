@@ -159,6 +159,4 @@ def test_distortion_is_applied_to_picture_depth_and_truth_alike() -> None:
     rho = np.hypot(uu - n.u, vv - n.v) / n.radius_px
     patch = f.depth_mm[v0 - r : v0 + r + 1, u0 - r : u0 + r + 1]
     rim = patch[(rho > 0.6) & (rho < 0.95) & (patch > 0)] / 1000.0
-    assert (
-        rim.size > 10 and abs(np.median(rim) - (n.position_cam[2] - 0.02)) < 0.03
-    )  # the ball's front surface
+    assert rim.size > 10 and abs(np.median(rim) - (n.position_cam[2] - 0.02)) < 0.03  # the ball's front surface

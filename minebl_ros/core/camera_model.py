@@ -38,14 +38,10 @@ class CameraIntrinsics:
             raise CameraModelError(f"image size must be positive, got {self.width}x{self.height}")
         vals = (self.fx, self.fy, self.cx, self.cy)
         if not all(np.isfinite(vals)) or self.fx <= 0 or self.fy <= 0:
-            raise CameraModelError(
-                f"focal lengths must be finite and positive, got fx={self.fx} fy={self.fy}"
-            )
+            raise CameraModelError(f"focal lengths must be finite and positive, got fx={self.fx} fy={self.fy}")
         dist = tuple(float(d) for d in self.distortion)
         if len(dist) != 5 or not all(np.isfinite(dist)):
-            raise CameraModelError(
-                f"distortion must be 5 finite numbers k1, k2, p1, p2, k3, got {self.distortion!r}"
-            )
+            raise CameraModelError(f"distortion must be 5 finite numbers k1, k2, p1, p2, k3, got {self.distortion!r}")
         object.__setattr__(self, "distortion", dist)
 
     @classmethod

@@ -346,9 +346,7 @@ class PixelGrid:
         self.col_lo, self.col_hi = rx.min(axis=0), rx.max(axis=0)
         self.row_lo, self.row_hi = ry.min(axis=1), ry.max(axis=1)
         # With a sane lens these grow monotonically along the image: binary search instead of a scan.
-        self._sorted = all(
-            np.all(np.diff(a) > 0) for a in (self.col_lo, self.col_hi, self.row_lo, self.row_hi)
-        )
+        self._sorted = all(np.all(np.diff(a) > 0) for a in (self.col_lo, self.col_hi, self.row_lo, self.row_hi))
         # Angular size of one pixel (rad) near the centre, for the padding.
         self.pix = float(np.median(np.diff(rx[rx.shape[0] // 2])))
 
@@ -384,13 +382,9 @@ class PixelGrid:
         lim = 0.5 * math.pi - 1e-6
         if abs(tx) + ax >= lim or abs(ty) + ay >= lim:
             return None
-        return self.norm_box(
-            math.tan(tx - ax), math.tan(tx + ax), math.tan(ty - ay), math.tan(ty + ay), pad_px
-        )
+        return self.norm_box(math.tan(tx - ax), math.tan(tx + ax), math.tan(ty - ay), math.tan(ty + ay), pad_px)
 
-    def aabb_box(
-        self, lo: np.ndarray, hi: np.ndarray, cam_r_inv: np.ndarray, cam_t_inv: np.ndarray, near=0.02
-    ):
+    def aabb_box(self, lo: np.ndarray, hi: np.ndarray, cam_r_inv: np.ndarray, cam_t_inv: np.ndarray, near=0.02):
         """Pixel box of a map-frame axis-aligned box seen by the camera, clipped at the near plane."""
         corners = lo + (hi - lo) * _CORNER_BITS
         pc = corners @ cam_r_inv.T + cam_t_inv
@@ -409,9 +403,7 @@ class PixelGrid:
         return self.norm_box(float(x.min()), float(x.max()), float(y.min()), float(y.max()))
 
 
-def segment_blocked(
-    solids, a: np.ndarray, b: np.ndarray, shorten: float, skip: set[int] = frozenset()
-) -> bool:
+def segment_blocked(solids, a: np.ndarray, b: np.ndarray, shorten: float, skip: set[int] = frozenset()) -> bool:
     """True if a solid (not in skip) cuts the segment from a to b, the end shortened by `shorten` metres."""
     seg = b - a
     length = float(np.linalg.norm(seg))

@@ -368,15 +368,11 @@ def motion_blur_mosaic(
             acc = np.zeros((r1 - r0, c1 - c0, 4), np.float32)
             for k in range(n):
                 s = np.float32(2.0 * k / (n - 1) - 1.0)
-                acc += cv2.remap(
-                    cells, gx - s * fu, gy - s * fv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-                )
+                acc += cv2.remap(cells, gx - s * fu, gy - s * fv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             acc *= np.float32(1.0 / n)
             if blurred is None:
                 blurred = raw.copy()
             blurred[2 * r0 : 2 * r1, 2 * c0 : 2 * c1] = (
-                acc.reshape(r1 - r0, c1 - c0, 2, 2)
-                .transpose(0, 2, 1, 3)
-                .reshape(2 * (r1 - r0), 2 * (c1 - c0))
+                acc.reshape(r1 - r0, c1 - c0, 2, 2).transpose(0, 2, 1, 3).reshape(2 * (r1 - r0), 2 * (c1 - c0))
             )
     return raw if blurred is None else blurred

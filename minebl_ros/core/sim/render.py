@@ -441,9 +441,7 @@ class TunnelSimulator:
         top = ball[2] - spec.head_gap
         if spec.body_radius > 0.0 and top > 0.0:
             bands = ((0.50 * top, 0.50 * top + 0.05), (0.82 * top, 0.82 * top + 0.05)) if spec.strips else ()
-            solids.append(
-                VerticalCylinder(ball[0], ball[1], spec.body_radius, 0.0, top, MAT_CLOTH, bands=bands)
-            )
+            solids.append(VerticalCylinder(ball[0], ball[1], spec.body_radius, 0.0, top, MAT_CLOTH, bands=bands))
         if spec.head_radius > 0.0:
             c = np.array([ball[0], ball[1], ball[2] - rb - spec.head_radius])
             solids.append(Sphere(c, spec.head_radius, MAT_SKIN, kind="head", helmet_mat=MAT_HELMET))
@@ -465,9 +463,7 @@ class TunnelSimulator:
 
         kinds = ["anchor"] * len(self.anchor_ids) + ["target"] * len(targets)
         ids = list(self.anchor_ids) + [tt.id for tt in targets]
-        centres_map = np.vstack([self.anchor_positions, *(tt.position[None] for tt in targets)]).reshape(
-            -1, 3
-        )
+        centres_map = np.vstack([self.anchor_positions, *(tt.position[None] for tt in targets)]).reshape(-1, 3)
         centres_cam = cam_inv.apply(centres_map) if len(centres_map) else np.zeros((0, 3))
 
         solids = self._static + self._dynamic(t, targets)
@@ -515,9 +511,7 @@ class TunnelSimulator:
         raw = self._blur(raw, gb.depth, t, cam, exposure.time_s)
         color = color_sensor_raw(raw, exposure, sc.sensor, np.random.default_rng([seed, k, _RNG_COLOR]))
         visible = self._visible(kinds, ids, centres_map, centres_cam, cam, solids, ball_px)
-        return SimFrame(
-            k, t, color, depth_mm, base, cam, tuple(targets), visible, infra, exposure, tuple(dist), masks
-        )
+        return SimFrame(k, t, color, depth_mm, base, cam, tuple(targets), visible, infra, exposure, tuple(dist), masks)
 
     # ------------------------------------------------------------------------------------------
     # Geometry
@@ -528,10 +522,7 @@ class TunnelSimulator:
         r = rot.astype(np.float32)
         d = [np.empty((h, w), np.float32) for _ in range(3)]
         gb = _GBuffer(
-            *(
-                np.empty((h, w), dt)
-                for dt in (np.float32, np.uint8, np.uint16, np.float32, np.float32, np.float32)
-            )
+            *(np.empty((h, w), dt) for dt in (np.float32, np.uint8, np.uint16, np.float32, np.float32, np.float32))
         )
         gb.obj[:] = 0
         out = (gb.depth, gb.mat, gb.tex_u, gb.tex_v, gb.ndotd)
@@ -570,11 +561,7 @@ class TunnelSimulator:
         y_lim = max(abs(g.row_lo[0]), abs(g.row_hi[-1]))
         zp = np.maximum(c[:, 2], 0.0)
         slack = rad * np.sqrt(1.0 + max(x_lim, y_lim) ** 2)  # a sphere reaches this far past the frustum
-        ok = (
-            (c[:, 2] + rad > 0.02)
-            & (np.abs(c[:, 0]) - x_lim * zp <= slack)
-            & (np.abs(c[:, 1]) - y_lim * zp <= slack)
-        )
+        ok = (c[:, 2] + rad > 0.02) & (np.abs(c[:, 0]) - x_lim * zp <= slack) & (np.abs(c[:, 1]) - y_lim * zp <= slack)
         return [s for s, keep in zip(solids, ok, strict=True) if keep]
 
     def _wet(self, gb: _GBuffer) -> np.ndarray | None:
@@ -588,9 +575,7 @@ class TunnelSimulator:
         half = self.scenario.tunnel.width / 2.0
         mx = gb.tex_u[sl] * np.float32(1.0 / WET_CELL_M)
         my = (gb.tex_v[sl] + np.float32(half)) * np.float32(1.0 / WET_CELL_M)
-        val = cv2.remap(
-            self._wet_map, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
-        )
+        val = cv2.remap(self._wet_map, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         wet = np.zeros(floor.shape, bool)
         wet[sl] = floor[sl] & (val > np.float32(0.5))
         return wet if wet.any() else None
@@ -684,9 +669,7 @@ class TunnelSimulator:
         n = int(np.count_nonzero(mask))
         if n:
             vv, uu = np.nonzero(mask)
-            dist.append(
-                DistractorTruth(kind, float(uu.mean() + box[1].start), float(vv.mean() + box[0].start), n)
-            )
+            dist.append(DistractorTruth(kind, float(uu.mean() + box[1].start), float(vv.mean() + box[0].start), n))
 
     def _wet_reflections(self, gb: _GBuffer, wet, o, d, solids, raw, dist: list, cam_inv: Transform) -> None:
         """Puddles mirror the lamps (Fresnel reflectance of water) and, dimly, the ambient-lit roof.
@@ -767,9 +750,7 @@ class TunnelSimulator:
         np.fill_diagonal(over, False)
         size = np.maximum(b[:, 1] - b[:, 0], b[:, 3] - b[:, 2])
         batch = (size <= SMALL_BALL_BOX_PX) & ~over.any(axis=1)
-        groups = [[k for k in range(len(order)) if batch[k]]] + [
-            [k] for k in range(len(order)) if not batch[k]
-        ]
+        groups = [[k for k in range(len(order)) if batch[k]]] + [[k] for k in range(len(order)) if not batch[k]]
         for g in groups:
             if g:
                 totals = self._draw_ball_set(
@@ -781,9 +762,7 @@ class TunnelSimulator:
             out[i] = (out[i][0], int(np.count_nonzero(gb.obj[boxes[k]] == BALL_OBJ0 + i)))
         return out
 
-    def _draw_ball_set(
-        self, idx: list[int], boxes: list, centres_cam: np.ndarray, gb: _GBuffer, raw, ir_a, ir_b
-    ):
+    def _draw_ball_set(self, idx: list[int], boxes: list, centres_cam: np.ndarray, gb: _GBuffer, raw, ir_a, ir_b):
         """Composite the retroreflective spheres idx (boxes not overlapping each other) in place.
 
         Works on (n, S, S) patches gathered round the balls. Returns per ball the number of pixels
@@ -810,9 +789,7 @@ class TunnelSimulator:
 
         rx, ry, dn, depth = take(self._rx), take(self._ry), take(self._dn), take(gb.depth)
         dist = np.linalg.norm(c, axis=1)
-        cx, cy, cz, dd = (
-            f32(1.0) * v.astype(np.float32)[:, None, None] for v in (c[:, 0], c[:, 1], c[:, 2], dist)
-        )
+        cx, cy, cz, dd = (f32(1.0) * v.astype(np.float32)[:, None, None] for v in (c[:, 0], c[:, 1], c[:, 2], dist))
         bb = rx * cx + ry * cy + cz  # ray . centre
         a = dn * dn
         disc = bb * bb - a * (dd * dd - f32(radius * radius))
@@ -835,9 +812,7 @@ class TunnelSimulator:
         u, v = normalized_to_pixels(c[:, 0] / c[:, 2], c[:, 1] / c[:, 2], intr)
         iu = np.clip(np.rint(u).astype(int), 0, w - 1)
         iv = np.clip(np.rint(v).astype(int), 0, h - 1)
-        e_lamp = (self._k_lamp[iv, iu] * self._dn[iv, iu] ** 3 / (dist * dist)).astype(np.float32)[
-            :, None, None
-        ]
+        e_lamp = (self._k_lamp[iv, iu] * self._dn[iv, iu] ** 3 / (dist * dist)).astype(np.float32)[:, None, None]
         e_proj = (light.projector_w_sr / (dist * dist)).astype(np.float32)[:, None, None]
         cos_n = np.clip(sq / (f32(radius) * dn), 0.0, 1.0)  # cos between normal and viewing ray
         eta = f32(0.3) + f32(0.7) * cos_n  # retroreflection falls off with entrance angle
@@ -856,9 +831,7 @@ class TunnelSimulator:
         ir_b.reshape(-1)[fv] = new_b[valid]
         ff = flat[front]
         gb.depth.reshape(-1)[ff] = s_hit[front]
-        gb.obj.reshape(-1)[ff] = (
-            (BALL_OBJ0 + np.array(idx))[:, None, None].repeat(size, 1).repeat(size, 2)[front]
-        )
+        gb.obj.reshape(-1)[ff] = (BALL_OBJ0 + np.array(idx))[:, None, None].repeat(size, 1).repeat(size, 2)[front]
         gb.mat.reshape(-1)[ff] = MAT_BALL
         gb.ndotd.reshape(-1)[ff] = (sq / f32(radius))[front]
         return totals
@@ -879,9 +852,7 @@ class TunnelSimulator:
                 trans = cv2.exp(rng_m * f32(-dust.extinction_per_m))
                 back = np.maximum(rng_m, f32(0.2))
                 np.reciprocal(back, out=back)
-                np.subtract(
-                    f32(1.0 / 0.2), back, out=back
-                )  # lamp light scattered back from 0.2 m to the surface
+                np.subtract(f32(1.0 / 0.2), back, out=back)  # lamp light scattered back from 0.2 m to the surface
                 back *= self._beam[sl]
                 back *= k_back
                 back *= self._lamp_m[sl]
@@ -907,9 +878,7 @@ class TunnelSimulator:
         iv = np.clip(np.rint(v).astype(int), 0, h - 1)
         keep = z < gb.depth[iv, iu]
         u, v, z, iu, iv = u[keep], v[keep], z[keep], iu[keep], iv[keep]
-        area = np.minimum(
-            math.pi * (self._intr.fx * dust.particle_radius_m / z) ** 2, 12.0
-        )  # px^2 of the mote
+        area = np.minimum(math.pi * (self._intr.fx * dust.particle_radius_m / z) ** 2, 12.0)  # px^2 of the mote
         perp = self._dn[iv, iu] / (z * z)
         lum = DUST_ALBEDO / math.pi * self._k_lamp[iv, iu] * perp  # the lamp lights it
         proj = DUST_ALBEDO / math.pi * self._k_proj[iv, iu] * perp
@@ -917,9 +886,7 @@ class TunnelSimulator:
         off = np.arange(-2, 3)
         pu = np.clip(iu[:, None, None] + off[None, None, :], 0, w - 1)
         pv = np.clip(iv[:, None, None] + off[None, :, None], 0, h - 1)
-        g = np.exp(
-            -((pu - u[:, None, None]) ** 2 + (pv - v[:, None, None]) ** 2) / (2.0 * SPECKLE_SIGMA_PX**2)
-        )
+        g = np.exp(-((pu - u[:, None, None]) ** 2 + (pv - v[:, None, None]) ** 2) / (2.0 * SPECKLE_SIGMA_PX**2))
         g /= g.sum(axis=(1, 2), keepdims=True)
         flat = (pv * w + pu).reshape(-1)
         pix, inv = np.unique(flat, return_inverse=True)
@@ -940,9 +907,7 @@ class TunnelSimulator:
     # ------------------------------------------------------------------------------------------
     # Motion blur
 
-    def _blur(
-        self, raw: np.ndarray, depth: np.ndarray, t: float, cam: Transform, exposure_s: float
-    ) -> np.ndarray:
+    def _blur(self, raw: np.ndarray, depth: np.ndarray, t: float, cam: Transform, exposure_s: float) -> np.ndarray:
         """Blur the Bayer mosaic by the camera's motion over the exposure (centred on the frame time)."""
         half = 0.5 * exposure_s
         later = self.base_pose(t + half) @ self.camera_in_base

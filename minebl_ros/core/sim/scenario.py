@@ -434,9 +434,7 @@ class TargetSpec:
                 d, "sway_amplitude", cls.sway_amplitude if kind == "person" else 0.0, w, lo=0.0, hi=1.0
             ),
             sway_period_s=_num(d, "sway_period_s", cls.sway_period_s, w, lo=0.1, lo_open=True),
-            body_radius=_num(
-                d, "body_radius", cls.body_radius if kind == "person" else 0.5, w, lo=0.0, hi=1.5
-            ),
+            body_radius=_num(d, "body_radius", cls.body_radius if kind == "person" else 0.5, w, lo=0.0, hi=1.5),
             head_gap=_num(d, "head_gap", cls.head_gap, w, lo=0.0, hi=height),
             kind=kind,
             head_radius=_num(d, "head_radius", cls.head_radius, w, lo=0.0, hi=0.3),
@@ -678,9 +676,7 @@ class PipeSpec:
         for key in ("y", "z"):
             if key not in d:
                 raise ScenarioError(f"{where}.{key} is required")
-        radius0, rgb0, spec0 = (
-            (0.012, (0.06, 0.06, 0.06), 0.25) if cable else (cls.radius, cls.rgb, cls.specular)
-        )
+        radius0, rgb0, spec0 = (0.012, (0.06, 0.06, 0.06), 0.25) if cable else (cls.radius, cls.rgb, cls.specular)
         return cls(
             y=_num(d, "y", 0.0, where),
             z=_num(d, "z", 0.0, where),
@@ -766,12 +762,10 @@ class DistractorSpec:
             workers=workers,
             wet_patches=WetSpec.from_dict(_section(d, "wet_patches")),
             pipes=tuple(
-                PipeSpec.from_dict(p, f"{w}.pipes[{i}]", cable=False)
-                for i, p in enumerate(_list(d, "pipes", w))
+                PipeSpec.from_dict(p, f"{w}.pipes[{i}]", cable=False) for i, p in enumerate(_list(d, "pipes", w))
             ),
             cables=tuple(
-                PipeSpec.from_dict(p, f"{w}.cables[{i}]", cable=True)
-                for i, p in enumerate(_list(d, "cables", w))
+                PipeSpec.from_dict(p, f"{w}.cables[{i}]", cable=True) for i, p in enumerate(_list(d, "cables", w))
             ),
             dust=DustSpec.from_dict(_section(d, "dust")),
         )
@@ -859,9 +853,7 @@ class Scenario:
             cam_t = _default_camera_in_base()
         else:
             if isinstance(cam, (str, bytes, Mapping)) or not hasattr(cam, "__len__") or len(cam) != 7:
-                raise ScenarioError(
-                    f"camera_in_base must be 7 numbers [x, y, z, qx, qy, qz, qw], got {cam!r}"
-                )
+                raise ScenarioError(f"camera_in_base must be 7 numbers [x, y, z, qx, qy, qz, qw], got {cam!r}")
             vals = [_check_num(v, f"camera_in_base[{i}]") for i, v in enumerate(cam)]
             if math.sqrt(sum(v * v for v in vals[3:])) < 1e-9:
                 raise ScenarioError(f"camera_in_base quaternion has zero norm: {vals[3:]}")
@@ -886,9 +878,7 @@ class Scenario:
             infra=_bool(d, "infra", cls.infra, ""),
             anchor_map=anchor_map,
             tunnel=TunnelSpec.from_dict(_section(d, "tunnel")),
-            ball_radius=_num(
-                d, "ball_radius", cls.ball_radius, "", lo=BALL_RADIUS_RANGE[0], hi=BALL_RADIUS_RANGE[1]
-            ),
+            ball_radius=_num(d, "ball_radius", cls.ball_radius, "", lo=BALL_RADIUS_RANGE[0], hi=BALL_RADIUS_RANGE[1]),
             robot=RobotTrajectory.from_dict(_section(d, "robot")),
             camera_in_base=cam_t,
             targets=targets,
@@ -917,9 +907,7 @@ class Scenario:
         amp = self.robot.speed * math.tan(math.radians(self.robot.yaw_amplitude_deg))
         amp /= 2.0 * math.pi / self.robot.yaw_period_s
         if abs(self.robot.start_y) + amp > tun.width / 2.0 - 0.1:
-            raise ScenarioError(
-                f"robot: weaving reaches |y| = {abs(self.robot.start_y) + amp:.2f} m, off the floor"
-            )
+            raise ScenarioError(f"robot: weaving reaches |y| = {abs(self.robot.start_y) + amp:.2f} m, off the floor")
         for where, group in (("targets", self.targets), ("distractors.workers", self.distractors.workers)):
             for i, tg in enumerate(group):
                 lo, hi = tg.walk_bounds(tun)
@@ -931,9 +919,7 @@ class Scenario:
                 if abs(tg.start_y) + tg.sway_amplitude + half > tun.width / 2.0:
                     raise ScenarioError(f"{where}[{i}].start_y = {tg.start_y} puts the {tg.kind} into a wall")
                 top = np.array([0.5 * (lo + hi), tg.start_y, tg.height + self.ball_radius + tg.bob_amplitude])
-                if not tun.contains(top) or not tun.contains(
-                    top + [0.0, np.sign(tg.start_y) * tg.sway_amplitude, 0]
-                ):
+                if not tun.contains(top) or not tun.contains(top + [0.0, np.sign(tg.start_y) * tg.sway_amplitude, 0]):
                     raise ScenarioError(f"{where}[{i}].height = {tg.height} puts the ball through the roof")
         for where, group in (
             ("distractors.pipes", self.distractors.pipes),
