@@ -25,10 +25,6 @@ All gates are chi-square quantiles of the measurement covariances, not distances
 
 Pose covariances follow :mod:`minebl_ros.core.pose`: 6x6 over [x, y, z, rx, ry, rz], a left
 perturbation about the fixed map axes.
-
-The first labeller (:func:`associate_anchors`, a metric gate; :class:`PosePredictor`; the
-nearest-neighbour :class:`LegacyTargetTracker`, importable as ``TargetTracker``) is kept for the
-nodes until they move to :class:`AnchorIdentifier` and :class:`minebl_ros.core.tracking.TargetTracker`.
 """
 
 from __future__ import annotations
@@ -36,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -1106,108 +1102,3 @@ class AnchorIdentifier:
             self._localized = True
         note = "; ".join(n for n in [*notes, result.notes] if n)
         return replace(result, notes=note, seconds=time.perf_counter() - t0)
-
-
-# ----------------------------------------------------------------------------------------------
-# The first labeller, kept for the nodes until they use AnchorIdentifier
-
-
-class Assignment(NamedTuple):
-    """Anchor id (or None) per measured point, and the gated distances used."""
-
-    anchor_ids: list[str | None]
-    distances: np.ndarray
-
-
-def associate_anchors(
-    points_cam: np.ndarray,
-    camera_in_map: Transform,
-    anchors: AnchorMap,
-    gate: float,
-) -> Assignment:
-    """Label points (N, 3, camera optical frame) with the nearest predicted anchor within gate metres."""
-    pts = np.asarray(points_cam, dtype=float).reshape(-1, 3)
-    if not np.all(np.isfinite(pts)):
-        raise AssociationError("measured points contain NaN or inf")
-    if not np.isfinite(gate) or gate <= 0:
-        raise AssociationError(f"gate must be a positive distance, got {gate}")
-    labels: list[str | None] = [None] * len(pts)
-    dists = np.full(len(pts), np.inf)
-    if len(pts) == 0 or len(anchors) == 0:
-        return Assignment(labels, dists)
-    measured_map = camera_in_map.apply(pts)
-    cost = np.linalg.norm(measured_map[:, None, :] - anchors.positions[None, :, :], axis=2)
-    rows, cols = linear_sum_assignment(np.where(cost <= gate, cost, 1e6))
-    for r, c in zip(rows, cols, strict=True):
-        if cost[r, c] <= gate:
-            labels[r] = anchors.ids[c]
-            dists[r] = cost[r, c]
-    return Assignment(labels, dists)
-
-
-@dataclass
-class LegacyTargetTracker:
-    """Nearest-neighbour target ids in the map frame (metric gate); superseded by tracking.TargetTracker."""
-
-    gate: float = 0.6
-    max_age: float = 2.0
-    prefix: str = "T"
-    _tracks: dict[str, tuple[np.ndarray, float]] = field(default_factory=dict)
-    _next: int = 1
-
-    def update(self, positions_map: np.ndarray, stamp: float) -> list[str]:
-        """Return one id per position (M, 3); unmatched positions open new tracks."""
-        pos = np.asarray(positions_map, dtype=float).reshape(-1, 3)
-        self._tracks = {k: v for k, v in self._tracks.items() if 0.0 <= stamp - v[1] <= self.max_age}
-        ids: list[str | None] = [None] * len(pos)
-        keys = list(self._tracks)
-        if keys and len(pos):
-            prev = np.array([self._tracks[k][0] for k in keys])
-            cost = np.linalg.norm(pos[:, None, :] - prev[None, :, :], axis=2)
-            rows, cols = linear_sum_assignment(np.where(cost <= self.gate, cost, 1e6))
-            for r, c in zip(rows, cols, strict=True):
-                if cost[r, c] <= self.gate:
-                    ids[r] = keys[c]
-        out: list[str] = []
-        for i, p in enumerate(pos):
-            tid = ids[i]
-            if tid is None:
-                tid = f"{self.prefix}{self._next}"
-                self._next += 1
-            self._tracks[tid] = (p.copy(), stamp)
-            out.append(tid)
-        return out
-
-    def reset(self) -> None:
-        self._tracks.clear()
-
-
-TargetTracker = LegacyTargetTracker
-"""Old name of the nearest-neighbour tracker, kept for ranging_node until it uses tracking.TargetTracker."""
-
-
-class PosePredictor:
-    """Where the robot is expected at a frame's stamp (the first labeller's predictor, kept for the nodes).
-
-    Holds the latest pose; at start-up, once it is older than ``reinit_after`` seconds, or when
-    time goes back (a bag looping), it falls back to the initial pose. ``predict`` also returns the
-    pose's age, by which the association gate is widened (the robot moves while no pose arrives).
-    """
-
-    def __init__(self, initial: Transform, reinit_after: float) -> None:
-        self.initial = initial
-        self.reinit_after = reinit_after
-        self._pose: Transform | None = None
-        self._stamp = 0.0
-
-    def update(self, pose: Transform, stamp: float) -> None:
-        self._pose, self._stamp = pose, stamp
-
-    def predict(self, stamp: float) -> tuple[Transform, float, bool]:
-        """(pose, age in s, reinitialised): reinitialised is True when a held pose was just dropped."""
-        age = stamp - self._stamp
-        if self._pose is not None and 0.0 <= age <= self.reinit_after:
-            return self._pose, age, False
-        dropped = self._pose is not None
-        self._pose = None
-        return self.initial, 0.0, dropped

@@ -21,7 +21,7 @@ import numpy as np
 from scipy import stats
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.association import Identification, LegacyTargetTracker, associate_anchors, points_to_map
+from minebl_ros.core.association import Identification, points_to_map
 from minebl_ros.core.pose import PoseError, compose_base_pose, estimate_camera_pose
 from minebl_ros.core.ranging import NodeMeasurement, point_range
 from minebl_ros.core.solver import locate
@@ -131,30 +131,6 @@ def label_frame(
         tracks = tracker.update(pos, stamp, cov)
         nodes += [LabelledNode(t.id, measurements[i]) for i, t in zip(free, tracks, strict=True) if t.confirmed]
     return FrameLabels(nodes, identification, tracks, free)
-
-
-def label_nodes(
-    measurements: Sequence[NodeMeasurement],
-    camera_in_map: Transform,
-    anchors: AnchorMap,
-    gate: float,
-    tracker: LegacyTargetTracker,
-    stamp: float,
-) -> list[LabelledNode]:
-    """Anchor id for balls near a predicted anchor, a tracked target id for the others.
-
-    The first labeller (metric gate, nearest-neighbour target ids), kept for ranging_node until it
-    uses AnchorIdentifier and :func:`label_frame`.
-    """
-    if not measurements:
-        return []
-    points = np.array([m.position for m in measurements])
-    labels = associate_anchors(points, camera_in_map, anchors, gate).anchor_ids
-    free = [i for i, lab in enumerate(labels) if lab is None]
-    if free:
-        for i, tid in zip(free, tracker.update(camera_in_map.apply(points[free]), stamp), strict=True):
-            labels[i] = tid
-    return [LabelledNode(lab, m) for lab, m in zip(labels, measurements, strict=True)]
 
 
 def node_ranges(nodes: Sequence[LabelledNode], anchor_ids: set[str]) -> list[RangeRecord]:
