@@ -228,14 +228,26 @@ def bench_live(duration: float = 20.0) -> dict[str, float]:
 
 
 def _paper_tables(paper: dict) -> str:
-    """Flat tables of whatever scalar figures the paper-simulation benchmark returned."""
-    out = []
-    for key, block in paper.items():
-        if isinstance(block, dict) and block and all(isinstance(v, dict) for v in block.values()):
-            cols = sorted({c for v in block.values() for c, x in v.items() if isinstance(x, (int, float))})
-            if cols:
-                out.append(f"### {key}\n\n" + _table(block, cols))
-    return "\n".join(out) + "\n"
+    """The paper-simulation figures as tables: methods by statistic, and by the swept variable."""
+    methods = list(paper["fig8"]["mean_error_m"])
+    stats = ["mean_error_m", "rms_error_m", "median_error_m", "p95_error_m", "rms_over_crb"]
+    fig8 = {m: {c: paper["fig8"][c][m] for c in stats} for m in methods}
+    crb8 = paper["fig8"]
+    fig8["Cramer-Rao bound"] = {"rms_error_m": crb8["crb_rms_m"], "median_error_m": crb8["crb_median_m"]}
+    out = ["### Figure 8: 6 anchors, 10 nodes, sigma 10 cm\n", _table(fig8, stats)]
+    for key, sweep, label in (("fig9", "sigma_m", "range sigma (m)"), ("fig10", "anchors_used", "anchors used")):
+        block = paper[key]
+        cols = [f"{x:g}" for x in block[sweep]]
+        rows = {m: dict(zip(cols, block["mean_error_m"][m], strict=True)) for m in methods}
+        rows["Cramer-Rao bound (median)"] = dict(zip(cols, block["crb_median_m"], strict=True))
+        out += [f"### {'Figure 9' if key == 'fig9' else 'Figure 10'}: mean error (m) by {label}\n", _table(rows, cols)]
+    ratio = paper["outliers"]["p95_ratio"]
+    out += ["### 5% of ranges wrong by 0.3 to 1 m: p95 error, corrupted over clean\n"]
+    out.append(_table({m: {"p95_ratio": ratio[m]} for m in methods}, ["p95_ratio"]))
+    t = paper["timing"]["median_us"]
+    out += [f"### Microseconds per solve, {paper['timing']['anchors']} anchors (median)\n"]
+    out.append(_table({m: {case: t[case][m] for case in t} for m in methods}, list(t)))
+    return "\n".join(out)
 
 
 def _ms(seconds: np.ndarray) -> dict[str, float]:
@@ -282,6 +294,22 @@ def run(out_root: Path) -> int:
     }
     (out_root / "bench").mkdir(exist_ok=True)
     (out_root / "bench" / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    write_markdown(results, out_root)
+    return 0
+
+
+def write_markdown(results: dict, out_root: Path) -> None:
+    """BENCHMARKS.md from the figures (also usable on an existing bench/results.json)."""
+    meta = results["meta"]
+    machine, commit = meta["machine"], meta["commit"]
+    started = datetime.fromisoformat(meta["date"])
+    solvers = results["solver_multilateration"]
+    paper = results["paper_simulations"]
+    pnp = results["pose_vs_solvepnp_tunnel"]
+    poses = results["pose_method_tunnel"]
+    stages = results["stage_latency_848x480"]
+    simulator = results["simulator_render"]
+    live = results["live_pipeline_dds"]
     md = [
         "# Benchmarks",
         "",
@@ -341,7 +369,6 @@ def run(out_root: Path) -> int:
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
-    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
