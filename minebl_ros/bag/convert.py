@@ -39,7 +39,7 @@ class TargetPosition(NamedTuple):
     position: np.ndarray
 
 
-_ENCODINGS = {
+IMAGE_ENCODINGS = {
     "rgb8": (np.uint8, 3),
     "bgr8": (np.uint8, 3),
     "rgba8": (np.uint8, 4),
@@ -64,9 +64,10 @@ def stamp_ns(header: Any) -> int:
 
 def image_to_numpy(msg: Any) -> np.ndarray:
     """(H, W) or (H, W, C) array of an Image, honouring step padding and endianness."""
-    if msg.encoding not in _ENCODINGS:
-        raise BagConversionError(f"unsupported image encoding '{msg.encoding}' (accepted: {', '.join(_ENCODINGS)})")
-    dtype, channels = _ENCODINGS[msg.encoding]
+    if msg.encoding not in IMAGE_ENCODINGS:
+        known = ", ".join(IMAGE_ENCODINGS)
+        raise BagConversionError(f"unsupported image encoding '{msg.encoding}' (accepted: {known})")
+    dtype, channels = IMAGE_ENCODINGS[msg.encoding]
     dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     if h == 0 or w == 0:
@@ -196,7 +197,7 @@ class MessageFactory:
         return self._t["std_msgs/msg/Header"](stamp=time, frame_id=frame_id)
 
     def image(self, arr: np.ndarray, encoding: str, header: Any) -> Any:
-        dtype, channels = _ENCODINGS[encoding]
+        dtype, channels = IMAGE_ENCODINGS[encoding]
         a = np.ascontiguousarray(arr, dtype=np.dtype(dtype).newbyteorder("<"))
         if a.ndim != (2 if channels == 1 else 3) or (channels > 1 and a.shape[2] != channels):
             raise BagConversionError(f"array of shape {a.shape} is not a {encoding} image")

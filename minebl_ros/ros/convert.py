@@ -21,25 +21,18 @@ from minebl_msgs.msg import (
     Target,
     TargetArray,
 )
+from minebl_ros.bag.convert import IMAGE_ENCODINGS, BagConversionError, image_to_depth_mm
+from minebl_ros.bag.convert import image_to_numpy as image_to_numpy
+from minebl_ros.bag.convert import image_to_rgb as image_to_rgb
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.camera_model import CameraIntrinsics, CameraModelError
 from minebl_ros.core.localizer import LabelledNode, RangeRecord
 from minebl_ros.core.ranging import NodeMeasurement
 from minebl_ros.core.transforms import Transform
 
-
-class ConversionError(ValueError):
-    """A message whose content cannot be turned into the core's types."""
-
-
-_ENCODINGS = {
-    "rgb8": (np.uint8, 3),
-    "bgr8": (np.uint8, 3),
-    "mono8": (np.uint8, 1),
-    "16UC1": (np.uint16, 1),
-    "mono16": (np.uint16, 1),
-    "32FC1": (np.float32, 1),
-}
+# Image decoding is shared with the bag tools (ROS-free, any object with Image's fields).
+ConversionError = BagConversionError
+"""A message whose content cannot be turned into the core's types."""
 
 
 def stamp_to_sec(stamp: Time) -> float:
@@ -58,54 +51,16 @@ def sec_to_stamp(t: float) -> Time:
     return ns_to_stamp(int(round(t * 1e9)))
 
 
-def image_to_numpy(msg: Image) -> np.ndarray:
-    """View an Image as (H, W) or (H, W, C), honouring step padding and endianness."""
-    if msg.encoding not in _ENCODINGS:
-        raise ConversionError(f"unsupported image encoding '{msg.encoding}' (accepted: {', '.join(_ENCODINGS)})")
-    dtype, channels = _ENCODINGS[msg.encoding]
-    dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
-    h, w = msg.height, msg.width
-    if h == 0 or w == 0:
-        raise ConversionError(f"image is empty ({w}x{h})")
-    row_bytes = w * channels * dt.itemsize
-    if msg.step < row_bytes:
-        raise ConversionError(f"image step {msg.step} is shorter than a {w}-pixel {msg.encoding} row ({row_bytes} B)")
-    data = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, (bytes, bytearray)) else msg.data, np.uint8)
-    if data.size < msg.step * h:
-        raise ConversionError(f"image data has {data.size} bytes, expected step*height = {msg.step * h}")
-    rows = data[: msg.step * h].reshape(h, msg.step)[:, :row_bytes]
-    arr = np.ascontiguousarray(rows).view(dt).reshape((h, w, channels) if channels > 1 else (h, w))
-    return arr.astype(arr.dtype.newbyteorder("="), copy=False)
-
-
-def image_to_rgb(msg: Image) -> np.ndarray:
-    """Colour image as RGB uint8 (H, W, 3); mono8 is replicated to three channels."""
-    arr = image_to_numpy(msg)
-    if msg.encoding == "rgb8":
-        return arr
-    if msg.encoding == "bgr8":
-        return arr[:, :, ::-1]
-    if msg.encoding == "mono8":
-        return np.repeat(arr[:, :, None], 3, axis=2)
-    raise ConversionError(f"colour image must be rgb8, bgr8 or mono8, got '{msg.encoding}'")
-
-
 def image_to_depth_m(msg: Image) -> np.ndarray:
     """Depth in metres as float32 (H, W), NaN where there is no reading (16UC1 mm or 32FC1 m)."""
-    arr = image_to_numpy(msg)
-    if msg.encoding in ("16UC1", "mono16"):
-        depth = arr.astype(np.float32) * 0.001
-        depth[arr == 0] = np.nan
-        return depth
-    if msg.encoding == "32FC1":
-        depth = arr.astype(np.float32, copy=True)
-        depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
-        return depth
-    raise ConversionError(f"depth image must be 16UC1 (mm) or 32FC1 (m), got '{msg.encoding}'")
+    mm = image_to_depth_mm(msg)
+    depth = mm.astype(np.float32) * np.float32(0.001)
+    depth[mm == 0] = np.nan
+    return depth
 
 
 def numpy_to_image(arr: np.ndarray, encoding: str, header: Header) -> Image:
-    dtype, channels = _ENCODINGS[encoding]
+    dtype, channels = IMAGE_ENCODINGS[encoding]
     a = np.ascontiguousarray(arr, dtype=dtype)
     msg = Image()
     msg.header = header
