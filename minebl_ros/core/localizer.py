@@ -391,3 +391,30 @@ def _skew_rows(v: np.ndarray) -> np.ndarray:
 
 def _sym(P: np.ndarray) -> np.ndarray:
     return 0.5 * (P + P.T)
+
+
+def solve_frame(
+    nodes: Sequence[LabelledNode],
+    ranges: Sequence[RangeRecord],
+    anchors: AnchorMap,
+    camera_in_base: Transform,
+    *,
+    method: str = "robust",
+    pose_method: str = "rigid",
+    min_anchors: int = 4,
+    fuse_targets: bool = True,
+    workspace: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[PoseSolution, list[TargetSolution]]:
+    """The pose solver's work on one frame: the robot pose, then the targets (fused through it)."""
+    pose = solve_pose(
+        nodes, ranges, anchors, camera_in_base, method=method, pose_method=pose_method, min_anchors=min_anchors
+    )
+    targets = solve_targets(
+        ranges,
+        anchors,
+        method=method,
+        min_anchors=min_anchors,
+        nodes=nodes if fuse_targets else None,
+        workspace=workspace,
+    )
+    return pose, targets

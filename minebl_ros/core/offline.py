@@ -28,8 +28,7 @@ from minebl_ros.core.localizer import (
     TargetSolution,
     label_frame,
     node_ranges,
-    solve_pose,
-    solve_targets,
+    solve_frame,
 )
 from minebl_ros.core.ranging import NodeMeasurement, RangingParams, measure_nodes
 from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
@@ -133,7 +132,7 @@ class OfflinePipeline:
         pose, reason, targets = None, ident.reason, []
         if ident.ok:
             try:
-                pose = solve_pose(
+                pose, targets = solve_frame(
                     labels.nodes,
                     ranges,
                     self.anchors,
@@ -141,13 +140,7 @@ class OfflinePipeline:
                     method=cfg.method,
                     pose_method=cfg.pose_method,
                     min_anchors=cfg.min_anchors,
-                )
-                targets = solve_targets(
-                    ranges,
-                    self.anchors,
-                    method=cfg.method,
-                    min_anchors=cfg.min_anchors,
-                    nodes=labels.nodes if cfg.fuse_targets else None,
+                    fuse_targets=cfg.fuse_targets,
                 )
                 # As /minebl/pose reaches the ranging node (ignored there when it already holds this frame).
                 self.identifier.update_pose(pose.base_in_map, pose.covariance, stamp)

@@ -22,7 +22,7 @@ from visualization_msgs.msg import MarkerArray
 from minebl_msgs.msg import AnchorMap, RangeArray, TargetArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.anchors import degeneracy
-from minebl_ros.core.localizer import POSE_METHODS, solve_pose, solve_targets
+from minebl_ros.core.localizer import POSE_METHODS, solve_frame
 from minebl_ros.core.solver import METHODS
 from minebl_ros.core.transforms import Transform
 from minebl_ros.ros import qos
@@ -113,7 +113,7 @@ class PoseSolverNode(Node):
             return
         try:
             nodes, ranges = range_array_from_msg(msg)
-            pose = solve_pose(
+            pose, targets = solve_frame(
                 nodes,
                 ranges,
                 cfg.anchors,
@@ -121,13 +121,6 @@ class PoseSolverNode(Node):
                 method=cfg.method,
                 pose_method=cfg.pose_method,
                 min_anchors=cfg.min_anchors,
-            )
-            targets = solve_targets(
-                ranges,
-                cfg.anchors,
-                method=cfg.method,
-                min_anchors=cfg.min_anchors,
-                nodes=nodes,
                 workspace=cfg.workspace,
             )
         except ValueError as exc:

@@ -14,6 +14,7 @@ from rclpy.executors import SingleThreadedExecutor
 from minebl_ros.pipeline import Pipeline
 from minebl_ros.ros.collector import PoseCollector
 from minebl_ros.ros.player import BagPlayer
+from minebl_ros.ros.recorder import wait_nodes_answer
 
 
 class LiveRunError(RuntimeError):
@@ -58,13 +59,17 @@ def run_live(
     executor.add_node(collector)
     player = None
     t0 = time.monotonic()
-    pipe.start()
     try:
         if player_factory is not None:
+            # Created before the nodes start, so their camera readers find the player's writers in
+            # the first discovery exchange instead of racing the first best-effort frame.
             player = player_factory(ctx)
             executor.add_node(player)
+        pipe.start()
+        if player is not None:
             while not player.subscribed() and time.monotonic() - t0 < duration:
                 _spin_checked(executor, pipe)
+            wait_nodes_answer(collector, list(pipe.nodes), lambda: _spin_checked(executor, pipe))
             player.start()
         while time.monotonic() - t0 < duration and not (stop_when and stop_when(collector)):
             _spin_checked(executor, pipe)

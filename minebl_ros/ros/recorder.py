@@ -209,7 +209,7 @@ def replay_and_record(
 
         while not (player.subscribed() and recorder.matched(topics)):
             spin()
-        _wait_nodes_answer(recorder, [n for n in pipe.nodes], spin)
+        wait_nodes_answer(recorder, [n for n in pipe.nodes], spin)
         player.start()
         while not (player.done.is_set() and time.monotonic() - max(recorder.last_message, _done_at(player)) > quiet_s):
             spin()
@@ -224,7 +224,7 @@ def replay_and_record(
     return player, recorder, codes
 
 
-def _wait_nodes_answer(node: Node, names: list[str], spin: Any, retry_s: float = 0.5) -> None:
+def wait_nodes_answer(node: Node, names: list[str], spin: Any, retry_s: float = 0.5) -> None:
     """Until every node has answered a get_parameters request from this process.
 
     A reply proves the node spins and has matched our request writer, which discovery announced
