@@ -9,6 +9,7 @@ from itertools import combinations
 import numpy as np
 import pytest
 
+from minebl_ros.benchmarks.solvers import tunnel_view
 from minebl_ros.core import solver
 from minebl_ros.core.solver import ALIASES, METHODS, LocateResult, SolverError, crb, locate, resolve_method
 
@@ -20,18 +21,7 @@ def spread_anchors(rng: np.random.Generator, n: int) -> np.ndarray:
     return rng.uniform([-6.0, -6.0, -3.0], [6.0, 6.0, 3.0], size=(n, 3))
 
 
-def tunnel_anchors_ahead(x: float) -> np.ndarray:
-    """Anchors 2.5..8 m ahead of x on both walls and the roof, as the camera sees them."""
-    return np.array(
-        [
-            [x + 2.9, 2.45, 2.6],
-            [x + 3.9, -2.45, 1.3],
-            [x + 4.8, 0.0, 2.95],
-            [x + 5.8, 2.45, 2.2],
-            [x + 6.7, -2.45, 1.0],
-            [x + 7.7, 2.45, 1.6],
-        ]
-    )
+tunnel_anchors_ahead = tunnel_view
 
 
 def roof_anchors() -> np.ndarray:

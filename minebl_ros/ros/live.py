@@ -10,11 +10,11 @@ import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
 
 from minebl_ros.pipeline import Pipeline
 from minebl_ros.ros.collector import PoseCollector
 from minebl_ros.ros.player import BagPlayer
-from minebl_ros.ros.recorder import wait_nodes_answer
 
 
 class LiveRunError(RuntimeError):
@@ -76,13 +76,7 @@ def run_live(
             if player is not None and player.done.is_set() and time.monotonic() - collector.last_message > QUIET_S:
                 break
     finally:
-        codes = pipe.stop()
-        for node in (collector, player):
-            if node is not None:
-                executor.remove_node(node)
-                node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown(context=ctx)
+        codes = stop_run(pipe, executor, ctx, collector, player)
     err, yaw, nees = collector.errors()
     if player is not None and not player.done.is_set():
         raise LiveRunError(f"the bag was not played out within {duration:.0f} s")
@@ -103,3 +97,44 @@ def _spin_checked(executor: SingleThreadedExecutor, pipe: Pipeline) -> None:
     dead = pipe.dead()
     if dead:
         raise LiveRunError(f"node exited early: {dead} (logs in {pipe.log_dir})")
+
+
+def stop_run(pipe: Pipeline, executor: SingleThreadedExecutor, ctx: Context, *nodes: Node | None) -> dict[str, int]:
+    """Stop the node processes, then this process's nodes and context; returns the exit codes."""
+    codes = pipe.stop()
+    for node in nodes:
+        if node is not None:
+            executor.remove_node(node)
+            node.destroy_node()
+    executor.shutdown()
+    rclpy.try_shutdown(context=ctx)
+    return codes
+
+
+def wait_nodes_answer(node: Node, names: list[str], spin: Callable[[], None], retry_s: float = 0.5) -> None:
+    """Until every node has answered a get_parameters request from this process.
+
+    A reply proves the node spins and has matched our request writer, which discovery announced
+    after the player's camera writers on the same ordered channel: so its camera readers know the
+    player's writers, and the first (best-effort) frame is not dropped by a reader still matching.
+    """
+    from rcl_interfaces.srv import GetParameters
+
+    pending = {}
+    for name in names:
+        pending[name] = [node.create_client(GetParameters, f"/{name}/get_parameters"), None, 0.0]
+    try:
+        while pending:
+            for name, entry in list(pending.items()):
+                client, future, sent = entry
+                if future is not None and future.done():
+                    node.destroy_client(client)
+                    del pending[name]
+                elif client.service_is_ready() and (future is None or time.monotonic() - sent > retry_s):
+                    entry[1] = client.call_async(GetParameters.Request(names=["use_sim_time"]))
+                    entry[2] = time.monotonic()
+            if pending:
+                spin()
+    finally:
+        for client, _, _ in pending.values():
+            node.destroy_client(client)

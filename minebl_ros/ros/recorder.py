@@ -21,6 +21,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 
 from minebl_ros.bag.types import typestore
 from minebl_ros.ros import qos
+from minebl_ros.ros.live import stop_run, wait_nodes_answer
 from minebl_ros.ros.player import header_stamp_ns, message_class, topic_qos
 
 SKIP_ALWAYS = ("/rosout", "/parameter_events")
@@ -214,43 +215,8 @@ def replay_and_record(
         while not (player.done.is_set() and time.monotonic() - max(recorder.last_message, _done_at(player)) > quiet_s):
             spin()
     finally:
-        codes = pipe.stop()
-        for node in (recorder, player):
-            if node is not None:
-                executor.remove_node(node)
-                node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown(context=ctx)
+        codes = stop_run(pipe, executor, ctx, recorder, player)
     return player, recorder, codes
-
-
-def wait_nodes_answer(node: Node, names: list[str], spin: Any, retry_s: float = 0.5) -> None:
-    """Until every node has answered a get_parameters request from this process.
-
-    A reply proves the node spins and has matched our request writer, which discovery announced
-    after the player's camera writers on the same ordered channel: so its camera readers know the
-    player's writers, and the first (best-effort) frame is not dropped by a reader still matching.
-    """
-    from rcl_interfaces.srv import GetParameters
-
-    pending = {}
-    for name in names:
-        pending[name] = [node.create_client(GetParameters, f"/{name}/get_parameters"), None, 0.0]
-    try:
-        while pending:
-            for name, entry in list(pending.items()):
-                client, future, sent = entry
-                if future is not None and future.done():
-                    node.destroy_client(client)
-                    del pending[name]
-                elif client.service_is_ready() and (future is None or time.monotonic() - sent > retry_s):
-                    entry[1] = client.call_async(GetParameters.Request(names=["use_sim_time"]))
-                    entry[2] = time.monotonic()
-            if pending:
-                spin()
-    finally:
-        for client, _, _ in pending.values():
-            node.destroy_client(client)
 
 
 def _done_at(player: Any) -> float:
