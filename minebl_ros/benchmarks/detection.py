@@ -1,0 +1,324 @@
+"""Ball detection on a held-out simulated set: recall and precision by distance and light, latency.
+
+Held-out set: scenes 0..scenes-1 of the ``heldout`` split of ``minebl_ros.training.dataset``
+(its own seed stream and scenario seeds 2,000,000 to 3,000,000; training uses others), scene i at
+the paper's light level ``LUX_LEVELS[i % 7]`` and base scenario ``BASES[(i // 7) % 6]``, so every
+level meets every base, with the bases' distractors (lamps, strips, puddles, pipes, dust).
+
+Counting: a truth is a ball the simulator reports visible (centre ray unoccluded, depth 0.4 to
+10 m) with at least half of its pixels unhidden and range <= 10 m; it is found when a detection
+lies within max(3 px, its radius) (one detection per truth, nearest first). A detection is false
+when it lies on no ball at all: not within max(3 px, 1.5 radius) of any ball centre in front of
+the camera (hidden, cut by the border or past 10 m included). Precision per distance bin assigns
+false detections to the bin of the range their radius implies (fx * ball radius / radius).
+Latency: wall time of one ``detect`` call per 848x480 frame (grey conversion, inference on one
+onnxruntime thread, decoding) over all held-out frames, median and 99th percentile.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from minebl_ros.core.detection.classical import Detection, detect_nodes
+from minebl_ros.core.detection.onnx_detector import DEFAULT_MODEL, OnnxDetector, OnnxParams
+from minebl_ros.training.dataset import LUX_LEVELS, Sample, render_split
+
+DIST_BINS = ((0.0, 2.0), (2.0, 5.0), (5.0, 8.0), (8.0, 10.0))
+MAX_RANGE_M = 10.0
+MIN_VISIBLE = 0.5
+TARGETS = {"recall_0_5": 0.99, "recall_5_10": 0.95, "precision": 0.99, "latency_median_ms": 10.0}
+PAPER = {"recall_0_5": 0.90, "recall_5_10": 0.80, "across_light": 0.97}
+ABLATION_MODEL = DEFAULT_MODEL.with_name("ballnet_no_reorg.onnx")
+FX_848 = 424.0  # D455 at 848 px and 90 degrees
+BALL_RADIUS_M = 0.035
+
+
+class BenchmarkError(ValueError):
+    """Bad held-out set size or detector name."""
+
+
+class FrameMatch(NamedTuple):
+    """truth_hit (K,): 1 found, 0 missed, -1 not counted; det_true (D,): 1 on a ball, 0 false;
+    det_range (D,): range of the matched truth, else the range implied by the radius."""
+
+    n_truth: int
+    truth_hit: np.ndarray
+    det_true: np.ndarray
+    det_range: np.ndarray
+
+
+def match_frame(dets: list[Detection], positives: np.ndarray, frac: np.ndarray, others: np.ndarray) -> FrameMatch:
+    """Match detections to one frame's ground truth (see the module docstring)."""
+    pos = np.asarray(positives, dtype=float).reshape(-1, 4)
+    oth = np.asarray(others, dtype=float).reshape(-1, 3)
+    counted = (np.asarray(frac) >= MIN_VISIBLE) & (pos[:, 3] <= MAX_RANGE_M)
+    hit = np.where(counted, 0, -1)
+    du = np.array([[d.u, d.v, d.radius] for d in dets]).reshape(-1, 3)
+    det_true = np.zeros(len(dets), dtype=int)
+    det_range = FX_848 * BALL_RADIUS_M / np.maximum(du[:, 2], 0.3)
+    if len(dets) and len(pos):
+        dist = np.hypot(pos[:, None, 0] - du[None, :, 0], pos[:, None, 1] - du[None, :, 1])
+        gate = np.maximum(3.0, pos[:, 2])[:, None]
+        pairs = sorted((dist[i, j], i, j) for i, j in zip(*np.nonzero(dist <= gate), strict=True))
+        used_t, used_d = set(), set()
+        for _, i, j in pairs:
+            if i in used_t or j in used_d:
+                continue
+            used_t.add(i)
+            used_d.add(j)
+            if counted[i]:
+                hit[i] = 1
+            det_true[j] = 1
+            det_range[j] = pos[i, 3]
+    balls = np.vstack([pos[:, :3], oth])
+    if len(dets) and len(balls):
+        dist = np.hypot(balls[:, None, 0] - du[None, :, 0], balls[:, None, 1] - du[None, :, 1])
+        near = (dist <= np.maximum(3.0, 1.5 * balls[:, 2])[:, None]).any(axis=0)
+        det_true = np.maximum(det_true, near.astype(int))
+    return FrameMatch(int(counted.sum()), hit, det_true, det_range)
+
+
+@dataclass
+class _Tally:
+    found: int = 0
+    truth: int = 0
+    true_det: int = 0
+    false_det: int = 0
+
+    def as_dict(self) -> dict[str, float]:
+        n_det = self.true_det + self.false_det
+        return {
+            "recall": self.found / self.truth if self.truth else float("nan"),
+            "precision": self.true_det / n_det if n_det else float("nan"),
+            "truth": self.truth,
+            "detections": n_det,
+            "false": self.false_det,
+        }
+
+
+def _bin(r: float) -> str | None:
+    for lo, hi in DIST_BINS:
+        if lo <= r < hi or (hi == MAX_RANGE_M and r == hi):
+            return f"{lo:g}-{hi:g}"
+    return None
+
+
+def evaluate(detect, samples: list[Sample], stream: str = "color") -> dict:
+    """Recall/precision by distance bin, by light level (within 5 m, 5-10 m, all) and latency (ms)."""
+    by_dist = {f"{lo:g}-{hi:g}": _Tally() for lo, hi in DIST_BINS}
+    by_lux: dict[str, dict[str, _Tally]] = {}
+    total = _Tally()
+    times = []
+    for s in samples:
+        img = s.grey if stream == "color" else s.infra
+        if img is None:
+            continue
+        t0 = time.perf_counter()
+        dets = detect(img)
+        times.append(time.perf_counter() - t0)
+        m = match_frame(dets, s.positives, s.visible_fraction, s.others)
+        lux = by_lux.setdefault(f"{s.lux:g}", {"0-5": _Tally(), "5-10": _Tally(), "all": _Tally()})
+        for h, r in zip(m.truth_hit, s.positives[:, 3], strict=True):
+            if h < 0:
+                continue
+            b = by_dist[_bin(r)]
+            near = lux["0-5" if r < 5.0 else "5-10"]
+            for t in (b, near, lux["all"], total):
+                t.truth += 1
+                t.found += int(h)
+        for ok, r in zip(m.det_true, m.det_range, strict=True):
+            key = _bin(float(r))
+            near = lux["0-5" if r < 5.0 else "5-10"]
+            for t in [lux["all"], total, near] + ([by_dist[key]] if key else []):
+                t.true_det += int(ok)
+                t.false_det += int(not ok)
+    ms = 1e3 * np.array(times)
+    return {
+        "stream": stream,
+        "frames": len(times),
+        "overall": total.as_dict(),
+        "by_distance": {k: v.as_dict() for k, v in by_dist.items()},
+        "by_lux": {
+            k: {b: t.as_dict() for b, t in v.items()} for k, v in sorted(by_lux.items(), key=lambda x: float(x[0]))
+        },
+        "latency_ms": {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))} if len(ms) else {},
+    }
+
+
+def heldout_samples(scenes: int = 70, frames: int = 2) -> list[Sample]:
+    """The held-out set (module docstring); 70 scenes = every light level x base pair, 10 per level."""
+    if scenes < len(LUX_LEVELS):
+        raise BenchmarkError(f"need at least {len(LUX_LEVELS)} scenes (one per light level), got {scenes}")
+    return render_split("heldout", range(scenes), frames)
+
+
+def check_targets(res: dict) -> dict[str, dict[str, float | bool]]:
+    """Worst light level against the issue's targets: {target: {value, target, met}}."""
+    worst = {"recall_0_5": 1.0, "recall_5_10": 1.0, "precision": 1.0}
+    for lux in res["by_lux"].values():
+        for key, b in (("recall_0_5", "0-5"), ("recall_5_10", "5-10")):
+            if lux[b]["truth"]:
+                worst[key] = min(worst[key], lux[b]["recall"])
+        if lux["all"]["detections"]:
+            worst["precision"] = min(worst["precision"], lux["all"]["precision"])
+    out = {k: {"value": v, "target": TARGETS[k], "met": v >= TARGETS[k]} for k, v in worst.items()}
+    med = res["latency_ms"].get("median", float("nan"))
+    out["latency_median_ms"] = {"value": med, "target": TARGETS["latency_median_ms"], "met": med <= 10.0}
+    return out
+
+
+def run(scenes: int = 70, frames: int = 2, model: Path | None = None, ablation_model: Path | None = None) -> dict:
+    """Held-out figures of the ONNX model (colour and infrared), the classical baseline and the ablation."""
+    t0 = time.time()
+    samples = heldout_samples(scenes, frames)
+    render_s = time.time() - t0
+    onnx = OnnxDetector(model, OnnxParams(num_threads=1))
+    onnx.detect(samples[0].grey)  # first call allocates
+    results = {
+        "onnx": evaluate(onnx.detect, samples, "color"),
+        "classical": evaluate(detect_nodes, samples, "color"),
+        "onnx_infra1": evaluate(onnx.detect, samples, "infra1"),
+    }
+    abl_path = ablation_model or ABLATION_MODEL
+    if Path(abl_path).is_file():
+        abl = OnnxDetector(abl_path, OnnxParams(num_threads=1))
+        results["onnx_no_reorganization"] = evaluate(abl.detect, samples, "color")
+    return {
+        "heldout": {
+            "split": "heldout",
+            "scenes": scenes,
+            "frames": len(samples),
+            "frames_per_scene": frames,
+            "light_levels_lux": list(LUX_LEVELS),
+            "render_seconds": render_s,
+        },
+        "model": str(onnx.path.name),
+        "score_threshold": onnx.score_threshold,
+        "detectors": results,
+        "targets": {k: check_targets(v) for k, v in results.items() if k != "onnx_infra1"},
+        "paper": PAPER,
+    }
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 70
+    print(json.dumps(run(n), indent=2))
+
+
+def _f(x: float, pct: bool = True) -> str:
+    if x is None or (isinstance(x, float) and np.isnan(x)):
+        return "-"
+    return f"{100.0 * x:.1f}" if pct else f"{x:.3g}"
+
+
+def _ratio(a: float, b: float) -> str:
+    return "-" if not b or np.isnan(a) or np.isnan(b) else f"{a / b:.3f}"
+
+
+def markdown(res: dict) -> list[str]:
+    """The BENCHMARKS.md section of :func:`run`'s results (percentages; ratios ONNX / classical)."""
+    det = res["detectors"]
+    onnx, cls = det["onnx"], det["classical"]
+    ho = res["heldout"]
+    md = [
+        "## Ball detection on a held-out simulated set (`minebl_ros.benchmarks.detection`)",
+        "",
+        f"{ho['frames']} frames of 848x480 from {ho['scenes']} held-out scenes (seeds training never saw): every base",
+        "scenario (with its lamps, strips, puddles, pipes, dust) at each of the paper's seven light levels, balls",
+        "0.4 to 13 m away. ONNX = `models/" + res["model"] + f"` (score threshold {res['score_threshold']:.3f}),",
+        "classical = the bright-blob baseline, both on the colour image. Recall counts balls up to 10 m with at",
+        "least half of their pixels unhidden; a detection is false only when it lies on no ball at all.",
+        "Percentages; ratio = ONNX / classical.",
+        "",
+        "| distance (m) | balls | ONNX recall | ONNX precision | classical recall | classical precision"
+        " | recall ratio | target recall |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for b, o in onnx["by_distance"].items():
+        c = cls["by_distance"][b]
+        tgt = TARGETS["recall_0_5"] if float(b.split("-")[1]) <= 5.0 else TARGETS["recall_5_10"]
+        md.append(
+            f"| {b} | {o['truth']} | {_f(o['recall'])} | {_f(o['precision'])} | {_f(c['recall'])} | "
+            f"{_f(c['precision'])} | {_ratio(o['recall'], c['recall'])} | {_f(tgt)} |"
+        )
+    md += [
+        "",
+        "| light (lux) | ONNX recall 0-5 m | ONNX recall 5-10 m | ONNX precision | classical recall 0-5 m"
+        " | classical recall 5-10 m | classical precision |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for lux, o in onnx["by_lux"].items():
+        c = cls["by_lux"][lux]
+        md.append(
+            f"| {lux} | {_f(o['0-5']['recall'])} | {_f(o['5-10']['recall'])} | {_f(o['all']['precision'])} | "
+            f"{_f(c['0-5']['recall'])} | {_f(c['5-10']['recall'])} | {_f(c['all']['precision'])} |"
+        )
+    md += [
+        "",
+        f"Targets (worst light level; issue: recall >= {_f(TARGETS['recall_0_5'])} % within 5 m, >= "
+        f"{_f(TARGETS['recall_5_10'])} % at 5-10 m, precision >= {_f(TARGETS['precision'])} %, median <= "
+        f"{TARGETS['latency_median_ms']:g} ms; the paper: {_f(PAPER['recall_0_5'])} % / {_f(PAPER['recall_5_10'])} %):",
+        "",
+        "| detector | worst recall 0-5 m | worst recall 5-10 m | worst precision | median ms | all met |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, t in res["targets"].items():
+        cells = []
+        for k in ("recall_0_5", "recall_5_10", "precision"):
+            cells.append(f"{_f(t[k]['value'])}{'' if t[k]['met'] else ' (short)'}")
+        lat = t["latency_median_ms"]
+        cells.append(f"{lat['value']:.2f}{'' if lat['met'] else ' (short)'}")
+        md.append(f"| {name} | " + " | ".join(cells) + f" | {'yes' if all(v['met'] for v in t.values()) else 'no'} |")
+    abl = det.get("onnx_no_reorganization")
+    if abl is not None:
+        md += [
+            "",
+            "Ablation: the same training without small-target reorganization (copy-paste + histogram matching),"
+            " `models/ballnet_no_reorg.onnx`:",
+            "",
+            "| distance (m) | recall with | recall without | precision with | precision without | recall ratio |",
+            "|---|---|---|---|---|---|",
+        ]
+        for b, o in onnx["by_distance"].items():
+            a = abl["by_distance"][b]
+            md.append(
+                f"| {b} | {_f(o['recall'])} | {_f(a['recall'])} | {_f(o['precision'])} | {_f(a['precision'])} | "
+                f"{_ratio(o['recall'], a['recall'])} |"
+            )
+        o, a = onnx["overall"], abl["overall"]
+        md.append(
+            f"| all | {_f(o['recall'])} | {_f(a['recall'])} | {_f(o['precision'])} | {_f(a['precision'])} | "
+            f"{_ratio(o['recall'], a['recall'])} |"
+        )
+    ir = det.get("onnx_infra1")
+    md += [
+        "",
+        "Latency per 848x480 frame, one thread (grey conversion, inference, decoding; the machine is shared):",
+        "",
+        "| detector | median ms | p99 ms | median ratio vs classical | target median ms |",
+        "|---|---|---|---|---|",
+    ]
+    rows = [("onnx", onnx), ("classical", cls)] + ([("onnx_no_reorganization", abl)] if abl else [])
+    for name, r in rows:
+        lat = r["latency_ms"]
+        md.append(
+            f"| {name} | {lat['median']:.2f} | {lat['p99']:.2f} | "
+            f"{_ratio(lat['median'], cls['latency_ms']['median'])} | {TARGETS['latency_median_ms']:g} |"
+        )
+    if ir is not None:
+        o = ir["overall"]
+        md += [
+            "",
+            f"The same ONNX model on the infrared image (`input_stream: infra1`, {ir['frames']} frames of the"
+            f" scenes that have one): recall {_f(o['recall'])} %, precision {_f(o['precision'])} %.",
+        ]
+    md.append("")
+    return md

@@ -1,0 +1,1 @@
+"""Training of the ONNX ball detector from simulated frames (torch only in ``train`` and ``model``)."""

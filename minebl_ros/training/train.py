@@ -1,0 +1,325 @@
+"""Train BallNet on simulated frames and export it to ONNX: ``python -m minebl_ros.training.train``.
+
+Steps: render the training split (``minebl_ros.training.dataset``, scenes 0..scenes-1; the last
+``val_scenes`` of them only choose the score threshold), add one small-target-reorganized copy
+of every frame (``augment.reorganize``, unless --no-reorganize: the ablation), then train on
+random crops with the per-crop augmentation (``augment.random_crop``, ``augment.photometric``)
+with the CenterNet focal loss on the heatmap and L1 on offset and log radius, export ONNX
+(uint8 input, score threshold in its metadata) and write ``<out>.json`` with the settings and
+validation figures. PyTorch is a training-only extra (requirements-train.txt).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from minebl_ros.training import augment
+from minebl_ros.training.dataset import Sample, render_scene
+from minebl_ros.training.model import STRIDE, BallNet
+
+CROP_HW = (224, 320)
+
+
+class TrainError(ValueError):
+    """Bad training settings."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that determines the shipped model (recorded in the model card)."""
+
+    scenes: int = 560
+    val_scenes: int = 40
+    frames_per_scene: int = 2
+    iterations: int = 4000
+    batch: int = 16
+    lr: float = 3e-3
+    width: int = 16
+    seed: int = 7
+    reorganize: bool = True
+    histogram_matching: bool = True
+    threads: int = 1
+    workers: int = 1
+
+
+def _render(args: tuple[int, int]) -> list[Sample]:
+    return render_scene("train", args[0], args[1])
+
+
+def render_cached(cfg: TrainConfig, cache: Path) -> list[list[Sample]]:
+    """Samples per scene, rendered once into cache (npz per scene) and read back afterwards."""
+    cache.mkdir(parents=True, exist_ok=True)
+    todo = [i for i in range(cfg.scenes) if not (cache / f"scene_{i:05d}_{cfg.frames_per_scene}.npz").exists()]
+    if todo:
+        t0 = time.time()
+        with ProcessPoolExecutor(max_workers=cfg.workers) as ex:
+            for i, samples in zip(todo, ex.map(_render, [(i, cfg.frames_per_scene) for i in todo]), strict=True):
+                arrays = {}
+                for k, s in enumerate(samples):
+                    arrays[f"grey{k}"] = s.grey
+                    if s.infra is not None:
+                        arrays[f"infra{k}"] = s.infra
+                    arrays[f"pos{k}"] = s.positives
+                    arrays[f"frac{k}"] = s.visible_fraction
+                    arrays[f"oth{k}"] = s.others
+                    arrays[f"meta{k}"] = np.array([s.lux, s.scene_seed])
+                np.savez(cache / f"scene_{i:05d}_{cfg.frames_per_scene}.npz", **arrays)
+        print(f"rendered {len(todo)} scenes in {time.time() - t0:.0f} s", flush=True)
+    out = []
+    for i in range(cfg.scenes):
+        z = np.load(cache / f"scene_{i:05d}_{cfg.frames_per_scene}.npz")
+        samples = []
+        for k in range(cfg.frames_per_scene):
+            infra = z[f"infra{k}"] if f"infra{k}" in z else None
+            lux, seed = z[f"meta{k}"]
+            samples.append(
+                Sample(z[f"grey{k}"], infra, z[f"pos{k}"], z[f"frac{k}"], z[f"oth{k}"], float(lux), "", int(seed))
+            )
+        out.append(samples)
+    return out
+
+
+@dataclass
+class Item:
+    """One training image with positives (K, 3) and ignore regions (M, 3), both u, v, r."""
+
+    img: np.ndarray
+    pos: np.ndarray
+    ign: np.ndarray
+
+
+def build_items(scenes: list[list[Sample]], cfg: TrainConfig, rng: np.random.Generator) -> list[Item]:
+    """Frames (colour grey and infrared) plus, with cfg.reorganize, one reorganized copy of each."""
+    streams: dict[str, list[tuple[np.ndarray, Sample]]] = {"grey": [], "infra": []}
+    for samples in scenes:
+        for s in samples:
+            streams["grey"].append((s.grey, s))
+            if s.infra is not None:
+                streams["infra"].append((s.infra, s))
+    items = []
+    for stream in streams.values():
+        for img, s in stream:
+            # Partially hidden balls are ignored rather than taught either way.
+            hidden = s.visible_fraction < 0.5
+            pos = s.positives[~hidden, :3]
+            ign = np.vstack([s.others, s.positives[hidden, :3]])
+            items.append(Item(img, pos, ign))
+            if cfg.reorganize:
+                picks = rng.choice(len(stream), size=2, replace=False)
+                sources = [(stream[j][0], stream[j][1].positives, stream[j][1].visible_fraction) for j in picks]
+                new, labels = augment.reorganize(
+                    img, s.positives[~hidden], ign, sources, rng, use_histogram_matching=cfg.histogram_matching
+                )
+                items.append(Item(new, labels, ign))
+    return items
+
+
+def make_targets(pos: np.ndarray, ign: np.ndarray, hc: int, wc: int) -> tuple[np.ndarray, ...]:
+    """Heatmap (hc, wc), regression (3, hc, wc), regression mask and loss weight (hc, wc)."""
+    heat = np.zeros((hc, wc), np.float32)
+    reg = np.zeros((3, hc, wc), np.float32)
+    mask = np.zeros((hc, wc), np.float32)
+    weight = np.ones((hc, wc), np.float32)
+    gy, gx = np.mgrid[0:hc, 0:wc].astype(np.float32)
+    for u, v, r in ign:
+        cx, cy = (u - 1.5) / STRIDE, (v - 1.5) / STRIDE
+        weight[np.hypot(gx - cx, gy - cy) <= r / STRIDE + 1.0] = 0.0
+    for u, v, r in pos:
+        cx, cy = (u - 1.5) / STRIDE, (v - 1.5) / STRIDE
+        ix, iy = int(round(cx)), int(round(cy))
+        if not (0 <= ix < wc and 0 <= iy < hc):
+            continue
+        sig = max(0.5, 0.1 * r)
+        heat = np.maximum(heat, np.exp(-((gx - cx) ** 2 + (gy - cy) ** 2) / (2.0 * sig * sig)))
+        heat[iy, ix] = 1.0
+        weight[max(iy - 1, 0) : iy + 2, max(ix - 1, 0) : ix + 2] = 1.0
+        reg[:, iy, ix] = (cx - ix, cy - iy, math.log(max(r, 0.5)))
+        mask[iy, ix] = 1.0
+    return heat, reg, mask, weight
+
+
+def batch_of(items: list[Item], cfg: TrainConfig, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
+    hc, wc = CROP_HW[0] // STRIDE, CROP_HW[1] // STRIDE
+    xs, hs, rs, ms, ws = [], [], [], [], []
+    for j in rng.integers(0, len(items), cfg.batch):
+        it = items[int(j)]
+        crop, pos, ign = augment.random_crop(it.img, it.pos, it.ign, CROP_HW, rng)
+        xs.append(augment.photometric(crop, rng))
+        h, r, m, w = make_targets(pos, ign, hc, wc)
+        hs.append(h)
+        rs.append(r)
+        ms.append(m)
+        ws.append(w)
+    t = [torch.from_numpy(np.stack(a)) for a in (xs, hs, rs, ms, ws)]
+    return t[0][:, None], t[1], t[2], t[3], t[4]
+
+
+def loss_fn(out: torch.Tensor, heat: torch.Tensor, reg: torch.Tensor, mask: torch.Tensor, weight: torch.Tensor):
+    """CenterNet's penalty-reduced focal loss plus L1 on offset and log radius at the centres."""
+    logit = out[:, 0]
+    p = torch.sigmoid(logit).clamp(1e-4, 1 - 1e-4)
+    pos = heat >= 1.0
+    npos = pos.sum().clamp(min=1.0)
+    lpos = -(((1 - p) ** 2) * torch.log(p))[pos].sum()
+    lneg = -(((1 - heat) ** 4) * (p**2) * torch.log(1 - p) * weight)[~pos].sum()
+    m = mask[:, None]
+    l_off = (torch.abs(out[:, 1:3] - reg[:, :2]) * m).sum() / npos
+    l_rad = (torch.abs(out[:, 3:4] - reg[:, 2:3]) * m).sum() / npos
+    return (lpos + lneg) / npos + l_off + 0.5 * l_rad
+
+
+class _Uint8Input(torch.nn.Module):
+    """The exported graph: uint8 grey in, /255 inside, so the caller does no float pass."""
+
+    def __init__(self, net: BallNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x.float() * (1.0 / 255.0))
+
+
+def export(net: BallNet, path: Path, metadata: dict[str, str]) -> None:
+    """ONNX file with uint8 (N, 1, H, W) input 'image' and output 'maps', metadata attached."""
+    import onnx
+
+    wrapper = _Uint8Input(net).eval()
+    dummy = torch.zeros(1, 1, 480, 848, dtype=torch.uint8)
+    torch.onnx.export(
+        wrapper,
+        (dummy,),
+        str(path),
+        input_names=["image"],
+        output_names=["maps"],
+        dynamic_axes={"image": {0: "n", 2: "h", 3: "w"}, "maps": {0: "n", 2: "h4", 3: "w4"}},
+        opset_version=17,
+        dynamo=False,
+    )
+    model = onnx.load(str(path))
+    for k, v in metadata.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = k, v
+    onnx.save(model, str(path))
+
+
+def choose_threshold(path: Path, scenes: list[list[Sample]]) -> tuple[float, dict]:
+    """Lowest score threshold whose validation precision is >= 99.8 % (recall counted within 10 m)."""
+    from minebl_ros.benchmarks.detection import match_frame
+    from minebl_ros.core.detection.onnx_detector import OnnxDetector, OnnxParams
+
+    det = OnnxDetector(path, OnnxParams(score_threshold=0.05))
+    rows = []  # (score, is_true) per detection; n_truth per frame
+    n_truth = 0
+    for samples in scenes:
+        for s in samples:
+            for img in (s.grey, s.infra) if s.infra is not None else (s.grey,):
+                dets = det.detect(img)
+                m = match_frame(dets, s.positives, s.visible_fraction, s.others)
+                n_truth += m.n_truth
+                rows += list(zip([d.score for d in dets], m.det_true, strict=True))
+    rows.sort(key=lambda r: -r[0])
+    best = (0.5, {})
+    tp = fp = 0
+    for score, ok in rows:
+        tp += int(ok == 1)
+        fp += int(ok == 0)
+        prec = tp / max(tp + fp, 1)
+        if prec >= 0.998 and score >= 0.1:
+            best = (score, {"precision": prec, "recall_proxy": tp / max(n_truth, 1), "threshold": score})
+    thr = max(0.1, min(0.9, best[0] - 1e-3))
+    return thr, best[1]
+
+
+def train(cfg: TrainConfig, out: Path, cache: Path) -> dict:
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    rng = np.random.default_rng(cfg.seed)
+    t0 = time.time()
+    scenes = render_cached(cfg, cache)
+    train_scenes, val_scenes = scenes[: cfg.scenes - cfg.val_scenes], scenes[cfg.scenes - cfg.val_scenes :]
+    items = build_items(train_scenes, cfg, rng)
+    print(f"{len(items)} training images ({time.time() - t0:.0f} s)", flush=True)
+    net = BallNet(cfg.width)
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.iterations, pct_start=0.05)
+    net.train()
+    t1 = time.time()
+    avg = None
+    for it in range(cfg.iterations):
+        x, heat, reg, mask, weight = batch_of(items, cfg, rng)
+        loss = loss_fn(net(x), heat, reg, mask, weight)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        avg = float(loss) if avg is None else 0.98 * avg + 0.02 * float(loss)
+        if it % 100 == 0 or it == cfg.iterations - 1:
+            print(f"it {it} loss {avg:.3f} {time.time() - t1:.0f} s", flush=True)
+    net.eval()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    export(net, out, {"score_threshold": "0.5"})
+    thr, val = choose_threshold(out, val_scenes)
+    export(net, out, {"score_threshold": f"{thr:.4f}", "config": json.dumps(asdict(cfg))})
+    info = {
+        "config": asdict(cfg),
+        "score_threshold": thr,
+        "validation": val,
+        "train_images": len(items),
+        "train_seconds": time.time() - t1,
+        "total_seconds": time.time() - t0,
+    }
+    out.with_suffix(".json").write_text(json.dumps(info, indent=2) + "\n")
+    print(json.dumps(info, indent=2), flush=True)
+    return info
+
+
+def main(argv: list[str] | None = None) -> int:
+    d = TrainConfig()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("models/ballnet.onnx"))
+    ap.add_argument("--cache", type=Path, default=Path("build/minebl_train"))
+    ap.add_argument("--scenes", type=int, default=d.scenes)
+    ap.add_argument("--val-scenes", type=int, default=d.val_scenes)
+    ap.add_argument("--iterations", type=int, default=d.iterations)
+    ap.add_argument("--batch", type=int, default=d.batch)
+    ap.add_argument("--lr", type=float, default=d.lr)
+    ap.add_argument("--seed", type=int, default=d.seed)
+    ap.add_argument("--no-reorganize", action="store_true", help="ablation: no copy-paste + histogram matching")
+    ap.add_argument("--threads", type=int, default=d.threads, help="torch threads (1 keeps a core free)")
+    ap.add_argument("--workers", type=int, default=d.workers, help="processes rendering the frames")
+    ap.add_argument("--render-only", action="store_true", help="render the training frames into --cache and stop")
+    a = ap.parse_args(argv)
+    if a.scenes <= a.val_scenes or a.iterations < 1:
+        raise TrainError(
+            f"need scenes > val_scenes and iterations >= 1, got {a.scenes}, {a.val_scenes}, {a.iterations}"
+        )
+    cfg = TrainConfig(
+        scenes=a.scenes,
+        val_scenes=a.val_scenes,
+        iterations=a.iterations,
+        batch=a.batch,
+        lr=a.lr,
+        seed=a.seed,
+        reorganize=not a.no_reorganize,
+        threads=a.threads,
+        workers=max(1, min(a.workers, os.cpu_count() or 1)),
+    )
+    if a.render_only:
+        render_cached(cfg, a.cache)
+        return 0
+    train(cfg, a.out, a.cache)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
