@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -25,22 +26,30 @@ def _pipeline(args: argparse.Namespace, nodes=NODES) -> Pipeline:
     return Pipeline(param_files=files, overrides=overrides, nodes=nodes, log_dir=log_dir)
 
 
+def _interrupt(*_: object) -> None:
+    raise KeyboardInterrupt
+
+
 def cmd_run(args: argparse.Namespace) -> int:
+    from minebl_ros.ros.supervisor import RestartPolicy, Supervisor
+
     nodes = [n for n in NODES if not (args.no_camera and n == "camera_node")]
     pipe = _pipeline(args, nodes)
-    pipe.start()
-    print(f"running {', '.join(nodes)} (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}); Ctrl-C stops")
+    pipe.warm_spares = not args.no_spares
+    sup = Supervisor(pipe, RestartPolicy(max_s=args.max_backoff), log=lambda m: print(m, flush=True))
+    signal.signal(signal.SIGTERM, _interrupt)
+    sup.start()
+    running = ", ".join(f"{n} (pid {pid})" for n, pid in sup.pids().items())
+    print(f"running {running}; ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}; Ctrl-C stops", flush=True)
     try:
         deadline = time.monotonic() + args.duration if args.duration > 0 else None
         while deadline is None or time.monotonic() < deadline:
-            dead = pipe.dead()
-            if dead:
-                raise CliError(f"node exited: {dead}")
-            time.sleep(0.2)
+            sup.poll()
+            time.sleep(0.02)  # poll period of the supervisor (not a synchronisation)
     except KeyboardInterrupt:
         pass
     finally:
-        pipe.stop()
+        sup.stop()
     return 0
 
 
@@ -197,7 +206,6 @@ def cmd_play(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    import signal
 
     from minebl_ros.ros.recorder import BagRecorder, RecorderError
 
@@ -369,6 +377,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: until Ctrl-C)")
     run.add_argument(
         "--no-camera", action="store_true", help="leave out camera_node (a real RealSense driver feeds it)"
+    )
+    run.add_argument(
+        "--no-spares",
+        action="store_true",
+        help="keep no pre-imported spare process per node (saves memory; a restart then takes ~1 s longer)",
+    )
+    run.add_argument(
+        "--max-backoff", type=float, default=10.0, help="longest wait (s) before restarting a node that keeps dying"
     )
     run.set_defaults(func=cmd_run)
 

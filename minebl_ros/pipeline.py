@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -82,7 +83,13 @@ class Pipeline:
     nodes: Sequence[str] = NODES
     env: dict[str, str] = field(default_factory=ros_env)
     log_dir: Path | None = None
+    warm_spares: bool = False
+    spare_delay_s: float = 3.0
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    spares: dict[str, subprocess.Popen] = field(default_factory=dict)
+    _spare_due: dict[str, float] = field(default_factory=dict)
+    _ready_fds: dict[int, int] = field(default_factory=dict)
+    _ready_pids: set[int] = field(default_factory=set)
     _logs: list = field(default_factory=list)
 
     def start(self) -> None:
@@ -90,20 +97,111 @@ class Pipeline:
             if not Path(f).is_file():
                 raise FileNotFoundError(f"parameter file '{f}' does not exist")
         for node in self.nodes:
-            out = subprocess.DEVNULL
-            if self.log_dir is not None:
-                self.log_dir.mkdir(parents=True, exist_ok=True)
-                out = open(self.log_dir / f"{node}.log", "w")  # noqa: SIM115 - closed in stop()
-                self._logs.append(out)
-            cmd = node_command(node, self.param_files, self.overrides.get(node))
-            self.procs[node] = subprocess.Popen(cmd, env=self.env, stdout=out, stderr=subprocess.STDOUT)
+            self.procs[node] = self._popen(node, "w", warm=False)
+        if self.warm_spares:
+            for node in self.nodes:
+                self.spares[node] = self._popen(node, "a", warm=True)
+
+    def _popen(self, node: str, mode: str, warm: bool) -> subprocess.Popen:
+        out = subprocess.DEVNULL
+        if self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            out = open(self.log_dir / f"{node}.log", mode)  # noqa: SIM115 - closed in stop()
+            self._logs.append(out)
+        cmd = node_command(node, self.param_files, self.overrides.get(node))
+        if not warm:
+            return subprocess.Popen(cmd, env=self.env, stdout=out, stderr=subprocess.STDOUT)
+        r, w = os.pipe()
+        cmd[1:3] = ["-m", "minebl_ros.ros.warm", "--ready-fd", str(w), f"minebl_ros.nodes.{node}"]
+        try:
+            proc = subprocess.Popen(
+                cmd, env=self.env, stdin=subprocess.PIPE, stdout=out, stderr=subprocess.STDOUT, text=True, pass_fds=(w,)
+            )
+        finally:
+            os.close(w)
+        os.set_blocking(r, False)
+        self._ready_fds[proc.pid] = r
+        return proc
+
+    def spares_ready(self) -> bool:
+        """Every node has a spare that has finished importing (warm_spares only; else True)."""
+        if not self.warm_spares:
+            return True
+        if self._spare_due or len(self.spares) < len(self.procs):
+            return False
+        return all(self._ready(p) for p in self.spares.values())
+
+    def _ready(self, proc: subprocess.Popen) -> bool:
+        if proc.pid in self._ready_pids:
+            return True
+        fd = self._ready_fds.get(proc.pid)
+        if fd is None:
+            return False
+        try:
+            got = os.read(fd, 1)
+        except BlockingIOError:
+            return False
+        self._forget_ready(proc)
+        if got == b"r":
+            self._ready_pids.add(proc.pid)
+        return got == b"r"
+
+    def _forget_ready(self, proc: subprocess.Popen) -> None:
+        fd = self._ready_fds.pop(proc.pid, None)
+        if fd is not None:
+            os.close(fd)
+
+    def _go(self, proc: subprocess.Popen) -> None:
+        from minebl_ros.ros.warm import GO
+
+        self._forget_ready(proc)
+        self._ready_pids.discard(proc.pid)
+        proc.stdin.write(GO + "\n")
+        proc.stdin.flush()
+
+    def restart(self, node: str) -> None:
+        """Start a node again (after it exited): its warm spare if one is ready, else a new process.
+
+        The log is appended to. A used spare is replaced ``spare_delay_s`` later (maintain()), so
+        its imports do not compete for the CPU with the node that has just taken over.
+        """
+        old = self.procs.get(node)
+        if old is not None and old.poll() is None:
+            old.kill()
+            old.wait()
+        spare = self.spares.pop(node, None)
+        if spare is not None and spare.poll() is None:
+            self.procs[node] = spare
+            self._go(spare)
+        else:
+            if spare is not None:
+                self._forget_ready(spare)
+            self.procs[node] = self._popen(node, "a", warm=False)
+        if self.warm_spares:
+            self._spare_due[node] = time.monotonic() + self.spare_delay_s
+
+    def maintain(self) -> None:
+        """Start the spares that are due (warm_spares only)."""
+        now = time.monotonic()
+        for node, spare in list(self.spares.items()):
+            if spare.poll() is not None and node not in self._spare_due:  # a spare that died: replace it
+                self._forget_ready(spare)
+                del self.spares[node]
+                self._spare_due[node] = now + self.spare_delay_s
+        for node, due in list(self._spare_due.items()):
+            if now >= due:
+                del self._spare_due[node]
+                self.spares[node] = self._popen(node, "a", warm=True)
 
     def dead(self) -> dict[str, int]:
         """Nodes that have exited, with their exit codes."""
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
 
     def stop(self, timeout: float = 15.0) -> dict[str, int]:
-        """SIGINT every node, wait, then SIGKILL stragglers; returns exit codes."""
+        """SIGINT every node, wait, then SIGKILL stragglers; returns exit codes (of the nodes, not spares)."""
+        for spare in self.spares.values():
+            if spare.poll() is None:
+                spare.stdin.close()  # end of input: a waiting spare exits 0
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
@@ -114,6 +212,17 @@ class Pipeline:
             except subprocess.TimeoutExpired:
                 p.kill()
                 codes[n] = p.wait()
+        for spare in self.spares.values():
+            try:
+                spare.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                spare.kill()
+                spare.wait()
+        self.spares.clear()
+        self._spare_due.clear()
+        for fd in self._ready_fds.values():
+            os.close(fd)
+        self._ready_fds.clear()
         for f in self._logs:
             f.close()
         self._logs.clear()

@@ -13,6 +13,10 @@
       <type>SHM</type>
       <segment_size>33554432</segment_size>
       <maxMessageSize>16777216</maxMessageSize>
+      <!-- A writer whose reader's port stops answering (its process was killed) waits this long
+           before treating the port as dead; Fast DDS's default of 1000 ms stalls every other
+           subscriber of that writer meanwhile (`minebl run` restarts a killed node in < 2 s). -->
+      <healthy_check_timeout_ms>100</healthy_check_timeout_ms>
     </transport_descriptor>
     <transport_descriptor>
       <transport_id>minebl_udp_loopback</transport_id>

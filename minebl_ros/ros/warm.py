@@ -1,0 +1,60 @@
+"""A node process started ahead of need: imports its node module, then waits for a line on stdin.
+
+``python -m minebl_ros.ros.warm minebl_ros.nodes.detector_node --ros-args ...`` pays Python's
+start-up and the imports (numpy, scipy, OpenCV, rclpy: about 1 s of a 1.2 s start here) at once,
+but creates no DDS participant until ``go`` arrives on stdin; then it runs the module's
+``main(argv)`` exactly as ``python -m minebl_ros.nodes.detector_node --ros-args ...`` would. End of
+stdin without ``go`` (the supervisor stopped or died) exits 0. The supervisor keeps one such spare
+per node, so a node that dies is replaced in the time DDS discovery takes, not the time Python
+takes to import. With ``--ready-fd FD`` it writes one byte to FD once imported (Pipeline.spares_ready).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+
+GO = "go"
+
+
+class WarmStartError(ValueError):
+    """The module named to start does not exist or has no main()."""
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        return _run(sys.argv[1:] if argv is None else argv)
+    except KeyboardInterrupt:  # Ctrl-C reaches the whole process group, spares included
+        return 0
+
+
+def _run(argv: list[str]) -> int:
+    ready_fd = None
+    if len(argv) >= 2 and argv[0] == "--ready-fd":
+        ready_fd, argv = int(argv[1]), argv[2:]
+    if not argv:
+        raise WarmStartError("usage: python -m minebl_ros.ros.warm [--ready-fd FD] <module> [--ros-args ...]")
+    module_name, node_args = argv[0], argv[1:]
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise WarmStartError(f"node module '{module_name}' cannot be imported: {exc}") from exc
+    entry = getattr(module, "main", None)
+    if entry is None:
+        raise WarmStartError(f"node module '{module_name}' has no main()")
+    if ready_fd is not None:
+        try:
+            os.write(ready_fd, b"r")
+        except BrokenPipeError:  # nobody asks any more (told to go at once)
+            pass
+        os.close(ready_fd)
+    for line in sys.stdin:
+        if line.strip() == GO:
+            sys.argv = [module_name, *node_args]
+            return int(entry([module_name, *node_args]) or 0)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

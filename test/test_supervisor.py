@@ -1,0 +1,176 @@
+"""Supervisor: back-off policy (no processes), and the live pipeline surviving a SIGKILL of each node.
+
+The live test runs the four nodes as processes on the default simulator scenario, kills each in
+turn with SIGKILL and measures the time from the kill to the first /minebl/pose computed from a
+camera frame taken after the kill (its stamp is later than the kill), so poses already in flight
+do not count: every node lies on the path from the camera to the pose, so such a pose proves the
+killed node was restarted and is working again.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from minebl_ros.pipeline import NODES, Pipeline, ros_env, scenario_setup
+from minebl_ros.ros.supervisor import RestartPolicy, Supervisor, SupervisorError
+
+RECOVERY_S = 2.0
+
+
+class FakeProc:
+    def __init__(self, code: int | None = None) -> None:
+        self.code = code
+        self.pid = 1
+
+    def poll(self) -> int | None:
+        return self.code
+
+
+class FakePipeline(Pipeline):
+    def start(self) -> None:
+        self.procs = {n: FakeProc() for n in self.nodes}
+        self.spawned = []
+
+    def restart(self, node: str) -> None:
+        self.spawned.append(node)
+        self.procs[node] = FakeProc()
+
+
+def test_policy_backs_off_and_rejects_nonsense() -> None:
+    p = RestartPolicy(initial_s=0.1, factor=2.0, max_s=1.0)
+    assert [p.delay(k) for k in range(6)] == pytest.approx([0.1, 0.2, 0.4, 0.8, 1.0, 1.0])
+    with pytest.raises(SupervisorError, match="max_s=0.01"):
+        RestartPolicy(initial_s=0.1, max_s=0.01)
+    with pytest.raises(SupervisorError, match="factor=0.5"):
+        RestartPolicy(factor=0.5)
+
+
+def test_restart_delay_grows_for_quick_failures_and_resets_after_stable_run() -> None:
+    now = [0.0]
+    pipe = FakePipeline(nodes=("a", "b"))
+    sup = Supervisor(pipe, RestartPolicy(initial_s=0.1, factor=2.0, max_s=1.0, stable_s=5.0), log=lambda m: None)
+    sup.clock = lambda: now[0]
+    sup.start()
+    waits = []
+    for _ in range(4):  # 'a' crashes right after every start
+        pipe.procs["a"].code = -9
+        sup.poll()
+        exited = now[0]
+        while not sup.poll():
+            now[0] += 0.01
+        waits.append(now[0] - exited)
+    assert waits == pytest.approx([0.1, 0.2, 0.4, 0.8], abs=0.011)
+    assert pipe.spawned == ["a"] * 4 and sup.restarts("a") == 4 and sup.restarts("b") == 0
+    now[0] += 6.0  # a stable run: the next restart is quick again
+    pipe.procs["a"].code = 1
+    sup.poll()
+    exited = now[0]
+    while not sup.poll():
+        now[0] += 0.01
+    assert now[0] - exited == pytest.approx(0.1, abs=0.011)
+    assert sup.events[-1].code == 1 and sup.events[-1].attempt == 5
+
+
+# A domain of its own (the e2e tests' rule), so in-process node tests are not heard.
+DOMAIN = (int(os.environ.get("ROS_DOMAIN_ID", "42")) + 100) % 200
+
+
+def test_pipeline_publishes_poses_within_2s_of_each_node_being_killed(tmp_path) -> None:
+    import rclpy
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from minebl_ros.ros import qos
+    from minebl_ros.ros.convert import stamp_to_ns
+
+    files, overrides = scenario_setup("default")
+    pipe = Pipeline(
+        param_files=files,
+        overrides=overrides,
+        env=ros_env(DOMAIN),
+        log_dir=tmp_path,
+        warm_spares=True,
+        spare_delay_s=1.0,
+    )
+    lines: list[str] = []
+    sup = Supervisor(pipe, RestartPolicy(initial_s=0.0, max_s=1.0), log=lines.append)
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, domain_id=DOMAIN)
+    executor = SingleThreadedExecutor(context=ctx)
+    probe = Node("supervisor_probe", context=ctx)
+    executor.add_node(probe)
+    poses: list[tuple[float, int]] = []  # (arrival monotonic s, stamp ns)
+    probe.create_subscription(
+        PoseWithCovarianceStamped,
+        "/minebl/pose",
+        lambda m: poses.append((time.monotonic(), stamp_to_ns(m.header.stamp))),
+        qos.RELIABLE,
+    )
+
+    def spin_until(cond, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if cond():
+                return True
+            executor.spin_once(timeout_sec=0.01)
+            sup.poll()
+        return cond()
+
+    def logs() -> str:
+        return "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted(tmp_path.glob("*.log")))
+
+    recoveries: dict[str, float] = {}
+    try:
+        sup.start()
+        assert spin_until(lambda: len(poses) >= 10, 60.0), f"no poses before the kills\n{logs()}"
+        for node in NODES:
+            # Steady again (poses arriving, a spare imported for every node) before each kill.
+            assert spin_until(pipe.spares_ready, 30.0), f"spares not ready\n{logs()}"
+            assert spin_until(lambda: poses and time.monotonic() - poses[-1][0] < 0.2, 10.0), logs()
+            pid = sup.pids()[node]
+            kill_wall_ns, t_kill = time.time_ns(), time.monotonic()
+            os.kill(pid, signal.SIGKILL)
+            back = spin_until(lambda k=kill_wall_ns: any(s > k for _, s in poses[-5:]), 10.0)
+            first = next((t for t, s in poses if s > kill_wall_ns), None)
+            recoveries[node] = (first - t_kill) if back else float("inf")
+            assert sup.restarts(node) == 1, lines
+        print(f"recovery after SIGKILL (s): { {n: round(v, 2) for n, v in recoveries.items()} }")
+        slow = {n: v for n, v in recoveries.items() if v > RECOVERY_S}
+        assert not slow, f"poses came back later than {RECOVERY_S} s after the kill: {slow}\n{lines}\n{logs()}"
+        assert [e.node for e in sup.events] == list(NODES)
+    finally:
+        codes = sup.stop()
+        executor.remove_node(probe)
+        probe.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown(context=ctx)
+    assert all(c == 0 for c in codes.values()), f"exit codes {codes}\n{logs()}"
+
+
+def test_minebl_run_stops_its_nodes_on_sigterm(tmp_path) -> None:
+    env = ros_env(DOMAIN)
+    cmd = [sys.executable, "-m", "minebl_ros.cli", "run", "--no-camera", "--log-dir", str(tmp_path)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        first = proc.stdout.readline()
+        assert first.startswith("running detector_node"), first
+        pids = [int(m) for m in re.findall(r"pid (\d+)", first)]
+        assert len(pids) == 3, first
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out
+    for pid in pids:  # no orphaned node
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
