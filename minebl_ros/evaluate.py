@@ -414,7 +414,6 @@ def run_offline_bag(
     from minebl_ros.bag.reader import iter_frames
     from minebl_ros.core import offline
     from minebl_ros.core.detection.classical import detect_nodes
-    from minebl_ros.core.ranging import measure_nodes
 
     cfg = config if config is not None else offline.OfflineConfig()
     pipe = None
@@ -423,10 +422,9 @@ def run_offline_bag(
         dets = [d for d in detect_nodes(f.color, cfg.detector) if d.score >= setup.min_score]
         dets = sorted(dets, key=lambda d: -d.score)[: setup.max_detections]
         uvr = np.array([(d.u, d.v, d.radius) for d in dets], dtype=float).reshape(-1, 3)
-        measured = measure_nodes(uvr, offline.depth_mm_to_m(f.depth_mm), f.intrinsics, cfg.ranging)
-        measured = [m for m in measured if m is not None]
         if pipe is None:
             pipe = offline.OfflinePipeline(setup.anchors, setup.camera_in_base, setup.initial_pose, cfg, f.intrinsics)
+        measured = pipe.measure(uvr, offline.depth_mm_to_m(f.depth_mm), f.intrinsics, f.stamp_ns * 1e-9)
         pose, sols = _from_step(pipe.process(f.stamp_ns * 1e-9, measured))
         ranges_count += 1
         if pose is None:

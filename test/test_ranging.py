@@ -94,3 +94,69 @@ def test_point_range_variance_matches_monte_carlo() -> None:
     assert r.variance == pytest.approx(np.var(samples), rel=0.1)
     cam = point_range(p, cp)
     assert cam.range == pytest.approx(np.linalg.norm(p))
+
+
+def test_centre_correction_removes_the_surface_bias() -> None:
+    """The front surface is about 2/3 r nearer than the centre; the estimate of the centre is not."""
+    from minebl_ros.benchmarks.ranging import raw_median_point
+
+    params = RangingParams(ball_radius=R)
+    surface, centre = [], []
+    for dist in (1.0, 2.0, 3.0):
+        c = np.array([0.2, 0.1, dist])
+        depth, uv, r_px = sphere_depth(c, dist + 1.0, None, params, hole=0.0)
+        true = float(np.linalg.norm(c))
+        surface.append(np.linalg.norm(raw_median_point((uv[0], uv[1], r_px), depth, INTR).position) - true)
+        centre.append(np.linalg.norm(measure_node(uv[0], uv[1], r_px, depth, INTR, params).position) - true)
+    assert np.mean(surface) < -0.5 * R  # the paper's reading: biased by most of the radius
+    assert np.max(np.abs(centre)) < 0.05 * R
+
+
+def test_offset_estimator_recovers_a_disparity_offset() -> None:
+    from minebl_ros.core.ranging import DisparityOffsetEstimator
+    from minebl_ros.core.transforms import Transform, yaw_to_rotation
+
+    rng = np.random.default_rng(4)
+    fb = INTR.fx * 0.095
+    est = DisparityOffsetEstimator()
+    cam_in_map = Transform(yaw_to_rotation(0.2), np.array([1.0, 0.5, 1.2]))
+    for k in range(30):
+        pts = np.column_stack([rng.uniform(-2, 2, 8), rng.uniform(-1, 1, 8), rng.uniform(2, 9, 8)])
+        anchors = np.array([cam_in_map.apply(p) for p in pts])
+        d = fb / pts[:, 2] + 0.05 - est.value  # a +0.05 px offset, minus the current correction
+        z = fb / d
+        sig = z**2 * 0.02 / fb
+        meas = pts / pts[:, 2:3] * (z + rng.normal(0, sig))[:, None]
+        g = meas * (meas[:, 2:3] / fb)
+        covs = np.array([np.diag([1e-6, 1e-6, s**2]) + est.variance * np.outer(gi, gi) for s, gi in zip(sig, g)])
+        est.update(meas, covs, anchors, fb, 0.1 * k)
+    assert est.value == pytest.approx(0.05, abs=4 * est.variance**0.5 + 0.002)
+    assert est.variance**0.5 < 0.01
+
+
+def test_ranger_restarts_temporal_state_when_time_goes_back() -> None:
+    from minebl_ros.core.ranging import NodeRanger
+
+    params = RangingParams(ball_radius=R)
+    depth, uv, r_px = sphere_depth(np.array([0.1, 0.0, 3.0]), 4.0, np.random.default_rng(5), params)
+    ranger = NodeRanger(params)
+    det = [(uv[0], uv[1], r_px)]
+    ranger.measure(det, depth, INTR, 10.0)
+    ranger.measure(det, depth, INTR, 10.033)
+    assert ranger._nodes._tracks  # state kept
+    ranger.measure(det, depth, INTR, 5.0)  # a bag looping
+    assert all(t.seen == 1 for t in ranger._nodes._tracks.values())
+    with pytest.raises(RangingError, match="outside"):
+        ranger.measure([(900.0, 10.0, 3.0)], depth, INTR, 5.1)
+
+
+def test_variances_are_calibrated_on_simulated_scenes() -> None:
+    """Normalised squared errors of ranges (camera and target to anchor) and points average 0.5 to 2."""
+    from minebl_ros.benchmarks import ranging as bench
+
+    methods = [bench.Method("default", bench._ranger_method(RangingParams()))]
+    rows = bench.summarise(bench.evaluate(methods, bench.sequences(("default", "tunnel"), segments=2, length=8)))
+    row = rows["default"]
+    assert row["cam_n_2-5m"] + row["cam_n_5-8m"] + row["cam_n_8-10m"] > 50
+    for key in ("cam_nees", "tgt_nees", "point_nees_per_dof"):
+        assert 0.5 <= row[key] <= 2.0, (key, row[key])

@@ -133,6 +133,14 @@ def label_frame(
     return FrameLabels(nodes, identification, tracks, free)
 
 
+def labelled_anchors(nodes: Sequence[LabelledNode], anchors: AnchorMap) -> tuple[list[NodeMeasurement], np.ndarray]:
+    """The anchors among labelled nodes: their measurements and map positions (N, 3), for self-calibration."""
+    ids = set(anchors.ids)
+    sel = [n for n in nodes if n.id in ids]
+    pos = np.array([anchors.position(n.id) for n in sel], dtype=float).reshape(-1, 3)
+    return [n.measurement for n in sel], pos
+
+
 def node_ranges(nodes: Sequence[LabelledNode], anchor_ids: set[str]) -> list[RangeRecord]:
     """Eq. 7 ranges from the camera and from each target to each anchor, with variances."""
     anchors = [n for n in nodes if n.id in anchor_ids]

@@ -27,10 +27,11 @@ from minebl_ros.core.localizer import (
     PoseSolution,
     TargetSolution,
     label_frame,
+    labelled_anchors,
     node_ranges,
     solve_frame,
 )
-from minebl_ros.core.ranging import NodeMeasurement, RangingParams, measure_nodes
+from minebl_ros.core.ranging import NodeMeasurement, NodeRanger, RangingParams
 from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
@@ -96,7 +97,11 @@ def depth_mm_to_m(depth_mm: np.ndarray) -> np.ndarray:
 
 
 class OfflinePipeline:
-    """The ranging node's identification and tracking and the pose solver, on measured balls."""
+    """The ranging node's ranging (:attr:`ranger`), identification and tracking, and the pose solver.
+
+    :meth:`measure` ranges a frame's detections as the ranging node does (denoising state and the
+    disparity offset estimate are kept here); :meth:`process` takes measured balls from anywhere.
+    """
 
     def __init__(
         self,
@@ -116,10 +121,21 @@ class OfflinePipeline:
             idc = replace(idc, min_anchors=config.min_anchors)
         self.identifier = AnchorIdentifier(anchors, camera_in_base, idc, initial_pose)
         self.tracker = TargetTracker(config.tracker)
+        self.ranger = NodeRanger(config.ranging)
         self.view = None
         if intrinsics is not None and config.view:
             r = config.ranging
             self.view = ViewModel(intrinsics, r.min_depth, r.max_depth, config.detection_probability, anchors.radius)
+
+    def measure(
+        self,
+        detections: Sequence[tuple[float, float, float]],
+        depth_m: np.ndarray,
+        intr: CameraIntrinsics,
+        stamp: float,
+    ) -> list[NodeMeasurement]:
+        """Ball centres of a frame's (u, v, radius_px) detections (those with enough depth)."""
+        return [m for m in self.ranger.measure(detections, depth_m, intr, stamp) if m is not None]
 
     def process(self, stamp: float, measurements: Sequence[NodeMeasurement]) -> StepResult:
         cfg = self.config
@@ -128,6 +144,8 @@ class OfflinePipeline:
         t1 = time.perf_counter()
         labels = label_frame(measurements, ident, self.tracker, stamp)
         ranges = node_ranges(labels.nodes, set(self.anchors.ids))
+        if labels.nodes:
+            self.ranger.update_offset(*labelled_anchors(labels.nodes, self.anchors), stamp)
         t2 = time.perf_counter()
         pose, reason, targets = None, ident.reason, []
         if ident.ok:
@@ -171,8 +189,7 @@ def run_offline(
         t1 = time.perf_counter()
         dets = detect_nodes(f.color, config.detector)
         t2 = time.perf_counter()
-        measured = measure_nodes([(d.u, d.v, d.radius) for d in dets], depth_mm_to_m(f.depth_mm), intr, config.ranging)
-        measured = [m for m in measured if m is not None]
+        measured = pipe.measure([(d.u, d.v, d.radius) for d in dets], depth_mm_to_m(f.depth_mm), intr, f.stamp)
         t3 = time.perf_counter()
         step = pipe.process(f.stamp, measured)
         tm = step.timings

@@ -3,20 +3,36 @@
 A retroreflective ball's depth pixels lie on its front surface, and its saturated centre often has
 no depth at all. Each valid pixel on the ball at lateral offset rho from the centre ray sees the
 surface at depth z_c - sqrt(r^2 - rho^2), so adding that offset back gives one estimate of the
-centre depth z_c per pixel; a robust median over the pixels rejects background at the depth edge.
+centre depth z_c per pixel; the nearest depth cluster (the wall behind is a discontinuity away) is
+kept, gated robustly, and averaged. Only pixels that had a reading count: a hole filled from its
+farthest neighbour (the paper's fill filter) inside a saturated ball holds the wall's depth.
+
+Variance (calibrated, not tuned): stereo disparity noise sigma_d is constant in disparity, so a
+pixel's depth sigma is z^2 sigma_d / (f B); neighbouring pixels share matching windows, so their
+errors are correlated (a Gaussian of ``disparity_corr_px``), and the variance of the mean over N
+pixels is sigma^2 / N^2 * sum_ij rho_ij rather than sigma^2 / N. The temporal filter scales it by
+its variance factor; a calibration offset of the disparity (:class:`DisparityOffsetEstimator`)
+adds its own uncertainty, common to all nodes; the detector's centre error gives the lateral part.
+
+:class:`NodeRanger` is the stateful front end the ranging node and the offline pipeline use: it
+denoises (per node by default, or full frame, or not at all), corrects the estimated disparity
+offset and measures every detection.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 
-from minebl_ros.core.camera_model import CameraIntrinsics, back_project
+from minebl_ros.core.camera_model import CameraIntrinsics, pixel_rays, pixels_to_normalized
+from minebl_ros.core.denoise import DenoiseChain, DenoisedFrame, DenoiseParams, NodeDenoiser, depth_to_disparity
 
 D455_BASELINE_M = 0.095
+DENOISE_MODES = ("per_node", "full_frame", "raw")
 
 
 class RangingError(ValueError):
@@ -25,16 +41,43 @@ class RangingError(ValueError):
 
 @dataclass(frozen=True)
 class RangingParams:
-    """Physical and robustness parameters of ball-centre estimation."""
+    """Physical and robustness parameters of ball-centre estimation.
+
+    ``disparity_sigma_px``, ``disparity_corr_px`` and ``disparity_subpixel`` describe the stereo
+    matcher (D455: about 0.08 px, correlated over about 1 px, 1/32 px steps); ``centre_sigma_px``
+    is the detector's centre error; ``radius_sigma`` the error of the sphere model of a node's depth pixels (m);
+    ``node_disparity_sigma_px`` a per-node disparity error that neither pixels nor frames average
+    out (the matcher's bias on a small, curved, saturated target).
+    """
 
     ball_radius: float = 0.035
     baseline: float = D455_BASELINE_M
     disparity_sigma_px: float = 0.08
-    centre_sigma_px: float = 0.35
+    disparity_corr_px: float = 1.0
+    disparity_subpixel: int = 32
+    centre_sigma_px: float = 0.15
+    radius_sigma: float = 0.01
+    node_disparity_sigma_px: float = 0.0
     min_depth: float = 0.3
     max_depth: float = 10.0
     min_pixels: int = 3
     window_scale: float = 1.0
+    denoise_mode: str = "per_node"
+    denoise: DenoiseParams = field(default_factory=DenoiseParams)
+    estimate_offset: bool = True
+    temporal_variance: bool = True
+
+    def __post_init__(self) -> None:
+        if self.denoise_mode not in DENOISE_MODES:
+            raise RangingError(f"denoise_mode must be one of {DENOISE_MODES}, got {self.denoise_mode!r}")
+        for name in ("ball_radius", "baseline", "disparity_sigma_px"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise RangingError(f"{name} must be positive, got {getattr(self, name)}")
+
+    def pixel_disparity_variance(self) -> float:
+        """One pixel's disparity variance (px^2): matcher noise plus quantisation."""
+        q = 1.0 / self.disparity_subpixel if self.disparity_subpixel > 0 else 0.0
+        return self.disparity_sigma_px**2 + q * q / 12.0
 
 
 class NodeMeasurement(NamedTuple):
@@ -59,6 +102,13 @@ def stereo_depth_sigma(z: np.ndarray | float, fx: float, params: RangingParams) 
     return np.asarray(z, dtype=float) ** 2 * params.disparity_sigma_px / (fx * params.baseline)
 
 
+def _check_detection(u: float, v: float, radius_px: float, w: int, h: int) -> None:
+    if not (np.isfinite(u) and np.isfinite(v) and np.isfinite(radius_px)) or radius_px <= 0:
+        raise RangingError(f"detection must have finite centre and positive radius, got ({u}, {v}, {radius_px})")
+    if not (0 <= u < w and 0 <= v < h):
+        raise RangingError(f"detection centre ({u:.1f}, {v:.1f}) lies outside the {w}x{h} depth image")
+
+
 def measure_node(
     u: float,
     v: float,
@@ -67,74 +117,150 @@ def measure_node(
     intr: CameraIntrinsics,
     params: RangingParams = RangingParams(),
 ) -> NodeMeasurement | None:
-    """Estimate the centre of the ball detected at (u, v); None when too few valid depth pixels."""
+    """Centre of the ball detected at (u, v) from raw depth (no denoising); None when too few pixels."""
     h, w = depth_m.shape
-    if not (np.isfinite(u) and np.isfinite(v) and np.isfinite(radius_px)) or radius_px <= 0:
-        raise RangingError(f"detection must have finite centre and positive radius, got ({u}, {v}, {radius_px})")
-    if not (0 <= u < w and 0 <= v < h):
-        raise RangingError(f"detection centre ({u:.1f}, {v:.1f}) lies outside the {w}x{h} depth image")
+    _check_detection(u, v, radius_px, w, h)
     rwin = max(1.0, radius_px * params.window_scale)
     u0, u1 = max(0, int(np.floor(u - rwin))), min(w, int(np.ceil(u + rwin)) + 1)
     v0, v1 = max(0, int(np.floor(v - rwin))), min(h, int(np.ceil(v + rwin)) + 1)
-    patch = depth_m[v0:v1, u0:u1]
-    vv, uu = np.mgrid[v0:v1, u0:u1]
+    fb = intr.fx * params.baseline
+    disp = depth_to_disparity(depth_m[v0:v1, u0:u1], fb)
+    return measure_window(u, v, radius_px, disp, u0, v0, intr, params)
+
+
+def measure_window(
+    u: float,
+    v: float,
+    radius_px: float,
+    disparity: np.ndarray,
+    u0: int,
+    v0: int,
+    intr: CameraIntrinsics,
+    params: RangingParams = RangingParams(),
+    *,
+    usable: np.ndarray | None = None,
+    variance_factor: np.ndarray | None = None,
+    offset_px: float = 0.0,
+    offset_var: float = 0.0,
+) -> NodeMeasurement | None:
+    """Centre of the ball at (u, v) from a disparity window whose top-left pixel is (u0, v0).
+
+    usable: pixels that had a reading (filled ones excluded); variance_factor: the temporal
+    filter's per-pixel factor; offset_px / offset_var: the disparity offset to remove and its
+    variance.
+    """
+    fb = intr.fx * params.baseline
+    hh, ww = disparity.shape
+    vv, uu = np.mgrid[v0 : v0 + hh, u0 : u0 + ww]
     d_px = np.hypot(uu - u, vv - v)
-    valid = (d_px <= rwin) & np.isfinite(patch) & (patch >= params.min_depth) & (patch <= params.max_depth)
-    if np.count_nonzero(valid) < params.min_pixels:
+    rwin = max(1.0, radius_px * params.window_scale)
+    d = disparity - np.float32(offset_px)
+    ok = (d_px <= rwin) & (disparity > 0) & (d > 0)
+    if usable is not None:
+        ok &= usable
+    z = np.zeros_like(d)
+    np.divide(fb, d, out=z, where=ok)
+    ok &= (z >= params.min_depth) & (z <= params.max_depth)
+    if np.count_nonzero(ok) < params.min_pixels:
         return None
-    z = patch[valid]
-    rho = d_px[valid] * z / intr.fx
+    # Along each pixel's ray n_i (unit), the surface is at range s_i = z_i / n_iz; at angle a from
+    # the centre ray n_c, the centre's range is s_i cos a + sqrt(r^2 - (s_i sin a)^2).
+    rays = unit_rays(intr)
+    n_i = rays[v0 : v0 + hh, u0 : u0 + ww][ok]
+    n_c = _unit_ray(u, v, intr)
+    s_i = z[ok] / n_i[:, 2]
+    cos_a = np.clip(n_i @ n_c, -1.0, 1.0)
+    sin_a = np.sqrt(1.0 - cos_a * cos_a)
     r = params.ball_radius
-    zc = z + np.sqrt(np.clip(r * r - rho * rho, 0.0, None))
-    zc = _front_cluster(zc, r, params, intr.fx)
-    if zc.size < params.min_pixels:
+    rc = s_i * cos_a + np.sqrt(np.clip(r * r - (s_i * sin_a) ** 2, 0.0, None))
+    front = _front_cluster(rc, r, params, intr.fx)
+    if front.sum() < params.min_pixels:
         return None
-    med = float(np.median(zc))
+    med = float(np.median(rc[front]))
     sigma_pix = float(stereo_depth_sigma(med, intr.fx, params))
-    mad = 1.4826 * float(np.median(np.abs(zc - med)))
-    gate = 3.0 * max(mad, sigma_pix) + 0.5 * r
-    keep = np.abs(zc - med) <= gate
+    mad = 1.4826 * float(np.median(np.abs(rc[front] - med)))
+    keep = front & (np.abs(rc - med) <= 3.0 * max(mad, sigma_pix) + 0.5 * r)
     n = int(np.count_nonzero(keep))
     if n < params.min_pixels:
         return None
-    zk = zc[keep]
-    zc_hat = float(np.median(zk))
-    spread = float(np.std(zk, ddof=1)) if n > 1 else sigma_pix
-    # Neighbouring stereo pixels share matching windows, so noise is correlated; count at most
-    # one independent sample per ~3x3 block and never trust the estimate beyond the model noise.
-    n_eff = max(1.0, n / 9.0)
-    var_z = (1.2533**2) * max(spread, sigma_pix) ** 2 / n_eff + (0.1 * r) ** 2
-    position = back_project(np.array(u), np.array(v), np.array(zc_hat), intr)
-    cov = _point_covariance(u, v, zc_hat, var_z, params.centre_sigma_px**2, intr)
+    # The window follows the detector's radius, which can exceed the ball (blooming, blur): keep
+    # only pixels inside the disc a ball of this size subtends at the range found, where the
+    # wall the anchor is mounted on cannot pass for the ball.
+    r_disc = intr.fx * r / max(float(np.mean(rc[keep])), 1e-6)
+    inner = keep & (d_px[ok] <= max(1.0, 0.9 * r_disc))
+    if np.count_nonzero(inner) >= params.min_pixels:
+        keep = inner
+        n = int(np.count_nonzero(keep))
+    range_hat = float(np.mean(rc[keep]))
+    pix = np.stack([uu[ok][keep], vv[ok][keep]], axis=1).astype(float)
+    factor = 1.0
+    if variance_factor is not None and params.temporal_variance:
+        factor = float(np.mean(variance_factor[ok][keep]))
+    dr_dd = range_hat * range_hat * float(n_c[2]) / fb
+    var_mean_d = params.pixel_disparity_variance() * factor * _correlation_sum(pix, params.disparity_corr_px) / n**2
+    var_d = var_mean_d + params.node_disparity_sigma_px**2 + offset_var
+    var_r = dr_dd**2 * var_d + params.radius_sigma**2
+    position = n_c * range_hat
+    var_lat = (range_hat * params.centre_sigma_px / intr.fx) ** 2
+    cov = var_r * np.outer(n_c, n_c) + var_lat * (np.eye(3) - np.outer(n_c, n_c))
     return NodeMeasurement(float(u), float(v), position, cov, n)
 
 
+_RAYS: dict[CameraIntrinsics, np.ndarray] = {}
+
+
+def unit_rays(intr: CameraIntrinsics) -> np.ndarray:
+    """Unit ray directions (H, W, 3) of every pixel centre, distortion removed (cached per camera)."""
+    rays = _RAYS.get(intr)
+    if rays is None:
+        rays = pixel_rays(intr)
+        rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+        _RAYS.clear()
+        _RAYS[intr] = rays
+    return rays
+
+
+def _unit_ray(u: float, v: float, intr: CameraIntrinsics) -> np.ndarray:
+    x, y = pixels_to_normalized(np.array(u), np.array(v), intr)
+    n = np.array([float(x), float(y), 1.0])
+    return n / np.linalg.norm(n)
+
+
+EXACT_CORRELATION_MAX = 160
+
+
+def _correlation_sum(pix: np.ndarray, corr_px: float) -> float:
+    """sum_ij rho(|p_i - p_j|) for noise correlated by a Gaussian of corr_px (rho = exp(-r^2 / (4 s^2))).
+
+    Exact for up to EXACT_CORRELATION_MAX pixels; beyond, each pixel's row sums to the plane's
+    integral 4 pi s^2 (capped at N), which slightly overstates it at the region's edge.
+    """
+    n = pix.shape[0]
+    if corr_px <= 0:
+        return float(n)
+    if n <= EXACT_CORRELATION_MAX:
+        diff = pix[:, None, :] - pix[None, :, :]
+        return float(np.exp(-(diff**2).sum(axis=2) / (4.0 * corr_px**2)).sum())
+    return float(n * min(n, max(1.0, 4.0 * math.pi * corr_px**2)))
+
+
 def _front_cluster(zc: np.ndarray, r: float, params: RangingParams, fx: float) -> np.ndarray:
-    """Centre-depth samples of the nearest surface: split at depth gaps wider than the ball or the noise.
+    """Mask of the centre-depth samples of the nearest surface: split at gaps wider than the ball or the noise.
 
     A window around a ball also catches the wall behind it; those samples sit a depth
     discontinuity further away, so the ball is the nearest cluster holding a fair share of pixels.
     """
-    order = np.sort(zc)
-    gap = np.maximum(2.0 * r, 3.0 * stereo_depth_sigma(order[:-1], fx, params))
-    cuts = np.flatnonzero(np.diff(order) > gap) + 1
-    need = max(params.min_pixels, int(0.15 * order.size))
-    for seg in np.split(order, cuts):
+    order = np.argsort(zc, kind="stable")
+    srt = zc[order]
+    gap = np.maximum(2.0 * r, 3.0 * stereo_depth_sigma(srt[:-1], fx, params))
+    cuts = np.flatnonzero(np.diff(srt) > gap) + 1
+    need = max(params.min_pixels, int(0.15 * srt.size))
+    mask = np.zeros(zc.size, bool)
+    for seg in np.split(np.arange(srt.size), cuts):
         if seg.size >= need:
-            return seg
-    return order[:0]
-
-
-def _point_covariance(u: float, v: float, z: float, var_z: float, var_px: float, intr: CameraIntrinsics):
-    """First-order covariance of back_project(u, v, z) for independent pixel and depth errors."""
-    jac = np.array(
-        [
-            [z / intr.fx, 0.0, (u - intr.cx) / intr.fx],
-            [0.0, z / intr.fy, (v - intr.cy) / intr.fy],
-            [0.0, 0.0, 1.0],
-        ]
-    )
-    return jac @ np.diag([var_px, var_px, var_z]) @ jac.T
+            mask[order[seg]] = True
+            return mask
+    return mask
 
 
 def measure_nodes(
@@ -143,13 +269,8 @@ def measure_nodes(
     intr: CameraIntrinsics,
     params: RangingParams = RangingParams(),
 ) -> list[NodeMeasurement | None]:
-    """Measure each (u, v, radius_px) detection; entries without enough depth are None."""
-    depth_m = np.asarray(depth_m)
-    if depth_m.ndim != 2:
-        raise RangingError(f"depth must be a 2-D image, got shape {depth_m.shape}")
-    if depth_m.shape != (intr.height, intr.width):
-        h, w = depth_m.shape
-        raise RangingError(f"depth image is {w}x{h} but camera_info says {intr.width}x{intr.height}")
+    """Measure each (u, v, radius_px) detection from raw depth (stateless); None without enough depth."""
+    depth_m = _check_depth(depth_m, intr)
     return [measure_node(u, v, r, depth_m, intr, params) for (u, v, r) in detections]
 
 
@@ -165,3 +286,232 @@ def point_range(
         return Range(0.0, float(np.trace(cov)))
     g = diff / dist
     return Range(dist, float(g @ cov @ g))
+
+
+@dataclass(frozen=True)
+class OffsetConfig:
+    """Self-calibration of a constant disparity offset (a stereo camera's commonest calibration error).
+
+    The offset biases depth by z^2 delta / (f B), which grows with range, so the anchors' surveyed
+    geometry reveals it: each frame with at least ``min_anchors`` identified anchors gives one
+    estimate from a joint fit of the camera pose and the offset; frames are fused by a Kalman
+    filter whose offset may drift by ``drift_px_per_sqrt_s``. A frame whose fit is improbable
+    (chi-square p below ``consistency_p``) or whose estimate disagrees with the running one by more
+    than ``gate_sigma`` is ignored.
+    """
+
+    prior_sigma_px: float = 0.1
+    drift_px_per_sqrt_s: float = 0.001
+    min_anchors: int = 4
+    consistency_p: float = 1e-4
+    gate_sigma: float = 4.0
+    iterations: int = 4
+
+
+class OffsetUpdate(NamedTuple):
+    """One frame's offset estimate (px) and its variance, and whether it was fused."""
+
+    estimate: float
+    variance: float
+    used: bool
+    reason: str
+
+
+class DisparityOffsetEstimator:
+    """Running estimate of the disparity offset (px) from identified anchors; see :class:`OffsetConfig`."""
+
+    def __init__(self, config: OffsetConfig = OffsetConfig()) -> None:
+        self.config = config
+        self.value = 0.0
+        self.variance = config.prior_sigma_px**2
+        self._stamp: float | None = None
+
+    def reset(self) -> None:
+        self.value, self.variance, self._stamp = 0.0, self.config.prior_sigma_px**2, None
+
+    def update(
+        self,
+        points: np.ndarray,
+        covariances: np.ndarray,
+        map_positions: np.ndarray,
+        focal_baseline: float,
+        stamp: float,
+    ) -> OffsetUpdate:
+        """Fuse one frame: anchors' centres in the camera (already corrected by the current value,
+        with covariances that include its variance) against their map positions."""
+        from scipy import stats
+
+        from minebl_ros.core.pose import PoseError, rigid_align
+
+        cfg = self.config
+        p = np.asarray(points, float).reshape(-1, 3)
+        m = np.asarray(map_positions, float).reshape(-1, 3)
+        n = len(p)
+        if self._stamp is not None and stamp > self._stamp:
+            self.variance += cfg.drift_px_per_sqrt_s**2 * (stamp - self._stamp)
+        self._stamp = stamp
+        if n < cfg.min_anchors:
+            return OffsetUpdate(float("nan"), float("nan"), False, f"{n} anchors, need {cfg.min_anchors}")
+        g = p * (p[:, 2:3] / focal_baseline)  # d p / d offset, along each ray
+        C = np.asarray(covariances, float).reshape(n, 3, 3) - self.variance * g[:, :, None] * g[:, None, :]
+        try:
+            W = np.linalg.inv(C + 1e-12 * np.eye(3))
+            T = rigid_align(m, p)  # map -> camera
+        except (np.linalg.LinAlgError, PoseError) as exc:
+            return OffsetUpdate(float("nan"), float("nan"), False, f"no fit: {exc}")
+        A, b, delta = T.rotation.copy(), T.translation.copy(), 0.0
+        for _ in range(cfg.iterations):
+            q = m @ A.T + b
+            e = q - p - g * delta
+            J = np.zeros((n, 3, 7))
+            J[:, 0, 1], J[:, 0, 2] = q[:, 2], -q[:, 1]
+            J[:, 1, 0], J[:, 1, 2] = -q[:, 2], q[:, 0]
+            J[:, 2, 0], J[:, 2, 1] = q[:, 1], -q[:, 0]
+            J[:, :, 3:6] = np.eye(3)
+            J[:, :, 6] = -g
+            H = np.einsum("nki,nkl,nlj->ij", J, W, J)
+            r = np.einsum("nki,nkl,nl->i", J, W, e)
+            try:
+                step = -np.linalg.solve(H, r)
+            except np.linalg.LinAlgError:
+                return OffsetUpdate(float("nan"), float("nan"), False, "degenerate anchor geometry")
+            w, beta = step[:3], step[3:6]
+            K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+            U, _, Vt = np.linalg.svd(np.eye(3) + K)
+            A, b = U @ Vt @ A, (np.eye(3) + K) @ b + beta
+            delta += step[6]
+        q = m @ A.T + b
+        e = q - p - g * delta
+        chi2 = float(np.einsum("ni,nij,nj->", e, W, e))
+        dof = 3 * n - 7
+        var = float(np.linalg.inv(H)[6, 6])
+        if stats.chi2.sf(chi2, dof) < cfg.consistency_p:
+            return OffsetUpdate(delta, var, False, f"anchor fit improbable (chi2 {chi2:.1f}, {dof} dof)")
+        if delta * delta > cfg.gate_sigma**2 * (var + self.variance):
+            return OffsetUpdate(delta, var, False, f"estimate {delta:+.3f} px disagrees with the running one")
+        k = self.variance / (self.variance + var)
+        self.value += k * delta
+        self.variance *= 1.0 - k
+        return OffsetUpdate(delta, var, True, "")
+
+
+class NodeRanger:
+    """Stateful ball-centre measurement: denoising (``params.denoise_mode``), offset correction, ranging.
+
+    Temporal state restarts when the stamp goes backwards (a bag looping) or jumps by more than
+    ``max_gap_s``. ``last_frame``: the full-frame chain's output of the last call (full_frame mode).
+    """
+
+    def __init__(
+        self, params: RangingParams = RangingParams(), offset: OffsetConfig = OffsetConfig(), max_gap_s: float = 0.5
+    ) -> None:
+        self.params = params
+        self.offset = DisparityOffsetEstimator(offset)
+        self.max_gap_s = max_gap_s
+        self.last_frame: DenoisedFrame | None = None
+        self._fb: float | None = None
+        self._stamp: float | None = None
+        self._nodes: NodeDenoiser | None = None
+        self._chain: DenoiseChain | None = None
+
+    def reset(self) -> None:
+        """Forget temporal state (not the offset estimate: the camera is the same)."""
+        self._nodes = self._chain = self._fb = None
+        self.last_frame = None
+
+    def measure(
+        self,
+        detections: Sequence[tuple[float, float, float]] | np.ndarray,
+        depth_m: np.ndarray,
+        intr: CameraIntrinsics,
+        stamp: float | None = None,
+    ) -> list[NodeMeasurement | None]:
+        """Measure each (u, v, radius_px) detection; entries without enough depth are None."""
+        p = self.params
+        depth_m = _check_depth(depth_m, intr)
+        dets = [tuple(float(x) for x in d[:3]) for d in detections]
+        h, w = depth_m.shape
+        for u, v, r in dets:
+            _check_detection(u, v, r, w, h)
+        if stamp is not None and self._stamp is not None:
+            if stamp < self._stamp or stamp - self._stamp > self.max_gap_s:
+                self.reset()
+        if stamp is not None:
+            self._stamp = stamp
+        fb = intr.fx * p.baseline
+        if self._fb != fb:
+            self._fb = fb
+            self._nodes = NodeDenoiser(fb, p.denoise)
+            self._chain = DenoiseChain(fb, p.denoise)
+        off, off_var = (self.offset.value, self.offset.variance) if p.estimate_offset else (0.0, 0.0)
+        kw = {"offset_px": off, "offset_var": off_var}
+        if p.denoise_mode == "raw":
+            return [measure_node_offset(u, v, r, depth_m, intr, p, off, off_var) for u, v, r in dets]
+        if p.denoise_mode == "full_frame":
+            fr = self._chain.process(depth_m)
+            self.last_frame = fr
+            usable = np.isfinite(depth_m) & (depth_m > 0)
+            out = []
+            for u, v, r in dets:
+                rwin = max(1.0, r * p.window_scale)
+                u0, u1 = max(0, int(np.floor(u - rwin))), min(w, int(np.ceil(u + rwin)) + 1)
+                v0, v1 = max(0, int(np.floor(v - rwin))), min(h, int(np.ceil(v + rwin)) + 1)
+                win = (slice(v0, v1), slice(u0, u1))
+                out.append(
+                    measure_window(
+                        u, v, r, fr.disparity[win], u0, v0, intr, p,
+                        usable=usable[win], variance_factor=fr.variance_factor[win], **kw,
+                    )
+                )  # fmt: skip
+            return out
+        out = []
+        for (u, v, r), win in zip(dets, self._nodes.process(dets, depth_m), strict=True):
+            if win is None:
+                out.append(None)
+                continue
+            out.append(
+                measure_window(
+                    u, v, r, win.disparity, win.u0, win.v0, intr, p,
+                    usable=win.valid_raw, variance_factor=win.variance_factor, **kw,
+                )
+            )  # fmt: skip
+        return out
+
+    def update_offset(
+        self, measurements: Sequence[NodeMeasurement], map_positions: np.ndarray, stamp: float
+    ) -> OffsetUpdate | None:
+        """Fuse the identified anchors of the last frame into the offset estimate (None when disabled)."""
+        if not self.params.estimate_offset or self._fb is None or not measurements:
+            return None
+        pts = np.array([mm.position for mm in measurements])
+        covs = np.array([mm.covariance for mm in measurements])
+        return self.offset.update(pts, covs, map_positions, self._fb, stamp)
+
+
+def measure_node_offset(
+    u: float,
+    v: float,
+    radius_px: float,
+    depth_m: np.ndarray,
+    intr: CameraIntrinsics,
+    params: RangingParams,
+    offset_px: float,
+    offset_var: float,
+) -> NodeMeasurement | None:
+    """:func:`measure_node` with a disparity offset removed."""
+    h, w = depth_m.shape
+    rwin = max(1.0, radius_px * params.window_scale)
+    u0, u1 = max(0, int(np.floor(u - rwin))), min(w, int(np.ceil(u + rwin)) + 1)
+    v0, v1 = max(0, int(np.floor(v - rwin))), min(h, int(np.ceil(v + rwin)) + 1)
+    disp = depth_to_disparity(depth_m[v0:v1, u0:u1], intr.fx * params.baseline)
+    return measure_window(u, v, radius_px, disp, u0, v0, intr, params, offset_px=offset_px, offset_var=offset_var)
+
+
+def _check_depth(depth_m: np.ndarray, intr: CameraIntrinsics) -> np.ndarray:
+    depth_m = np.asarray(depth_m)
+    if depth_m.ndim != 2:
+        raise RangingError(f"depth must be a 2-D image, got shape {depth_m.shape}")
+    if depth_m.shape != (intr.height, intr.width):
+        h, w = depth_m.shape
+        raise RangingError(f"depth image is {w}x{h} but camera_info says {intr.width}x{intr.height}")
+    return depth_m

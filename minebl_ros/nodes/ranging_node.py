@@ -23,8 +23,9 @@ from minebl_msgs.msg import AnchorMap, NodeDetectionArray, RangeArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.association import AnchorIdentifier, IdentifierConfig, ViewModel
 from minebl_ros.core.camera_model import CameraIntrinsics
-from minebl_ros.core.localizer import label_frame, node_ranges
-from minebl_ros.core.ranging import RangingParams, measure_nodes
+from minebl_ros.core.denoise import DenoiseChain, DenoiseParams
+from minebl_ros.core.localizer import label_frame, labelled_anchors, node_ranges
+from minebl_ros.core.ranging import DENOISE_MODES, NodeRanger, RangingParams
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
 from minebl_ros.ros import qos
@@ -34,6 +35,7 @@ from minebl_ros.ros.convert import (
     camera_info_to_intrinsics,
     detections_to_numpy,
     image_to_depth_m,
+    numpy_to_image,
     pose_to_transform,
     range_array_msg,
     stamp_to_ns,
@@ -61,6 +63,21 @@ SPECS = [
     ParamSpec("target_confirm_window", 5, "... within this many frames.", (1, 100)),
     ParamSpec("target_timeout_s", 1.0, "A target unseen this long is dropped (s).", (0.05, 60.0)),
     ParamSpec("sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)),
+    ParamSpec("disparity_corr_px", 1.0, "Correlation length of the matcher's disparity noise (px).", (0.0, 10.0)),
+    ParamSpec("centre_sigma_px", 0.15, "Detector's ball-centre error (px).", (0.0, 10.0)),
+    ParamSpec("denoise_mode", "per_node", f"Depth denoising for ranging: one of {', '.join(DENOISE_MODES)}."),
+    ParamSpec("denoise_spatial", True, "Edge-preserving spatial filter (disparity domain)."),
+    ParamSpec("spatial_alpha", 0.5, "Spatial filter smoothing alpha (librealsense's default 0.5).", (0.01, 1.0)),
+    ParamSpec("spatial_delta_px", 0.625, "Spatial filter edge threshold (px of disparity; 20/32).", (0.01, 20.0)),
+    ParamSpec("spatial_passes", 2, "Spatial filter passes.", (0, 10)),
+    ParamSpec("denoise_fill", True, "Fill holes from the farthest valid neighbour (not used for ball centres)."),
+    ParamSpec("fill_iterations", 2, "Hole-filling rounds (a hole wider than twice this stays).", (0, 50)),
+    ParamSpec("denoise_temporal", True, "Temporal filter (Eq. 2), state kept per tracked node."),
+    ParamSpec("temporal_alpha", 0.4, "Temporal filter alpha (librealsense's default 0.4).", (0.01, 1.0)),
+    ParamSpec("temporal_delta_px", 0.625, "Temporal filter edge threshold (px of disparity).", (0.01, 20.0)),
+    ParamSpec("temporal_persistence", 3, "Hold a pixel's value while valid in this many of the last 8 frames.", (0, 8)),
+    ParamSpec("estimate_disparity_offset", True, "Self-calibrate the disparity offset from identified anchors."),
+    ParamSpec("publish_denoised", False, "Also publish the full-frame denoised depth on /minebl/depth/denoised."),
 ]
 
 
@@ -71,6 +88,7 @@ class RangingConfig:
     ranging: RangingParams
     identifier: IdentifierConfig
     tracker: TrackerConfig
+    publish_denoised: bool
     sync_slop_ns: int
 
     @classmethod
@@ -83,8 +101,25 @@ class RangingConfig:
                 ball_radius=float(v["ball_radius"]),
                 baseline=float(v["baseline"]),
                 disparity_sigma_px=float(v["disparity_sigma_px"]),
+                disparity_corr_px=float(v["disparity_corr_px"]),
+                centre_sigma_px=float(v["centre_sigma_px"]),
                 max_depth=float(v["max_depth"]),
+                denoise_mode=str(v["denoise_mode"]),
+                denoise=DenoiseParams(
+                    spatial=bool(v["denoise_spatial"]),
+                    spatial_alpha=float(v["spatial_alpha"]),
+                    spatial_delta_px=float(v["spatial_delta_px"]),
+                    spatial_passes=int(v["spatial_passes"]),
+                    fill=bool(v["denoise_fill"]),
+                    fill_iterations=int(v["fill_iterations"]),
+                    temporal=bool(v["denoise_temporal"]),
+                    temporal_alpha=float(v["temporal_alpha"]),
+                    temporal_delta_px=float(v["temporal_delta_px"]),
+                    persistence=int(v["temporal_persistence"]),
+                ),
+                estimate_offset=bool(v["estimate_disparity_offset"]),
             ),
+            publish_denoised=bool(v["publish_denoised"]),
             identifier=IdentifierConfig(
                 gate_probability=float(v["gate_probability"]),
                 consistency_p=float(v["consistency_p"]),
@@ -112,6 +147,7 @@ class RangingNode(Node):
         self._params = ParamBinding(self, SPECS, RangingConfig.build, self._on_config)
         self._on_config(self._params.snapshot)
         self._pub = self.create_publisher(RangeArray, "/minebl/ranges", qos.RELIABLE)
+        self._pub_denoised = self.create_publisher(Image, "/minebl/depth/denoised", qos.SENSOR)
         self.create_subscription(NodeDetectionArray, "/minebl/detections", self._on_det, qos.RELIABLE)
         depth_ns = "/camera/camera/aligned_depth_to_color"
         self.create_subscription(Image, f"{depth_ns}/image_raw", self._on_depth, qos.SENSOR)
@@ -120,6 +156,11 @@ class RangingNode(Node):
         self.create_subscription(AnchorMap, "/minebl/anchors", self._on_anchors, qos.LATCHED)
 
     def _on_config(self, cfg: RangingConfig) -> None:
+        old = getattr(self, "_ranger", None)
+        self._ranger = NodeRanger(cfg.ranging)
+        if old is not None and old.params.baseline == cfg.ranging.baseline:
+            self._ranger.offset = old.offset  # same camera: keep its calibration
+        self._chain: DenoiseChain | None = None
         self._tracker = TargetTracker(cfg.tracker)
         self._sync = StampSynchronizer(["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns)
         self._view = None
@@ -174,18 +215,33 @@ class RangingNode(Node):
             intr = camera_info_to_intrinsics(info)
             depth_m = image_to_depth_m(depth)
             dets = detections_to_numpy(det)
-            measured = measure_nodes(dets[:, :3], depth_m, intr, cfg.ranging)
+            stamp = stamp_to_ns(det.header.stamp) * 1e-9
+            measured = self._ranger.measure(dets[:, :3], depth_m, intr, stamp)
         except (ConversionError, ValueError) as exc:
             self.get_logger().warning(f"frame skipped: {exc}", throttle_duration_sec=5.0)
             return
         measured = [m for m in measured if m is not None]
-        stamp = stamp_to_ns(det.header.stamp) * 1e-9
+        if cfg.publish_denoised:
+            self._publish_denoised(depth, depth_m, intr, cfg)
         ident = self._identifier.identify(measured, stamp, view=self._view_model(intr, cfg))
         if not ident.ok:
             self.get_logger().info(f"anchors not identified: {ident.reason}", throttle_duration_sec=5.0)
         labels = label_frame(measured, ident, self._tracker, stamp)
         ranges = node_ranges(labels.nodes, set(self._anchors.ids))
         self._pub.publish(range_array_msg(labels.nodes, ranges, det.header))
+        if labels.nodes:
+            self._ranger.update_offset(*labelled_anchors(labels.nodes, self._anchors), stamp)
+
+    def _publish_denoised(self, depth: Image, depth_m: np.ndarray, intr: CameraIntrinsics, cfg: RangingConfig) -> None:
+        """The full-frame chain's depth as 16UC1 mm on the depth image's header (its own temporal state)."""
+        frame = self._ranger.last_frame
+        if frame is None:
+            fb = intr.fx * cfg.ranging.baseline
+            if self._chain is None or self._chain.focal_baseline != fb:
+                self._chain = DenoiseChain(fb, cfg.ranging.denoise)
+            frame = self._chain.process(depth_m)
+        mm = np.clip(np.rint(frame.depth_m * 1000.0), 0, 65535).astype(np.uint16)
+        self._pub_denoised.publish(numpy_to_image(mm, "16UC1", depth.header))
 
 
 def main(args: list[str] | None = None) -> int:

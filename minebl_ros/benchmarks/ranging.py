@@ -1,0 +1,336 @@
+"""Range accuracy at ball centres and cost per frame, for raw depth, our denoising paths and librealsense's.
+
+Every method sees the same simulated frames (consecutive 30 Hz frames of each scenario, so the
+temporal filters have history) and the same detections (the classical detector's, matched to
+ground truth within half a radius); each keeps its own temporal state. Errors are of the camera
+to anchor range and of the target to anchor range, binned by the true camera distance of the
+farther node. The offset self-calibration is fed the anchors' true labels (what a correct
+identification gives the ranging node).
+
+librealsense's chain (disparity transform, spatial, temporal and hole filling filters with their
+defaults) runs in pyrealsense2 on frames injected through a software_device; our centre
+estimator then reads its output, as it reads ours.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from minebl_ros.core.anchors import AnchorMap
+from minebl_ros.core.camera_model import CameraIntrinsics, back_project
+from minebl_ros.core.detection.classical import detect_nodes
+from minebl_ros.core.ranging import NodeMeasurement, NodeRanger, RangingParams, measure_window, point_range
+from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
+from minebl_ros.core.sim.scenario import Scenario
+
+BINS = ((0.0, 2.0), (2.0, 5.0), (5.0, 8.0), (8.0, 10.0))
+SCENES = ("default", "corridor", "tunnel", "far", "dark", "clutter")
+PARAMS_DIR = Path(__file__).resolve().parents[2] / "params"
+
+
+def load_scene(name: str) -> tuple[TunnelSimulator, AnchorMap]:
+    sc = Scenario.from_dict(yaml.safe_load((PARAMS_DIR / "scenarios" / f"{name}.yaml").read_text()))
+    p = yaml.safe_load((PARAMS_DIR / sc.anchor_map).read_text())["/**"]["ros__parameters"]
+    amap = AnchorMap.from_flat(p["anchor_ids"], p["anchor_positions"], radius=p["anchor_radius"])
+    return TunnelSimulator(sc, list(amap.ids), amap.positions), amap
+
+
+@dataclass(frozen=True)
+class Observed:
+    """One detection matched to a ball: (u, v, radius_px), its truth, kind and id."""
+
+    det: tuple[float, float, float]
+    kind: str
+    id: str
+    truth_cam: np.ndarray
+
+
+def matched_detections(frame: SimFrame) -> list[Observed]:
+    """The classical detector's detections within half a radius (at least 1.5 px) of a wholly visible
+    ball inside the image, and of its size (within a factor 1.6): ranging scored given a correct detection."""
+    dets = detect_nodes(frame.color)
+    out, used = [], set()
+    for d in sorted(dets, key=lambda d: -d.score):
+        best, bd = None, np.inf
+        for k, t in enumerate(frame.visible):
+            dist = np.hypot(d.u - t.u, d.v - t.v)
+            size_ok = 0.6 < d.radius / max(t.radius_px, 1e-6) < 1.6
+            h, w = frame.depth_mm.shape
+            inside = t.radius_px + 1 <= t.u <= w - 2 - t.radius_px and t.radius_px + 1 <= t.v <= h - 2 - t.radius_px
+            near = dist < max(1.5, 0.5 * t.radius_px) and dist < bd
+            if near and size_ok and inside and k not in used and t.visible_fraction > 0.9:
+                best, bd = k, dist
+        if best is not None:
+            used.add(best)
+            t = frame.visible[best]
+            out.append(Observed((d.u, d.v, d.radius), t.kind, str(t.id), np.asarray(t.position_cam, float)))
+    return out
+
+
+def sequences(
+    scenes=SCENES, segments: int = 3, length: int = 20
+) -> Iterator[tuple[str, list, CameraIntrinsics, AnchorMap]]:
+    """(scene, [(frame, observed)], intrinsics, anchors): `segments` runs of `length` consecutive
+    frames spread over each scene's run (the time jump between runs restarts temporal state)."""
+    for name in scenes:
+        sim, amap = load_scene(name)
+        starts = np.linspace(5, max(5, sim.num_frames - length - 1), segments).astype(int)
+        frames = []
+        for k0 in starts:
+            for k in range(k0, k0 + length):
+                f = sim.frame(int(k))
+                frames.append((f, matched_detections(f)))
+        yield name, frames, sim.intrinsics, amap
+
+
+class RealSenseChain:
+    """librealsense's post-processing (pyrealsense2) on depth injected through a software_device."""
+
+    def __init__(self, intr: CameraIntrinsics, baseline_m: float = 0.095) -> None:
+        import pyrealsense2 as rs
+
+        self._rs = rs
+        self._dev = rs.software_device()
+        s = self._dev.add_sensor("Stereo Module")
+        s.add_read_only_option(rs.option.depth_units, 0.001)
+        s.add_read_only_option(rs.option.stereo_baseline, baseline_m * 1000.0)
+        ri = rs.intrinsics()
+        ri.width, ri.height = intr.width, intr.height
+        ri.fx, ri.fy, ri.ppx, ri.ppy = intr.fx, intr.fy, intr.cx, intr.cy
+        ri.model, ri.coeffs = rs.distortion.brown_conrady, [0.0] * 5
+        vs = rs.video_stream()
+        vs.type, vs.index, vs.uid, vs.fmt, vs.bpp = rs.stream.depth, 0, 1, rs.format.z16, 2
+        vs.width, vs.height, vs.fps, vs.intrinsics = intr.width, intr.height, 30, ri
+        self._profile = s.add_video_stream(vs)
+        self._sensor = s
+        self._queue = rs.frame_queue(4, keep_frames=True)
+        s.open(self._profile)
+        s.start(self._queue)
+        self._filters = [
+            rs.disparity_transform(True),
+            rs.spatial_filter(),
+            rs.temporal_filter(),
+            rs.hole_filling_filter(),
+            rs.disparity_transform(False),
+        ]
+        self._keep: list[np.ndarray] = []
+        self._n = 0
+        self.w = intr.width
+
+    def process(self, depth_mm: np.ndarray) -> tuple[np.ndarray, float]:
+        """Filtered depth (m) and the filters' time (s)."""
+        rs = self._rs
+        px = np.ascontiguousarray(depth_mm, dtype=np.uint16)
+        self._keep = [*self._keep[-7:], px]
+        fr = rs.software_video_frame()
+        fr.pixels, fr.stride, fr.bpp = px, self.w * 2, 2
+        fr.timestamp, fr.domain, fr.frame_number = 1000.0 + self._n * 33.3, rs.timestamp_domain.hardware_clock, self._n
+        fr.profile = self._profile.as_video_stream_profile()
+        self._n += 1
+        self._sensor.on_video_frame(fr)
+        f = self._queue.wait_for_frame(2000)
+        t0 = time.perf_counter()
+        for flt in self._filters:
+            f = flt.process(f)
+        dt = time.perf_counter() - t0
+        return np.asanyarray(f.get_data()).astype(np.float32) * np.float32(0.001), dt
+
+    def close(self) -> None:
+        self._sensor.stop()
+        self._sensor.close()
+
+
+def raw_median_point(det, depth_m: np.ndarray, intr: CameraIntrinsics) -> NodeMeasurement | None:
+    """The paper's reading: median raw depth over the ball's disc, back-projected (no centre correction)."""
+    u, v, r = det
+    h, w = depth_m.shape
+    u0, u1 = max(0, int(u - r)), min(w, int(np.ceil(u + r)) + 1)
+    v0, v1 = max(0, int(v - r)), min(h, int(np.ceil(v + r)) + 1)
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    patch = depth_m[v0:v1, u0:u1]
+    ok = (np.hypot(uu - u, vv - v) <= max(1.0, r)) & (patch > 0)
+    if ok.sum() < 1:
+        return None
+    z = float(np.median(patch[ok]))
+    return NodeMeasurement(u, v, back_project(np.array(u), np.array(v), np.array(z), intr), np.eye(3), int(ok.sum()))
+
+
+@dataclass
+class Method:
+    """A way from a depth frame to ball centres; keeps its own temporal state per sequence."""
+
+    name: str
+    make: Callable[[CameraIntrinsics], Callable[[np.ndarray, list, float], tuple[list, float]]]
+
+
+def _ranger_method(params: RangingParams) -> Callable:
+    def make(intr: CameraIntrinsics):
+        ranger = NodeRanger(params)
+
+        def run(depth_mm, observed, stamp, anchors=None):
+            depth = depth_mm.astype(np.float32) * np.float32(0.001)
+            t0 = time.perf_counter()
+            ms = ranger.measure([o.det for o in observed], depth, intr, stamp)
+            dt = time.perf_counter() - t0
+            if anchors is not None:
+                idx = [i for i, o in enumerate(observed) if o.kind == "anchor" and ms[i] is not None]
+                if idx:
+                    ranger.update_offset([ms[i] for i in idx], np.array([anchors[observed[i].id] for i in idx]), stamp)
+            return ms, dt
+
+        run.ranger = ranger
+        return run
+
+    return make
+
+
+def _paper_method(intr: CameraIntrinsics):
+    def run(depth_mm, observed, stamp, anchors=None):
+        depth = depth_mm.astype(np.float32) * np.float32(0.001)
+        t0 = time.perf_counter()
+        ms = [raw_median_point(o.det, depth, intr) for o in observed]
+        return ms, time.perf_counter() - t0
+
+    return run
+
+
+def _realsense_method(params: RangingParams) -> Callable:
+    def make(intr: CameraIntrinsics):
+        chain = RealSenseChain(intr, params.baseline)
+        fb = intr.fx * params.baseline
+
+        def run(depth_mm, observed, stamp, anchors=None):
+            depth, dt = chain.process(depth_mm)
+            raw_ok = depth_mm > 0
+            out = []
+            for o in observed:
+                u, v, r = o.det
+                h, w = depth.shape
+                u0, u1 = max(0, int(np.floor(u - r))), min(w, int(np.ceil(u + r)) + 1)
+                v0, v1 = max(0, int(np.floor(v - r))), min(h, int(np.ceil(v + r)) + 1)
+                z = depth[v0:v1, u0:u1]
+                disp = np.zeros_like(z)
+                np.divide(np.float32(fb), z, out=disp, where=z > 0)
+                out.append(measure_window(u, v, r, disp, u0, v0, intr, params, usable=raw_ok[v0:v1, u0:u1]))
+            return out, dt
+
+        run.close = chain.close
+        return run
+
+    return make
+
+
+def default_methods(base: RangingParams | None = None) -> list[Method]:
+    base = RangingParams() if base is None else base
+    nooff = replace(base, estimate_offset=False)
+    dn = base.denoise
+    return [
+        Method("raw median, no centre correction (paper)", _paper_method),
+        Method("raw + centre", _ranger_method(replace(nooff, denoise_mode="raw"))),
+        Method("librealsense chain + centre", _realsense_method(nooff)),
+        Method("full-frame chain + centre", _ranger_method(replace(nooff, denoise_mode="full_frame"))),
+        Method("per-node + centre", _ranger_method(replace(nooff, denoise_mode="per_node"))),
+        Method("per-node + centre + offset (default)", _ranger_method(base)),
+        Method("  ablation: no spatial", _ranger_method(replace(base, denoise=replace(dn, spatial=False)))),
+        Method("  ablation: no fill", _ranger_method(replace(base, denoise=replace(dn, fill=False)))),
+        Method("  ablation: no temporal", _ranger_method(replace(base, denoise=replace(dn, temporal=False)))),
+        Method("  ablation: no denoising (raw + centre + offset)", _ranger_method(replace(base, denoise_mode="raw"))),
+    ]
+
+
+@dataclass
+class Errors:
+    cam: list  # (distance, error, variance)
+    tgt: list
+    nees3: list
+    times: list
+
+
+def evaluate(methods: list[Method], seqs) -> dict[str, Errors]:
+    out = {m.name: Errors([], [], [], []) for m in methods}
+    for _scene, frames, intr, amap in seqs:
+        anchors = {a: amap.position(a) for a in amap.ids}
+        runs = {m.name: m.make(intr) for m in methods}
+        for f, observed in frames:
+            for name, run in runs.items():
+                ms, dt = run(f.depth_mm, observed, f.stamp, anchors)
+                _score(out[name], observed, ms)
+                out[name].times.append(dt)
+        for run in runs.values():
+            if hasattr(run, "close"):
+                run.close()
+    return out
+
+
+def _score(err: Errors, observed: list[Observed], ms: list) -> None:
+    idx = [i for i, m in enumerate(ms) if m is not None]
+    for i in idx:
+        o, m = observed[i], ms[i]
+        true = float(np.linalg.norm(o.truth_cam))
+        e3 = m.position - o.truth_cam
+        if o.kind == "anchor":
+            rng = point_range(m.position, m.covariance)
+            err.cam.append((true, rng.range - true, rng.variance))
+        try:
+            err.nees3.append((true, float(e3 @ np.linalg.solve(m.covariance, e3))))
+        except np.linalg.LinAlgError:
+            pass
+    for i in idx:
+        if observed[i].kind != "target":
+            continue
+        for j in idx:
+            if observed[j].kind != "anchor":
+                continue
+            a, b = ms[i], ms[j]
+            true = float(np.linalg.norm(observed[i].truth_cam - observed[j].truth_cam))
+            rng = point_range(a.position, a.covariance, b.position, b.covariance)
+            far = max(np.linalg.norm(observed[i].truth_cam), np.linalg.norm(observed[j].truth_cam))
+            err.tgt.append((float(far), rng.range - true, rng.variance))
+
+
+def summarise(errors: dict[str, Errors]) -> dict[str, dict[str, float]]:
+    rows = {}
+    for name, e in errors.items():
+        row: dict[str, float] = {}
+        for key, data in (("cam", e.cam), ("tgt", e.tgt)):
+            a = np.array(data, float).reshape(-1, 3)
+            for lo, hi in BINS:
+                sel = a[(a[:, 0] >= lo) & (a[:, 0] < hi)]
+                tag = f"{key}_rmse_{lo:g}-{hi:g}m"
+                row[tag] = float(np.sqrt(np.mean(sel[:, 1] ** 2))) if len(sel) else float("nan")
+                row[f"{key}_n_{lo:g}-{hi:g}m"] = int(len(sel))
+            if len(a) and not name.startswith("raw median"):
+                row[f"{key}_nees"] = float(np.mean(a[:, 1] ** 2 / a[:, 2]))
+                for lo, hi in BINS:
+                    sel = a[(a[:, 0] >= lo) & (a[:, 0] < hi)]
+                    if len(sel):
+                        row[f"{key}_nees_{lo:g}-{hi:g}m"] = float(np.mean(sel[:, 1] ** 2 / sel[:, 2]))
+        n3 = np.array(e.nees3, float).reshape(-1, 2)
+        if len(n3) and not name.startswith("raw median"):
+            row["point_nees_per_dof"] = float(np.mean(n3[:, 1]) / 3.0)
+        row["median_ms_per_frame"] = float(np.median(e.times) * 1e3)
+        rows[name] = row
+    return rows
+
+
+def run(scenes=SCENES, segments: int = 3, length: int = 20) -> dict[str, dict[str, float]]:
+    return summarise(evaluate(default_methods(), sequences(scenes, segments, length)))
+
+
+def main() -> None:
+    import json
+    import sys
+
+    scenes = sys.argv[1].split(",") if len(sys.argv) > 1 else SCENES
+    res = run(scenes, segments=int(sys.argv[2]) if len(sys.argv) > 2 else 3)
+    print(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,415 @@
+"""The paper's multi-filter cooperative depth denoising (section 3.2), in the disparity domain.
+
+Stereo noise is constant in disparity d = f B / z (sigma_d px at every range) but grows as z^2
+in depth, so the filters work on disparity, as librealsense's do, and convert back at the end:
+
+1. :func:`spatial_filter`: edge-preserving smoothing with librealsense's parameters (alpha 0.5,
+   delta 20 in its 1/32-px units = 0.625 px, two passes by default). ``method="recursive"`` is
+   librealsense's filter itself: along rows and columns, both directions per pass, y_n = alpha
+   x_n + (1 - alpha) y_(n-1) while neighbouring disparities differ by at most delta, y_n = x_n
+   across an edge or a hole; the recursion is evaluated as a truncated parallel prefix
+   (doubling) scan over whole images, exact up to a weight of ``SCAN_TOLERANCE``, but numpy
+   needs about 30 array passes per sweep for it. ``method="bilateral"`` (the default) is the
+   same smoothing as one OpenCV bilateral filter per pass: its spatial sigma is the standard
+   deviation of the recursive filter's forward-backward kernel, sqrt(2 (1 - alpha)) / alpha
+   (2 px at alpha 0.5), and its range sigma delta / 2, so disparities a delta apart weigh e^-2
+   and a hole (disparity 0) or a depth edge weighs nothing. It runs several times faster.
+2. :func:`fill_holes`: a hole takes the farthest (smallest-disparity) valid pixel among its 8
+   neighbours, as the paper's Figure 4; ``fill_iterations`` rounds, so a hole wider than twice
+   that stays a hole (denoising never invents depth where a whole region has none).
+3. :class:`TemporalFilter`: the paper's Eq. 2 exponential moving average, s_t = alpha x_t +
+   (1 - alpha) s_(t-1) where |x_t - s_(t-1)| <= delta, restarted at x_t across an edge in time;
+   a pixel with no reading keeps its last value only while it was valid in at least
+   ``persistence`` of the last 8 frames (0: never). It also tracks, per pixel, the variance factor
+   of its average relative to one frame, so the ranging can propagate it.
+
+:class:`DenoiseChain` runs the chain over a full frame; :class:`NodeDenoiser` runs the same
+filters over small windows around each detection, with temporal state kept per tracked node.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+SCAN_TOLERANCE = 1e-4
+"""Largest weight the truncated spatial scan leaves out, relative to the exact recursion."""
+
+HISTORY_BITS = 8
+_POPCOUNT = np.array([bin(i).count("1") for i in range(256)], np.uint8)
+
+
+class DenoiseError(ValueError):
+    """Parameters or images the denoising chain cannot use."""
+
+
+SPATIAL_METHODS = ("bilateral", "recursive")
+
+
+@dataclass(frozen=True)
+class DenoiseParams:
+    """Filter settings; disparities are in px (librealsense's spatial/temporal delta 20 = 0.625 px)."""
+
+    spatial: bool = True
+    spatial_method: str = "bilateral"
+    spatial_alpha: float = 0.5
+    spatial_delta_px: float = 0.625
+    spatial_passes: int = 2
+    fill: bool = True
+    fill_iterations: int = 2
+    temporal: bool = True
+    temporal_alpha: float = 0.4
+    temporal_delta_px: float = 0.625
+    persistence: int = 3
+
+    def __post_init__(self) -> None:
+        for name in ("spatial_alpha", "temporal_alpha"):
+            a = getattr(self, name)
+            if not (math.isfinite(a) and 0.0 < a <= 1.0):
+                raise DenoiseError(f"{name} must be in (0, 1], got {a}")
+        for name in ("spatial_delta_px", "temporal_delta_px"):
+            d = getattr(self, name)
+            if not (math.isfinite(d) and d > 0.0):
+                raise DenoiseError(f"{name} must be a positive number of px, got {d}")
+        if self.spatial_method not in SPATIAL_METHODS:
+            raise DenoiseError(f"spatial_method must be one of {SPATIAL_METHODS}, got {self.spatial_method!r}")
+        if not 0 <= self.spatial_passes <= 10:
+            raise DenoiseError(f"spatial_passes must be in [0, 10], got {self.spatial_passes}")
+        if not 0 <= self.fill_iterations <= 50:
+            raise DenoiseError(f"fill_iterations must be in [0, 50], got {self.fill_iterations}")
+        if not 0 <= self.persistence <= HISTORY_BITS:
+            raise DenoiseError(f"persistence must be in [0, {HISTORY_BITS}] frames, got {self.persistence}")
+
+
+def depth_to_disparity(depth_m: np.ndarray, focal_baseline: float) -> np.ndarray:
+    """Disparity (px, float32) of depth in metres; 0 where there is no valid reading."""
+    if not (math.isfinite(focal_baseline) and focal_baseline > 0):
+        raise DenoiseError(f"focal length x baseline must be positive, got {focal_baseline}")
+    z = np.asarray(depth_m, dtype=np.float32)
+    out = np.zeros(z.shape, np.float32)
+    ok = np.isfinite(z) & (z > 0)
+    np.divide(np.float32(focal_baseline), z, out=out, where=ok)
+    return out
+
+
+def disparity_to_depth(disp: np.ndarray, focal_baseline: float) -> np.ndarray:
+    """Depth (m, float32) of disparity in px; 0 where the disparity is 0."""
+    d = np.asarray(disp, dtype=np.float32)
+    out = np.zeros(d.shape, np.float32)
+    np.divide(np.float32(focal_baseline), d, out=out, where=d > 0)
+    return out
+
+
+def _scan_steps(alpha: float) -> int:
+    """Doubling steps k so that (1 - alpha)^(2^k) <= SCAN_TOLERANCE."""
+    if alpha >= 1.0:
+        return 0
+    need = math.log(SCAN_TOLERANCE) / math.log(1.0 - alpha)
+    return max(0, math.ceil(math.log2(max(need, 1.0))))
+
+
+def _recursive_rows(x: np.ndarray, alpha: float, delta: float, steps: int) -> np.ndarray:
+    """Left-to-right edge-stopped recursion along axis 1 of a C-contiguous float32 array."""
+    valid = x > 0
+    a = np.zeros_like(x)
+    link = valid[:, 1:] & valid[:, :-1] & (np.abs(x[:, 1:] - x[:, :-1]) <= np.float32(delta))
+    a[:, 1:][link] = np.float32(1.0 - alpha)
+    b = (np.float32(1.0) - a) * x
+    s = 1
+    for _ in range(steps):
+        if s >= x.shape[1]:
+            break
+        b[:, s:] += a[:, s:] * b[:, :-s]
+        a[:, s:] *= a[:, :-s]
+        s *= 2
+    # What the truncated scan leaves out (weight a) would have come from pixels that, being
+    # linked, are within a few deltas of this one: renormalising by 1 - a is exact for flat input.
+    b /= np.float32(1.0) - a
+    b[~valid] = 0.0
+    return b
+
+
+def spatial_filter(disp: np.ndarray, params: DenoiseParams = DenoiseParams()) -> np.ndarray:
+    """Edge-preserving recursive smoothing of a disparity image (0 = hole, left untouched)."""
+    x = np.array(disp, dtype=np.float32, order="C", copy=True)
+    if x.ndim != 2:
+        raise DenoiseError(f"disparity must be a 2-D image, got shape {x.shape}")
+    if x.size == 0 or params.spatial_passes == 0:
+        return x
+    al, de = params.spatial_alpha, params.spatial_delta_px
+    if params.spatial_method == "bilateral":
+        sigma_s = math.sqrt(2.0 * (1.0 - al)) / al
+        diameter = 2 * max(1, math.ceil(sigma_s)) + 1
+        holes = x <= 0
+        for _ in range(params.spatial_passes):
+            x = cv2.bilateralFilter(x, diameter, 0.5 * de, sigma_s, borderType=cv2.BORDER_REPLICATE)
+        x[holes] = 0.0
+        return x
+    steps = _scan_steps(al)
+    for _ in range(params.spatial_passes):
+        x = _recursive_rows(x, al, de, steps)
+        x = np.ascontiguousarray(_recursive_rows(np.ascontiguousarray(x[:, ::-1]), al, de, steps)[:, ::-1])
+        xt = np.ascontiguousarray(x.T)
+        xt = _recursive_rows(xt, al, de, steps)
+        xt = _recursive_rows(np.ascontiguousarray(xt[:, ::-1]), al, de, steps)[:, ::-1]
+        x = np.ascontiguousarray(xt.T)
+    return x
+
+
+_NEIGHBOURS = np.ones((3, 3), np.uint8)
+
+
+def fill_holes(disp: np.ndarray, iterations: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Fill holes with the farthest valid 8-neighbour, `iterations` rounds; returns (disparity, filled mask)."""
+    d = np.array(disp, dtype=np.float32, copy=True)
+    if d.ndim != 2:
+        raise DenoiseError(f"disparity must be a 2-D image, got shape {d.shape}")
+    filled = np.zeros(d.shape, bool)
+    if d.size == 0:
+        return d, filled
+    # Farthest = smallest disparity: with q = K - d on valid pixels and 0 on holes, the largest q
+    # among the neighbours (a dilation) is the farthest valid one, and holes never win.
+    top = np.float32(float(d.max()) + 1.0)
+    holes = d <= 0
+    for _ in range(iterations):
+        if not holes.any() or holes.all():
+            break
+        q = np.subtract(top, d)
+        q[holes] = 0.0
+        far = cv2.dilate(q, _NEIGHBOURS, borderType=cv2.BORDER_CONSTANT, borderValue=0.0)
+        new = holes & (far > 0)
+        if not new.any():
+            break
+        np.copyto(d, top - far, where=new)
+        filled |= new
+        holes &= ~new
+    return d, filled
+
+
+class TemporalFilter:
+    """Eq. 2 per pixel with an edge test in time and a persistence rule; keeps its state between frames.
+
+    ``variance_factor`` after each update: per pixel, the variance of the filtered value relative
+    to a single frame's, assuming independent frames (1 right after a restart, tending to
+    alpha / (2 - alpha) for a long unbroken run).
+    """
+
+    def __init__(self, params: DenoiseParams = DenoiseParams()) -> None:
+        self.params = params
+        self.state: np.ndarray | None = None
+        self.history: np.ndarray | None = None
+        self.variance_factor: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.state = self.history = self.variance_factor = None
+
+    def update(self, disp: np.ndarray) -> np.ndarray:
+        x = np.asarray(disp, dtype=np.float32)
+        if x.ndim != 2:
+            raise DenoiseError(f"disparity must be a 2-D image, got shape {x.shape}")
+        valid = x > 0
+        if self.state is None or self.state.shape != x.shape:
+            self.state = np.where(valid, x, np.float32(0.0)).astype(np.float32)
+            self.history = valid.astype(np.uint8)
+            self.variance_factor = np.ones(x.shape, np.float32)
+            return self.state.copy()
+        p = self.params
+        al = np.float32(p.temporal_alpha)
+        s, f = self.state, self.variance_factor
+        step = x - s
+        close = np.abs(step) <= np.float32(p.temporal_delta_px)
+        close &= valid
+        close &= s > 0
+        out = step
+        out *= al
+        out += s
+        np.copyto(out, x, where=~close)
+        hist = np.left_shift(self.history, 1, dtype=np.uint8)
+        hist |= valid
+        if p.persistence > 0:
+            hold = _POPCOUNT[hist] >= p.persistence
+            hold &= ~valid
+            np.copyto(out, s, where=hold)
+        f *= np.float32((1.0 - p.temporal_alpha) ** 2)
+        f += np.float32(p.temporal_alpha**2)
+        np.copyto(f, np.float32(1.0), where=~close)
+        self.state, self.history = out, hist
+        return out.copy()
+
+
+class DenoisedFrame(NamedTuple):
+    """Output of the chain: disparity (px) and depth (m), the mask of filled pixels, and the
+    temporal variance factor per pixel (1 where temporal filtering is off)."""
+
+    disparity: np.ndarray
+    depth_m: np.ndarray
+    filled: np.ndarray
+    variance_factor: np.ndarray
+
+
+@dataclass
+class DenoiseChain:
+    """Full-frame chain: disparity -> spatial -> fill -> temporal -> depth (stateful in time)."""
+
+    focal_baseline: float
+    params: DenoiseParams = field(default_factory=DenoiseParams)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.focal_baseline) and self.focal_baseline > 0):
+            raise DenoiseError(f"focal length x baseline must be positive, got {self.focal_baseline}")
+        self._temporal = TemporalFilter(self.params)
+
+    def reset(self) -> None:
+        self._temporal.reset()
+
+    def process(self, depth_m: np.ndarray) -> DenoisedFrame:
+        d = depth_to_disparity(depth_m, self.focal_baseline)
+        return self.process_disparity(d)
+
+    def process_disparity(self, disp: np.ndarray) -> DenoisedFrame:
+        p = self.params
+        d = spatial_filter(disp, p) if p.spatial else np.asarray(disp, np.float32)
+        filled = np.zeros(d.shape, bool)
+        if p.fill:
+            d, filled = fill_holes(d, p.fill_iterations)
+        if p.temporal:
+            d = self._temporal.update(d)
+            factor = self._temporal.variance_factor
+        else:
+            factor = np.ones(d.shape, np.float32)
+        return DenoisedFrame(d, disparity_to_depth(d, self.focal_baseline), filled, factor)
+
+
+class NodeWindow(NamedTuple):
+    """Denoised window around one detection: rows v0.. and columns u0.. of the image."""
+
+    u0: int
+    v0: int
+    disparity: np.ndarray
+    valid_raw: np.ndarray
+    filled: np.ndarray
+    variance_factor: np.ndarray
+    track: int
+
+
+@dataclass
+class _Track:
+    u: float
+    v: float
+    u0: int
+    v0: int
+    shape: tuple[int, int]
+    temporal: TemporalFilter
+    seen: int
+
+
+class NodeDenoiser:
+    """The chain over a window around each detection, temporal state per node tracked in the image.
+
+    Detections are associated with the previous frame's windows by nearest centre (gated by the
+    ball's radius plus ``gate_px``); a matched window's temporal state is shifted by the integer
+    displacement of its centre, so each node keeps its own running average while it moves.
+    Unmatched tracks are dropped; window sizes follow the radius (a change of size restarts).
+    """
+
+    def __init__(
+        self, focal_baseline: float, params: DenoiseParams = DenoiseParams(), margin_px: int = 3, gate_px: float = 3.0
+    ) -> None:
+        if not (math.isfinite(focal_baseline) and focal_baseline > 0):
+            raise DenoiseError(f"focal length x baseline must be positive, got {focal_baseline}")
+        self.focal_baseline = focal_baseline
+        self.params = params
+        self.margin_px = int(margin_px)
+        self.gate_px = float(gate_px)
+        self._tracks: dict[int, _Track] = {}
+        self._next = 0
+
+    def reset(self) -> None:
+        self._tracks.clear()
+
+    def _associate(self, dets: Sequence[tuple[float, float, float]]) -> list[int | None]:
+        out: list[int | None] = [None] * len(dets)
+        if not self._tracks:
+            return out
+        ids = list(self._tracks)
+        pairs = []
+        for i, (u, v, r) in enumerate(dets):
+            for tid in ids:
+                t = self._tracks[tid]
+                dist = math.hypot(u - t.u, v - t.v)
+                if dist <= self.gate_px + 0.5 * r:
+                    pairs.append((dist, i, tid))
+        used: set[int] = set()
+        for _, i, tid in sorted(pairs):
+            if out[i] is None and tid not in used:
+                out[i] = tid
+                used.add(tid)
+        return out
+
+    def process(self, dets: Sequence[tuple[float, float, float]], depth_m: np.ndarray) -> list[NodeWindow | None]:
+        """Denoised windows for each (u, v, radius_px) detection (None when it lies off the image)."""
+        depth_m = np.asarray(depth_m)
+        if depth_m.ndim != 2:
+            raise DenoiseError(f"depth must be a 2-D image, got shape {depth_m.shape}")
+        h, w = depth_m.shape
+        p = self.params
+        match = self._associate(dets)
+        tracks: dict[int, _Track] = {}
+        out: list[NodeWindow | None] = []
+        for (u, v, r), tid in zip(dets, match, strict=True):
+            if not (math.isfinite(u) and math.isfinite(v) and math.isfinite(r)) or not (0 <= u < w and 0 <= v < h):
+                out.append(None)
+                continue
+            half = int(math.ceil(max(1.0, r))) + self.margin_px
+            uc, vc = int(round(u)), int(round(v))
+            u0, v0 = max(0, uc - half), max(0, vc - half)
+            u1, v1 = min(w, uc + half + 1), min(h, vc + half + 1)
+            raw = depth_to_disparity(depth_m[v0:v1, u0:u1], self.focal_baseline)
+            d = spatial_filter(raw, p) if p.spatial else raw
+            filled = np.zeros(d.shape, bool)
+            if p.fill:
+                d, filled = fill_holes(d, p.fill_iterations)
+            factor = np.ones(d.shape, np.float32)
+            prev = self._tracks.get(tid) if tid is not None else None
+            if p.temporal:
+                if prev is not None and prev.shape == d.shape:
+                    temporal = prev.temporal
+                    _shift_state(temporal, prev.u0 - u0, prev.v0 - v0)
+                else:
+                    temporal = TemporalFilter(p)
+                d = temporal.update(d)
+                factor = temporal.variance_factor.copy()
+            else:
+                temporal = TemporalFilter(p)
+            if tid is None or tid in tracks:
+                tid = self._next
+                self._next += 1
+            tracks[tid] = _Track(u, v, u0, v0, d.shape, temporal, (prev.seen + 1) if prev else 1)
+            out.append(NodeWindow(u0, v0, d, raw > 0, filled, factor, tid))
+        self._tracks = tracks
+        return out
+
+
+def _shift_state(tf: TemporalFilter, du: int, dv: int) -> None:
+    """Move a window's temporal state by (du, dv) px: the old origin minus the new one."""
+    if tf.state is None or (du == 0 and dv == 0):
+        return
+    tf.state = _shifted(tf.state, du, dv, 0.0)
+    tf.history = _shifted(tf.history, du, dv, 0)
+    tf.variance_factor = _shifted(tf.variance_factor, du, dv, 1.0)
+
+
+def _shifted(a: np.ndarray, du: int, dv: int, fill: float) -> np.ndarray:
+    """out[y, x] = a[y - dv, x - du] where that lies inside, else fill."""
+    h, w = a.shape
+    out = np.full_like(a, fill)
+    ys, yd = (slice(0, h - dv), slice(dv, h)) if dv >= 0 else (slice(-dv, h), slice(0, h + dv))
+    xs, xd = (slice(0, w - du), slice(du, w)) if du >= 0 else (slice(-du, w), slice(0, w + du))
+    if abs(du) < w and abs(dv) < h:
+        out[yd, xd] = a[ys, xs]
+    return out

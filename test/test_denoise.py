@@ -1,0 +1,144 @@
+"""Disparity-domain denoising: spatial (both methods), fill, temporal, full-frame chain and per-node windows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from minebl_ros.core.denoise import (
+    DenoiseChain,
+    DenoiseError,
+    DenoiseParams,
+    NodeDenoiser,
+    TemporalFilter,
+    depth_to_disparity,
+    disparity_to_depth,
+    fill_holes,
+    spatial_filter,
+)
+
+FB = 40.0
+
+
+def _exact_rows(x: np.ndarray, alpha: float, delta: float) -> np.ndarray:
+    """librealsense-style recursion, left to right, by plain loops (the reference)."""
+    y = x.astype(float).copy()
+    for r in range(x.shape[0]):
+        for n in range(1, x.shape[1]):
+            if x[r, n] > 0 and x[r, n - 1] > 0 and abs(x[r, n] - x[r, n - 1]) <= delta:
+                y[r, n] = alpha * x[r, n] + (1 - alpha) * y[r, n - 1]
+    return y
+
+
+def test_disparity_round_trip_and_holes() -> None:
+    z = np.array([[1.0, 2.0, 0.0, np.nan, np.inf]], np.float32)
+    d = depth_to_disparity(z, FB)
+    assert d[0, 0] == pytest.approx(40.0) and d[0, 1] == pytest.approx(20.0)
+    assert (d[0, 2:] == 0).all()
+    back = disparity_to_depth(d, FB)
+    np.testing.assert_allclose(back[0, :2], [1.0, 2.0], rtol=1e-6)
+    assert (back[0, 2:] == 0).all()
+
+
+def test_recursive_scan_matches_the_sequential_recursion() -> None:
+    rng = np.random.default_rng(0)
+    x = (10 + rng.normal(0, 0.2, (6, 80))).astype(np.float32)
+    x[:, 40:] += 5.0  # an edge
+    x[2, 10:13] = 0.0  # a hole
+    p = DenoiseParams(spatial_method="recursive", spatial_passes=1)
+    from minebl_ros.core.denoise import _recursive_rows, _scan_steps
+
+    got = _recursive_rows(np.ascontiguousarray(x), p.spatial_alpha, p.spatial_delta_px, _scan_steps(p.spatial_alpha))
+    want = _exact_rows(x, p.spatial_alpha, p.spatial_delta_px)
+    np.testing.assert_allclose(got, want, atol=1e-3)
+
+
+@pytest.mark.parametrize("method", ["bilateral", "recursive"])
+def test_spatial_smooths_flat_regions_and_keeps_edges_and_holes(method: str) -> None:
+    rng = np.random.default_rng(1)
+    truth = np.full((60, 80), 10.0, np.float32)
+    truth[:, 40:] = 14.0
+    x = truth + rng.normal(0, 0.08, truth.shape).astype(np.float32)
+    x[30, 20] = 0.0
+    y = spatial_filter(x, DenoiseParams(spatial_method=method))
+    assert y[30, 20] == 0.0
+    flat = np.zeros(truth.shape, bool)
+    flat[5:55, 5:35] = True
+    flat[30, 20] = False
+    assert np.std(y[flat] - truth[flat]) < 0.5 * np.std(x[flat] - truth[flat])
+    # the edge stays a step: the columns next to it keep their own side's level
+    assert abs(float(np.mean(y[:, 39])) - 10.0) < 0.05 and abs(float(np.mean(y[:, 40])) - 14.0) < 0.05
+
+
+def test_fill_takes_the_farthest_neighbour_and_leaves_wide_holes() -> None:
+    d = np.full((20, 20), 10.0, np.float32)
+    d[5, 5] = 0.0
+    d[5, 6] = 8.0  # farther (smaller disparity) neighbour
+    d[10:20, 10:20] = 0.0  # a region with no depth at all, wider than the fill reach
+    out, filled = fill_holes(d, iterations=2)
+    assert out[5, 5] == pytest.approx(8.0) and filled[5, 5]
+    assert (out[15:20, 15:20] == 0).all()
+    assert not filled[d > 0].any()
+    empty, f2 = fill_holes(np.zeros((8, 8), np.float32))
+    assert (empty == 0).all() and not f2.any()
+
+
+def test_temporal_average_restart_and_persistence() -> None:
+    tf = TemporalFilter(DenoiseParams(temporal_alpha=0.5, temporal_delta_px=0.5, persistence=2))
+    a = np.array([[10.0, 10.0, 10.0]], np.float32)
+    tf.update(a)
+    out = tf.update(np.array([[10.2, 12.0, 10.0]], np.float32))
+    assert out[0, 0] == pytest.approx(10.1)  # Eq. 2 blend
+    assert out[0, 1] == pytest.approx(12.0)  # an edge in time restarts
+    assert tf.variance_factor[0, 0] == pytest.approx(0.5) and tf.variance_factor[0, 1] == 1.0
+    missing = np.array([[0.0, 12.0, 0.0]], np.float32)
+    for _ in range(6):  # valid in 2 of the last 8 frames: held
+        assert tf.update(missing)[0, 0] == pytest.approx(10.1)
+    assert tf.update(missing)[0, 0] == 0.0  # only 1 of the last 8: dropped
+
+
+def test_chain_reduces_noise_without_inventing_depth() -> None:
+    rng = np.random.default_rng(2)
+    z = np.full((48, 64), 4.0, np.float32)
+    z[:, :8] = 0.0  # a strip with no depth
+    chain = DenoiseChain(FB)
+    errs = []
+    for _ in range(6):
+        noisy = z + (z**2 * 0.08 / FB * rng.normal(size=z.shape)).astype(np.float32) * (z > 0)
+        out = chain.process(noisy)
+        errs.append(np.std(out.depth_m[:, 16:] - 4.0))
+    assert (out.depth_m[:, :6] == 0).all()
+    assert errs[-1] < 0.5 * np.std(noisy[:, 16:] - 4.0)
+
+
+def test_node_windows_keep_state_per_node_while_they_move() -> None:
+    rng = np.random.default_rng(3)
+    nd = NodeDenoiser(FB)
+    tracks = []
+    for k in range(5):
+        z = np.full((60, 80), 5.0, np.float32) + rng.normal(0, 0.05, (60, 80)).astype(np.float32)
+        wins = nd.process([(20.0 + k, 30.0, 3.0), (60.0, 15.0 + 0.4 * k, 2.0)], z)
+        tracks.append([w.track for w in wins])
+        assert all(w.disparity.shape == wins[0].disparity.shape for w in wins[:1])
+    assert all(t == tracks[0] for t in tracks)
+    assert wins[0].variance_factor.mean() < 0.6  # averaged over frames
+    # a detection far from every window starts a new track
+    other = nd.process([(5.0, 5.0, 2.0)], np.full((60, 80), 5.0, np.float32))
+    assert other[0].track not in tracks[0]
+    assert nd.process([(500.0, 5.0, 2.0)], np.full((60, 80), 5.0, np.float32)) == [None]
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"spatial_alpha": 0.0}, {"temporal_delta_px": -1.0}, {"spatial_passes": 11}, {"spatial_method": "median"}],
+)
+def test_bad_parameters_name_the_fault(kwargs: dict) -> None:
+    with pytest.raises(DenoiseError, match=next(iter(kwargs))):
+        DenoiseParams(**kwargs)
+
+
+def test_bad_images_raise_denoise_error() -> None:
+    with pytest.raises(DenoiseError):
+        spatial_filter(np.zeros((2, 2, 2), np.float32))
+    with pytest.raises(DenoiseError):
+        DenoiseChain(0.0)
