@@ -20,6 +20,8 @@ import cv2
 import numpy as np
 import yaml
 
+from minebl_ros.benchmarks import detection as detection_benchmark
+from minebl_ros.benchmarks import ranging as ranging_benchmark
 from minebl_ros.benchmarks import solvers as solver_benchmarks
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.offline import OfflineConfig, run_offline
@@ -270,6 +272,8 @@ def run(out_root: Path) -> int:
     paper = solver_benchmarks.run(out_root / "bench")
     live = bench_live()
     simulator = bench_simulator()
+    detection = detection_benchmark.run()
+    ranging = ranging_benchmark.bench()
     machine = _machine()
     try:
         commit = subprocess.run(
@@ -291,6 +295,8 @@ def run(out_root: Path) -> int:
         "stage_latency_848x480": stages,
         "live_pipeline_dds": live,
         "simulator_render": simulator,
+        "detection_heldout": detection,
+        "ranging_denoise": ranging,
     }
     (out_root / "bench").mkdir(exist_ok=True)
     (out_root / "bench" / "results.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -366,6 +372,8 @@ def write_markdown(results: dict, out_root: Path) -> None:
         "",
         _table({"default scenario": live}, list(live)),
         "",
+        *(detection_benchmark.markdown(results["detection_heldout"]) if "detection_heldout" in results else []),
+        *(ranging_benchmark.markdown(results["ranging_denoise"]) if "ranging_denoise" in results else []),
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))

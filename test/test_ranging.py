@@ -128,7 +128,8 @@ def test_offset_estimator_recovers_a_disparity_offset() -> None:
         sig = z**2 * 0.02 / fb
         meas = pts / pts[:, 2:3] * (z + rng.normal(0, sig))[:, None]
         g = meas * (meas[:, 2:3] / fb)
-        covs = np.array([np.diag([1e-6, 1e-6, s**2]) + est.variance * np.outer(gi, gi) for s, gi in zip(sig, g)])
+        common = est.variance * g[:, :, None] * g[:, None, :]
+        covs = np.array([np.diag([1e-6, 1e-6, s**2]) for s in sig]) + common
         est.update(meas, covs, anchors, fb, 0.1 * k)
     assert est.value == pytest.approx(0.05, abs=4 * est.variance**0.5 + 0.002)
     assert est.variance**0.5 < 0.01

@@ -334,3 +334,113 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def timing(scene: str = "tunnel", frames: int = 30, nodes: int = 12) -> dict[str, dict[str, float]]:
+    """Milliseconds per 848x480 frame: full-frame chain vs librealsense's, per-node path for `nodes` balls.
+
+    The per-node windows sit on the frame's detected balls, topped up with windows on random
+    valid pixels to make `nodes`; "per-node ranging" adds the centre estimates to the filters.
+    """
+    from minebl_ros.core.denoise import DenoiseChain, NodeDenoiser
+
+    sim, _ = load_scene(scene)
+    intr = sim.intrinsics
+    params = RangingParams()
+    fb = intr.fx * params.baseline
+    chain, nd, rs_chain = DenoiseChain(fb, params.denoise), NodeDenoiser(fb, params.denoise), RealSenseChain(intr)
+    ranger = NodeRanger(params)
+    rng = np.random.default_rng(0)
+    t_full, t_rs, t_node, t_rang = [], [], [], []
+    dets: list[tuple[float, float, float]] = []
+    for k in range(frames):
+        f = sim.frame(20 + k)
+        depth = f.depth_mm.astype(np.float32) * np.float32(0.001)
+        if k == 0:
+            dets = [o.det for o in matched_detections(f)][:nodes]
+            while len(dets) < nodes:
+                dets.append((float(rng.uniform(20, intr.width - 20)), float(rng.uniform(20, intr.height - 20)), 3.0))
+        t0 = time.perf_counter()
+        chain.process(depth)
+        t1 = time.perf_counter()
+        nd.process(dets, depth)
+        t2 = time.perf_counter()
+        ranger.measure(dets, depth, intr, f.stamp)
+        t3 = time.perf_counter()
+        _, dt_rs = rs_chain.process(f.depth_mm)
+        t_full.append(t1 - t0)
+        t_node.append(t2 - t1)
+        t_rang.append(t3 - t2)
+        t_rs.append(dt_rs)
+    rs_chain.close()
+    rs_med = float(np.median(t_rs))
+
+    def row(t: list[float]) -> dict[str, float]:
+        a = np.array(t[3:])
+        return {
+            "median_ms": float(np.median(a) * 1e3),
+            "p99_ms": float(np.percentile(a, 99) * 1e3),
+            "ratio_vs_librealsense": float(np.median(a) / rs_med),
+        }
+
+    return {
+        "librealsense chain (disparity, spatial, temporal, hole fill, depth)": row(t_rs),
+        "full-frame chain (ours, bilateral spatial)": row(t_full),
+        f"per-node filters, {nodes} nodes": row(t_node),
+        f"per-node ranging (filters + centres), {nodes} nodes": row(t_rang),
+    }
+
+
+def bench() -> dict[str, dict]:
+    """What `make bench` records: range errors per method and bin, and the filters' cost per frame."""
+    return {"ranges": run(), "timing": timing()}
+
+
+def _fmt(x: float, scale: float = 1.0) -> str:
+    return "" if x != x else f"{x * scale:.3g}"
+
+
+def markdown(res: dict) -> list[str]:
+    """BENCHMARKS.md section for :func:`bench`'s figures."""
+    rows, tm = res["ranges"], res["timing"]
+    bins = [f"{lo:g}-{hi:g}m" for lo, hi in BINS]
+    out = [
+        "## Ranging at ball centres: raw depth, our denoising, librealsense's filters",
+        "",
+        "Same frames for every method: 3 runs of 20 consecutive 30 Hz frames in each of the six scenarios,",
+        "the classical detector's detections matched to wholly visible balls. RMSE (cm) of the camera to",
+        "anchor range and of the target to anchor range, by the true distance of the farther node;",
+        "NEES: mean squared error over the reported variance (calibrated: 0.5 to 2). Targets: at most",
+        "3 cm within 5 m, 10 cm within 10 m (the paper: below 10 and 25 cm).",
+        "",
+        "| method | "
+        + " | ".join(f"camera {b}" for b in bins)
+        + " | "
+        + " | ".join(f"target {b}" for b in bins)
+        + " | range NEES | target NEES | point NEES/dof | ms/frame |",
+        "|---|" + "---|" * (2 * len(bins) + 4),
+    ]
+    for name, r in rows.items():
+        cells = [_fmt(r.get(f"cam_rmse_{b}", float("nan")), 100) for b in bins]
+        cells += [_fmt(r.get(f"tgt_rmse_{b}", float("nan")), 100) for b in bins]
+        cells += [_fmt(r.get(k, float("nan"))) for k in ("cam_nees", "tgt_nees", "point_nees_per_dof")]
+        cells.append(_fmt(r["median_ms_per_frame"]))
+        out.append(f"| {name.strip()} | " + " | ".join(cells) + " |")
+    any_row = next(iter(rows.values()))
+    out += [
+        "",
+        "Samples per bin (camera ranges): "
+        + ", ".join(f"{b}: {any_row.get(f'cam_n_{b}', 0)}" for b in bins)
+        + "; (target ranges): "
+        + ", ".join(f"{b}: {any_row.get(f'tgt_n_{b}', 0)}" for b in bins)
+        + ".",
+        "",
+        "### Denoising cost per 848x480 frame (one thread; peer: librealsense's chain in pyrealsense2)",
+        "",
+        "| stage | median ms | p99 ms | ratio vs librealsense |",
+        "|---|---|---|---|",
+    ]
+    for name, r in tm.items():
+        out.append(f"| {name} | {r['median_ms']:.3g} | {r['p99_ms']:.3g} | {r['ratio_vs_librealsense']:.3g} |")
+    out.append("")
+    return out

@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from minebl_ros.core.camera_model import CameraIntrinsics, pixel_rays, pixels_to_normalized
+from minebl_ros.core.camera_model import CameraIntrinsics, pixel_rays
 from minebl_ros.core.denoise import DenoiseChain, DenoisedFrame, DenoiseParams, NodeDenoiser, depth_to_disparity
 
 D455_BASELINE_M = 0.095
@@ -221,12 +221,18 @@ def unit_rays(intr: CameraIntrinsics) -> np.ndarray:
 
 
 def _unit_ray(u: float, v: float, intr: CameraIntrinsics) -> np.ndarray:
-    x, y = pixels_to_normalized(np.array(u), np.array(v), intr)
-    n = np.array([float(x), float(y), 1.0])
+    """Unit ray through sub-pixel (u, v), bilinear in the cached per-pixel rays."""
+    rays = unit_rays(intr)
+    h, w = rays.shape[:2]
+    u0, v0 = min(max(int(u), 0), w - 2), min(max(int(v), 0), h - 2)
+    fu, fv = u - u0, v - v0
+    top = (1 - fu) * rays[v0, u0] + fu * rays[v0, u0 + 1]
+    bot = (1 - fu) * rays[v0 + 1, u0] + fu * rays[v0 + 1, u0 + 1]
+    n = (1 - fv) * top + fv * bot
     return n / np.linalg.norm(n)
 
 
-EXACT_CORRELATION_MAX = 160
+EXACT_CORRELATION_MAX = 64
 
 
 def _correlation_sum(pix: np.ndarray, corr_px: float) -> float:
