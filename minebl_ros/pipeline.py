@@ -109,13 +109,14 @@ class Pipeline:
             out = open(self.log_dir / f"{node}.log", mode)  # noqa: SIM115 - closed in stop()
             self._logs.append(out)
         cmd = node_command(node, self.param_files, self.overrides.get(node))
+        env = {**self.env, "MINEBL_SUPERVISOR_PID": str(os.getpid())}  # nodes die with us (ros.runtime)
         if not warm:
-            return subprocess.Popen(cmd, env=self.env, stdout=out, stderr=subprocess.STDOUT)
+            return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
         r, w = os.pipe()
         cmd[1:3] = ["-m", "minebl_ros.ros.warm", "--ready-fd", str(w), f"minebl_ros.nodes.{node}"]
         try:
             proc = subprocess.Popen(
-                cmd, env=self.env, stdin=subprocess.PIPE, stdout=out, stderr=subprocess.STDOUT, text=True, pass_fds=(w,)
+                cmd, env=env, stdin=subprocess.PIPE, stdout=out, stderr=subprocess.STDOUT, text=True, pass_fds=(w,)
             )
         finally:
             os.close(w)

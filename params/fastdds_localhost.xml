@@ -28,6 +28,16 @@
   </transport_descriptors>
   <participant profile_name="minebl_localhost" is_default_profile="true">
     <rtps>
+      <!-- A participant that restarts (minebl run after a crash) is often matched only at the next
+           periodic announcement, not by its initial ones: announce every 0.5 s (default 3 s), and
+           forget a dead participant after 4 s (default 20 s). Measured: a killed node's poses
+           came back after up to 3.3 s with the defaults, under 1.3 s with these. -->
+      <builtin>
+        <discovery_config>
+          <leaseDuration><sec>4</sec><nanosec>0</nanosec></leaseDuration>
+          <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
       <useBuiltinTransports>false</useBuiltinTransports>
       <userTransports>
         <transport_id>minebl_shm</transport_id>

@@ -169,8 +169,36 @@ def test_minebl_run_stops_its_nodes_on_sigterm(tmp_path) -> None:
         out, _ = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
-            proc.kill()
+            proc.kill()  # its nodes get SIGTERM from the kernel (ros.runtime.die_with_supervisor)
+            proc.wait()
     assert proc.returncode == 0, out
     for pid in pids:  # no orphaned node
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+def test_nodes_die_with_a_killed_minebl_run(tmp_path) -> None:
+    env = ros_env(DOMAIN)
+    cmd = [sys.executable, "-m", "minebl_ros.cli", "run", "--no-camera", "--log-dir", str(tmp_path)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        first = proc.stdout.readline()
+        pids = [int(m) for m in re.findall(r"pid (\d+)", first)]
+        assert len(pids) == 3, first
+    finally:
+        proc.kill()
+        proc.wait()
+
+    def alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        # A zombie is dead too (reaped by init later).
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ", 1)[1][0] != "Z"
+
+    deadline = time.monotonic() + 15.0
+    while any(alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)  # polling process state; nothing to wait on for a non-child
+    assert not any(alive(p) for p in pids), f"orphaned nodes {[p for p in pids if alive(p)]}"

@@ -36,6 +36,9 @@ def _run(argv: list[str]) -> int:
     if not argv:
         raise WarmStartError("usage: python -m minebl_ros.ros.warm [--ready-fd FD] <module> [--ros-args ...]")
     module_name, node_args = argv[0], argv[1:]
+    from minebl_ros.ros.runtime import die_with_supervisor
+
+    die_with_supervisor()
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:
