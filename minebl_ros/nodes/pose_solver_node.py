@@ -10,9 +10,11 @@ fixed camera_in_base extrinsic. Targets are located by multilateration of their 
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -22,17 +24,21 @@ from visualization_msgs.msg import MarkerArray
 from minebl_msgs.msg import AnchorMap, RangeArray, TargetArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.anchors import degeneracy
-from minebl_ros.core.localizer import POSE_METHODS, solve_frame
+from minebl_ros.core.localizer import POSE_METHODS, LocalizerError, solve_frame
 from minebl_ros.core.solver import METHODS
 from minebl_ros.core.transforms import Transform
+from minebl_ros.ros import diagnostics as diag
 from minebl_ros.ros import qos
 from minebl_ros.ros.convert import (
+    ConversionError,
     anchor_map_msg,
     pose_with_covariance,
     range_array_from_msg,
+    stamp_to_ns,
     target_array,
     target_msg,
 )
+from minebl_ros.ros.inputs import InputError, LagGate
 from minebl_ros.ros.markers import anchor_markers, pose_and_target_markers
 from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty, workspace_from
 from minebl_ros.ros.runtime import spin_node
@@ -48,6 +54,8 @@ SPECS = [
     ParamSpec("workspace_max", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Working volume high corner x y z (m)."),
     ParamSpec("min_anchors", 4, "Anchors needed before a pose is published.", (4, 64)),
     ParamSpec("map_frame", "map", "Frame of the published pose, targets and anchors."),
+    ParamSpec("max_input_age", 0.5, "Ranges arriving this much later than usual (s) are stale: no pose.", (0.01, 60.0)),
+    ParamSpec("stale_after", 0.5, "Diagnostics turn STALE when no ranges came for this long (s).", (0.05, 60.0)),
 ]
 
 
@@ -60,6 +68,8 @@ class SolverConfig:
     workspace: tuple | None
     min_anchors: int
     map_frame: str
+    max_input_age: float
+    stale_after: float
 
     @classmethod
     def build(cls, v: dict[str, Any]) -> SolverConfig:
@@ -79,6 +89,8 @@ class SolverConfig:
             workspace=workspace_from(list(v["workspace_min"]), list(v["workspace_max"])),
             min_anchors=int(v["min_anchors"]),
             map_frame=v["map_frame"],
+            max_input_age=float(v["max_input_age"]),
+            stale_after=float(v["stale_after"]),
         )
 
 
@@ -90,15 +102,28 @@ class PoseSolverNode(Node):
         self._target_pub = self.create_publisher(TargetArray, "/minebl/targets", qos.RELIABLE)
         self._marker_pub = self.create_publisher(MarkerArray, "/minebl/markers", qos.RELIABLE)
         self._anchor_marker_pub = self.create_publisher(MarkerArray, "/minebl/markers/anchors", qos.LATCHED)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
+        self.health = diag.NodeHealth(f"{self.get_name()}: pose", self.get_logger(), ("/minebl/ranges",))
+        self._map_state = "none"
         self._params = ParamBinding(self, SPECS, SolverConfig.build, self._on_config)
         self._on_config(self._params.snapshot)
         self.create_subscription(RangeArray, "/minebl/ranges", self._on_ranges, qos.RELIABLE)
+        # 4 Hz, so STALE shows within stale_after + 0.25 s of the last input.
+        self.create_timer(0.25, self._publish_diagnostics)
+
+    def _publish_diagnostics(self) -> None:
+        self.health.values["anchor map"] = self._map_state
+        self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), self.health.status()))
 
     def _on_config(self, cfg: SolverConfig) -> None:
+        self._lag = LagGate(cfg.max_input_age)
+        self.health.stale_after_s = cfg.stale_after
         if cfg.anchors is None:
+            self._map_state = "none"
             self.get_logger().warning("no anchor map set (anchor_ids / anchor_positions are empty)")
             return
         deg = degeneracy(cfg.anchors.positions)
+        self._map_state = f"{len(cfg.anchors)} anchors, {deg.kind}"
         if deg.kind != "ok":
             self.get_logger().warning(f"anchor map is {deg.kind}: {deg.message}")
         header = Header(frame_id=cfg.map_frame, stamp=self.get_clock().now().to_msg())
@@ -107,12 +132,19 @@ class PoseSolverNode(Node):
         self.get_logger().info(f"anchor map in force: {len(cfg.anchors)} anchors")
 
     def _on_ranges(self, msg: RangeArray) -> None:
+        t0 = time.perf_counter()
+        self.health.input("/minebl/ranges")
         cfg = self._params.snapshot
         if cfg.anchors is None:
-            self.get_logger().warning("no pose: no anchor map is set", throttle_duration_sec=5.0)
+            self.health.fault("no_anchor_map", "no pose: no anchor map is set", diag.ERROR)
             return
         try:
+            self._lag.check(stamp_to_ns(msg.header.stamp), self.get_clock().now().nanoseconds)
             nodes, ranges = range_array_from_msg(msg)
+        except (InputError, ConversionError) as exc:
+            self.health.fault(getattr(exc, "fault", "bad_ranges"), f"no pose: {exc}")
+            return
+        try:
             pose, targets = solve_frame(
                 nodes,
                 ranges,
@@ -123,8 +155,15 @@ class PoseSolverNode(Node):
                 min_anchors=cfg.min_anchors,
                 workspace=cfg.workspace,
             )
-        except ValueError as exc:
-            self.get_logger().info(f"no pose: {exc}", throttle_duration_sec=5.0)
+        except LocalizerError as exc:
+            # An expected outcome (too few anchors in view, labels refused): a reason, not a fault.
+            anchors = sum(1 for n in nodes if n.id in cfg.anchors.ids)
+            self.health.values["anchors visible"] = anchors
+            deg = "" if self._map_state.endswith(", ok") else f" (anchor map: {self._map_state})"
+            self.health.no_output(f"no pose: {exc}{deg}")
+            return
+        except ValueError as exc:  # the core refused the measurements (covariance, degenerate geometry)
+            self.health.fault("solver_input", f"no pose: {exc}")
             return
         header = Header(frame_id=cfg.map_frame, stamp=msg.header.stamp)
         self._pose_pub.publish(pose_with_covariance(pose.base_in_map, pose.covariance, header))
@@ -135,6 +174,11 @@ class PoseSolverNode(Node):
             )
         )
         self._marker_pub.publish(pose_and_target_markers(pose.base_in_map, targets, header))
+        self.health.output("/minebl/pose")
+        self.health.processing(time.perf_counter() - t0)
+        self.health.values["anchors visible"] = pose.num_anchors
+        self.health.values["solver residual (m)"] = float(pose.residual)
+        self.health.values["targets"] = len(targets)
 
 
 def main(args: list[str] | None = None) -> int:

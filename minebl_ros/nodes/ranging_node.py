@@ -10,10 +10,12 @@ when two assignments fit comparably well, nothing is labelled and the reason is 
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -28,13 +30,12 @@ from minebl_ros.core.localizer import label_frame, labelled_anchors, node_ranges
 from minebl_ros.core.ranging import DENOISE_MODES, NodeRanger, RangingParams
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
-from minebl_ros.ros import qos
+from minebl_ros.ros import diagnostics as diag
+from minebl_ros.ros import inputs, qos
 from minebl_ros.ros.convert import (
     ConversionError,
     anchor_map_from_msg,
-    camera_info_to_intrinsics,
     detections_to_numpy,
-    image_to_depth_m,
     numpy_to_image,
     pose_to_transform,
     range_array_msg,
@@ -144,6 +145,8 @@ class RangingNode(Node):
         self._anchors: CoreAnchorMap | None = None
         self._identifier: AnchorIdentifier | None = None
         self._view: tuple[CameraIntrinsics, ViewModel] | None = None
+        self.health = diag.NodeHealth(f"{self.get_name()}: ranging", self.get_logger(), ("det", "depth", "info"))
+        self._color_size: tuple[int, int] | None = None
         self._params = ParamBinding(self, SPECS, RangingConfig.build, self._on_config)
         self._on_config(self._params.snapshot)
         self._pub = self.create_publisher(RangeArray, "/minebl/ranges", qos.RELIABLE)
@@ -154,6 +157,10 @@ class RangingNode(Node):
         self.create_subscription(CameraInfo, f"{depth_ns}/camera_info", self._on_info, qos.SENSOR)
         self.create_subscription(PoseWithCovarianceStamped, "/minebl/pose", self._on_pose, qos.RELIABLE)
         self.create_subscription(AnchorMap, "/minebl/anchors", self._on_anchors, qos.LATCHED)
+        # Input validation and diagnostics (ros.inputs, ros.diagnostics): colour size for the alignment check.
+        self.create_subscription(CameraInfo, "/camera/camera/color/camera_info", self._on_color_info, qos.SENSOR)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
+        self.create_timer(0.5, self._publish_diagnostics)
 
     def _on_config(self, cfg: RangingConfig) -> None:
         old = getattr(self, "_ranger", None)
@@ -162,19 +169,39 @@ class RangingNode(Node):
             self._ranger.offset = old.offset  # same camera: keep its calibration
         self._chain: DenoiseChain | None = None
         self._tracker = TargetTracker(cfg.tracker)
-        self._sync = StampSynchronizer(["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns)
+        self._sync = StampSynchronizer(
+            ["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns, on_event=self._on_sync_event
+        )
         self._view = None
         if self._anchors is not None:
             self._identifier = AnchorIdentifier(self._anchors, cfg.camera_in_base, cfg.identifier, cfg.initial_pose)
 
     def _on_det(self, msg: NodeDetectionArray) -> None:
+        self.health.input("det")
         self._sync.add("det", stamp_to_ns(msg.header.stamp), msg)
 
     def _on_depth(self, msg: Image) -> None:
+        self.health.input("depth")
         self._sync.add("depth", stamp_to_ns(msg.header.stamp), msg)
 
     def _on_info(self, msg: CameraInfo) -> None:
+        self.health.input("info")
         self._sync.add("info", stamp_to_ns(msg.header.stamp), msg)
+
+    def _on_color_info(self, msg: CameraInfo) -> None:
+        self._color_size = (int(msg.width), int(msg.height)) if msg.width and msg.height else None
+
+    def _on_sync_event(self, kind: str, message: str) -> None:
+        """Time faults of the synchroniser; a bag loop or a jump drops every state predicted over time."""
+        self.health.fault(kind, message)
+        if kind in ("time_backwards", "time_jump"):
+            self._tracker.reset()
+            self._ranger.reset()
+            if self._identifier is not None:
+                self._identifier.reset()
+
+    def _publish_diagnostics(self) -> None:
+        self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), self.health.status()))
 
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         if self._identifier is None:
@@ -207,18 +234,25 @@ class RangingNode(Node):
         return self._view[1]
 
     def _on_frame(self, det: NodeDetectionArray, depth: Image, info: CameraInfo) -> None:
+        t0 = time.perf_counter()
         cfg = self._params.snapshot
         if self._identifier is None:
-            self.get_logger().warning("no anchor map received on /minebl/anchors yet", throttle_duration_sec=5.0)
+            self.health.fault("no_anchor_map", "no anchor map received on /minebl/anchors yet", diag.ERROR)
             return
         try:
-            intr = camera_info_to_intrinsics(info)
-            depth_m = image_to_depth_m(depth)
-            dets = detections_to_numpy(det)
+            intr = inputs.camera_info(info)
+            depth_m = inputs.depth_to_m(depth)
+            inputs.check_sizes(depth_m, intr, self._color_size)
+            kept = inputs.detections_in_image(detections_to_numpy(det), intr.width, intr.height)
+            if kept.dropped:
+                self.health.fault("detection_outside", kept.reason)
             stamp = stamp_to_ns(det.header.stamp) * 1e-9
-            measured = self._ranger.measure(dets[:, :3], depth_m, intr, stamp)
+            measured = self._ranger.measure(kept.uvr, depth_m, intr, stamp)
+        except inputs.InputError as exc:
+            self.health.fault(exc.fault, f"frame skipped: {exc}")
+            return
         except (ConversionError, ValueError) as exc:
-            self.get_logger().warning(f"frame skipped: {exc}", throttle_duration_sec=5.0)
+            self.health.fault("bad_frame", f"frame skipped: {exc}")
             return
         measured = [m for m in measured if m is not None]
         if cfg.publish_denoised:
@@ -229,6 +263,11 @@ class RangingNode(Node):
         labels = label_frame(measured, ident, self._tracker, stamp)
         ranges = node_ranges(labels.nodes, set(self._anchors.ids))
         self._pub.publish(range_array_msg(labels.nodes, ranges, det.header))
+        self.health.output("/minebl/ranges")
+        self.health.processing(time.perf_counter() - t0)
+        self.health.values.update(detections=len(kept.uvr), measured=len(measured), anchors=ident.num_anchors)
+        if not ident.ok:
+            self.health.no_output(f"anchors not identified: {ident.reason}")
         if labels.nodes:
             self._ranger.update_offset(*labelled_anchors(labels.nodes, self._anchors), stamp)
 

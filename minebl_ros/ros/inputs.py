@@ -1,0 +1,162 @@
+"""Validation of the nodes' camera inputs: what realsense-ros can publish is accepted, the rest refused by name.
+
+Every refusal is an ``InputError`` carrying a short fault key (``encoding``, ``empty_image``,
+``oversized_image``, ``size_mismatch``, ``camera_info``, ``no_depth``, ...) for diagnostics and
+throttled logging, and a message naming the bad value. Nothing computed from a refused message is
+published; the next good message is processed as usual.
+
+Accepted: colour ``rgb8``, ``bgr8``, ``rgba8``, ``bgra8`` and ``mono8`` (realsense-ros's colour and
+infrared formats); depth ``16UC1``/``mono16`` in millimetres (0 = no reading) and ``32FC1`` in
+metres (NaN, inf, zero and negative = no reading, REP 117).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from minebl_ros.bag.convert import IMAGE_ENCODINGS, BagConversionError, image_to_numpy, image_to_rgb
+from minebl_ros.bag.convert import camera_info_to_intrinsics as _camera_info_to_intrinsics
+from minebl_ros.core.camera_model import CameraIntrinsics
+
+COLOR_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8")
+DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
+MAX_PIXELS = 4096 * 3072
+"""Images above 12.6 Mpx are refused (a D4xx streams at most 1280x720 depth and 1920x1080 colour)."""
+
+
+class InputError(ValueError):
+    """An input message refused: ``fault`` is a short key, the message names the bad value."""
+
+    def __init__(self, fault: str, message: str) -> None:
+        super().__init__(message)
+        self.fault = fault
+
+
+def check_image(msg: Any, what: str, accepted: tuple[str, ...], max_pixels: int = MAX_PIXELS) -> None:
+    """Encoding, size and data length of an Image, before any decoding."""
+    if msg.encoding not in accepted:
+        raise InputError(
+            "encoding", f"{what} encoding '{msg.encoding}' is not accepted (accepted: {', '.join(accepted)})"
+        )
+    w, h = int(msg.width), int(msg.height)
+    if w == 0 or h == 0:
+        raise InputError("empty_image", f"{what} is empty ({w}x{h})")
+    if w * h > max_pixels:
+        raise InputError("oversized_image", f"{what} is {w}x{h}, above the {max_pixels / 1e6:.1f} Mpx limit")
+    dtype, channels = IMAGE_ENCODINGS[msg.encoding]
+    row = w * channels * np.dtype(dtype).itemsize
+    if int(msg.step) < row:
+        raise InputError("size_mismatch", f"{what} step {msg.step} is shorter than a {w}-pixel {msg.encoding} row")
+    if len(msg.data) != int(msg.step) * h:
+        raise InputError(
+            "size_mismatch",
+            f"{what} has {len(msg.data)} bytes of data, expected step*height = {int(msg.step) * h} for {w}x{h}",
+        )
+
+
+def color_to_rgb(msg: Any, max_pixels: int = MAX_PIXELS) -> np.ndarray:
+    """A colour (or infrared) Image as RGB uint8 (H, W, 3)."""
+    check_image(msg, "colour image", COLOR_ENCODINGS, max_pixels)
+    try:
+        return image_to_rgb(msg)
+    except BagConversionError as exc:
+        raise InputError("encoding", f"colour image: {exc}") from exc
+
+
+def depth_to_m(msg: Any, max_pixels: int = MAX_PIXELS) -> np.ndarray:
+    """Depth in metres, float32 (H, W), NaN where there is no reading; refused when no pixel has one."""
+    check_image(msg, "depth image", DEPTH_ENCODINGS, max_pixels)
+    arr = image_to_numpy(msg)
+    if msg.encoding == "32FC1":
+        depth = arr.astype(np.float32, copy=True)
+        depth[~(np.isfinite(depth) & (depth > 0))] = np.nan
+    else:
+        depth = arr.astype(np.float32) * np.float32(0.001)
+        depth[arr == 0] = np.nan
+    if not np.isfinite(depth).any():
+        raise InputError("no_depth", f"depth image ({msg.encoding}) has no valid reading: all zero, NaN or inf")
+    return depth
+
+
+def camera_info(msg: Any) -> CameraIntrinsics:
+    """Intrinsics of a CameraInfo; an all-zero, zero-size or non-finite one is refused."""
+    k = np.asarray(msg.k, dtype=float)
+    if not np.all(np.isfinite(k)):
+        raise InputError("camera_info", f"camera_info K has NaN or inf: {k.tolist()}")
+    try:
+        return _camera_info_to_intrinsics(msg)
+    except BagConversionError as exc:
+        raise InputError("camera_info", str(exc)) from exc
+
+
+class Detections(NamedTuple):
+    """Detections inside the image as (N, 3) u, v, radius, and how many were left out and why."""
+
+    uvr: np.ndarray
+    dropped: int
+    reason: str
+
+
+def detections_in_image(uvrs: np.ndarray, width: int, height: int) -> Detections:
+    """Keep detections with a finite centre inside the image and a finite positive radius."""
+    a = np.asarray(uvrs, dtype=float)
+    uvrs = np.zeros((0, 3)) if a.size == 0 else a.reshape(len(a), -1)[:, :3]
+    finite = np.all(np.isfinite(uvrs), axis=1)
+    inside = np.zeros(len(uvrs), dtype=bool)
+    u, v, r = uvrs[finite, 0], uvrs[finite, 1], uvrs[finite, 2]
+    inside[finite] = (u >= 0) & (u < width) & (v >= 0) & (v < height) & (r > 0)
+    dropped = int(np.count_nonzero(~inside))
+    reason = ""
+    if dropped:
+        bad = uvrs[~inside][0]
+        reason = (
+            f"{dropped} detection(s) outside the {width}x{height} image or with a bad radius, "
+            f"e.g. u={bad[0]:.1f} v={bad[1]:.1f} r={bad[2]:.1f}"
+        )
+    return Detections(uvrs[inside], dropped, reason)
+
+
+def check_sizes(depth: np.ndarray, intr: CameraIntrinsics, color_size: tuple[int, int] | None) -> None:
+    """Depth, its camera_info and (when known) the colour stream must have one size (depth aligned to colour)."""
+    h, w = depth.shape[:2]
+    if (w, h) != (intr.width, intr.height):
+        raise InputError(
+            "size_mismatch", f"depth image {w}x{h} does not match its camera_info {intr.width}x{intr.height}"
+        )
+    if color_size is not None and tuple(color_size) != (w, h):
+        raise InputError(
+            "size_mismatch",
+            f"colour {color_size[0]}x{color_size[1]} and depth {w}x{h} differ in size "
+            "(depth must be aligned to colour: realsense-ros align_depth.enable:=true)",
+        )
+
+
+class LagGate:
+    """Refuses messages that arrive late: lag (receive time - stamp) above the recent minimum + ``max_age_s``.
+
+    The baseline is the smallest lag of the last ``window`` messages, so a bag replayed with its
+    recorded stamps (a constant, large lag) is not refused; a message held up on the way (a stalled
+    node, a burst) is. Time going back (a smaller lag than any seen, by more than max_age_s) restarts it.
+    """
+
+    def __init__(self, max_age_s: float, window: int = 90) -> None:
+        self.max_age_ns = int(max_age_s * 1e9)
+        self._lags: deque[int] = deque(maxlen=window)
+
+    def check(self, stamp_ns: int, now_ns: int) -> int:
+        """The message's lag beyond the baseline (ns); raises InputError ``stale_input`` above max_age."""
+        lag = now_ns - stamp_ns
+        if self._lags and lag < min(self._lags) - self.max_age_ns:
+            self._lags.clear()
+        self._lags.append(lag)
+        excess = lag - min(self._lags)
+        if excess > self.max_age_ns:
+            raise InputError(
+                "stale_input",
+                f"input stamped {excess * 1e-9:.3f} s later than it should have arrived "
+                f"(limit {self.max_age_ns * 1e-9:.3f} s): not used",
+            )
+        return excess
