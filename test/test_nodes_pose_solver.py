@@ -148,3 +148,55 @@ def test_too_few_anchors_publishes_nothing(ros) -> None:
     assert ros.spin_until(lambda: bool(poses))
     # Reliable and in order: had the three-anchor frame produced a pose, it would come first.
     assert poses[0].header.stamp.sec == 2
+
+
+def test_diagnostics_stale_within_1s_of_input_stopping_and_no_stale_pose(ros) -> None:
+    import time
+
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    from minebl_ros.ros.convert import ns_to_stamp, stamp_to_ns
+
+    node = make_node(ros)
+    probe = ros.add(rclpy_node(ros, "probe_stale"))
+    poses: list[tuple[float, PoseWithCovarianceStamped]] = []
+    statuses: list[tuple[float, DiagnosticStatus]] = []
+    probe.create_subscription(
+        PoseWithCovarianceStamped, "/minebl/pose", lambda m: poses.append((time.monotonic(), m)), qos.RELIABLE
+    )
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        statuses.extend((time.monotonic(), s) for s in msg.status if s.name == "pose_solver_node: pose")
+
+    probe.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos.RELIABLE)
+    pub = probe.create_publisher(RangeArray, "/minebl/ranges", qos.RELIABLE)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    rng = np.random.default_rng(5)
+    sent: list[float] = []
+
+    def feed() -> None:  # a 30 Hz camera, for 1 s
+        if len(sent) < 30:
+            msg = synthetic_ranges(Transform.identity(), np.array([5.0, 0, 1]), 0.01, rng)
+            msg.header.stamp = ns_to_stamp(node.get_clock().now().nanoseconds)
+            pub.publish(msg)
+            sent.append(time.monotonic())
+
+    timer = probe.create_timer(1.0 / 30.0, feed)
+    assert ros.spin_until(lambda: len(sent) == 30 and len(poses) == 30, timeout=10.0)
+    timer.cancel()
+    stopped = sent[-1]
+    ok = [s for t, s in statuses if t < stopped and s.level == DiagnosticStatus.OK]
+    assert ok, [(s.level, s.message) for _, s in statuses]
+    values = {kv.key: kv.value for kv in ok[-1].values}
+    assert int(values["anchors visible"]) == 6 and float(values["solver residual (m)"]) < 0.05
+    assert float(values["in /minebl/ranges (Hz)"]) > 20 and float(values["out /minebl/pose (Hz)"]) > 20
+    assert "processing median (ms)" in values
+    assert ros.spin_until(lambda: any(s.level == DiagnosticStatus.STALE for t, s in statuses if t > stopped), 2.0)
+    stale_at = next(t for t, s in statuses if t > stopped and s.level == DiagnosticStatus.STALE)
+    assert stale_at - stopped < 1.0, f"STALE {stale_at - stopped:.2f} s after the input stopped"
+    # Nothing published after the input stopped, and a late frame arriving now is not turned into a pose.
+    late = synthetic_ranges(Transform.identity(), np.array([5.0, 0, 1]), 0.01, rng)
+    late.header.stamp = ns_to_stamp(stamp_to_ns(poses[-1][1].header.stamp) - 1_000_000_000)
+    pub.publish(late)
+    assert ros.spin_until(lambda: "stale_input" in node.health.faults)
+    assert len(poses) == 30 and all(t <= stopped + 0.2 for t, _ in poses)
