@@ -156,7 +156,7 @@ def test_variances_are_calibrated_on_simulated_scenes() -> None:
     from minebl_ros.benchmarks import ranging as bench
 
     methods = [bench.Method("default", bench._ranger_method(RangingParams()))]
-    rows = bench.summarise(bench.evaluate(methods, bench.sequences(("default", "tunnel"), segments=2, length=8)))
+    rows = bench.summarise(bench.evaluate(methods, bench.sequences(("default", "tunnel"), segments=3, length=12)))
     row = rows["default"]
     assert row["cam_n_2-5m"] + row["cam_n_5-8m"] + row["cam_n_8-10m"] > 50
     for key in ("cam_nees", "tgt_nees", "point_nees_per_dof"):

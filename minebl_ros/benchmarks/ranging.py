@@ -5,7 +5,8 @@ temporal filters have history) and the same detections (the classical detector's
 ground truth within half a radius); each keeps its own temporal state. Errors are of the camera
 to anchor range and of the target to anchor range, binned by the true camera distance of the
 farther node. The offset self-calibration is fed the anchors' true labels (what a correct
-identification gives the ranging node).
+identification gives the ranging node), and the per-node temporal filter the camera's true motion
+between frames (what the ranging node takes from its pose track).
 
 librealsense's chain (disparity transform, spatial, temporal and hole filling filters with their
 defaults) runs in pyrealsense2 on frames injected through a software_device; our centre
@@ -173,10 +174,10 @@ def _ranger_method(params: RangingParams) -> Callable:
     def make(intr: CameraIntrinsics):
         ranger = NodeRanger(params)
 
-        def run(depth_mm, observed, stamp, anchors=None):
+        def run(depth_mm, observed, stamp, anchors=None, motion=None):
             depth = depth_mm.astype(np.float32) * np.float32(0.001)
             t0 = time.perf_counter()
-            ms = ranger.measure([o.det for o in observed], depth, intr, stamp)
+            ms = ranger.measure([o.det for o in observed], depth, intr, stamp, motion)
             dt = time.perf_counter() - t0
             if anchors is not None:
                 idx = [i for i, o in enumerate(observed) if o.kind == "anchor" and ms[i] is not None]
@@ -191,7 +192,7 @@ def _ranger_method(params: RangingParams) -> Callable:
 
 
 def _paper_method(intr: CameraIntrinsics):
-    def run(depth_mm, observed, stamp, anchors=None):
+    def run(depth_mm, observed, stamp, anchors=None, motion=None):
         depth = depth_mm.astype(np.float32) * np.float32(0.001)
         t0 = time.perf_counter()
         ms = [raw_median_point(o.det, depth, intr) for o in observed]
@@ -205,7 +206,7 @@ def _realsense_method(params: RangingParams) -> Callable:
         chain = RealSenseChain(intr, params.baseline)
         fb = intr.fx * params.baseline
 
-        def run(depth_mm, observed, stamp, anchors=None):
+        def run(depth_mm, observed, stamp, anchors=None, motion=None):
             depth, dt = chain.process(depth_mm)
             raw_ok = depth_mm > 0
             out = []
@@ -257,9 +258,14 @@ def evaluate(methods: list[Method], seqs) -> dict[str, Errors]:
     for _scene, frames, intr, amap in seqs:
         anchors = {a: amap.position(a) for a in amap.ids}
         runs = {m.name: m.make(intr) for m in methods}
+        last = None
         for f, observed in frames:
+            motion = None
+            if last is not None and 0 < f.stamp - last.stamp < 0.5:
+                motion = f.camera_in_map.inverse() @ last.camera_in_map
+            last = f
             for name, run in runs.items():
-                ms, dt = run(f.depth_mm, observed, f.stamp, anchors)
+                ms, dt = run(f.depth_mm, observed, f.stamp, anchors, motion)
                 _score(out[name], observed, ms)
                 out[name].times.append(dt)
         for run in runs.values():

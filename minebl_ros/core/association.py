@@ -986,6 +986,17 @@ class MotionPredictor:
         return self._v.copy(), self._w.copy()
 
 
+def camera_motion(identifier: AnchorIdentifier, last: float | None, now: float) -> Transform | None:
+    """The camera's motion from stamp ``last`` to ``now`` (points p_now = T p_last) as the
+    identifier's pose track predicts it; None without a track covering both stamps."""
+    if last is None or now < last:
+        return None
+    a, b = identifier.predict(last), identifier.predict(now)
+    if a is None or b is None:
+        return None
+    return b.camera_in_map.inverse() @ a.camera_in_map
+
+
 # ----------------------------------------------------------------------------------------------
 # Entry point for the ranging node
 

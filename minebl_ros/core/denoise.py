@@ -24,13 +24,15 @@ in depth, so the filters work on disparity, as librealsense's do, and convert ba
    of its average relative to one frame, so the ranging can propagate it.
 
 :class:`DenoiseChain` runs the chain over a full frame; :class:`NodeDenoiser` runs the same
-filters over small windows around each detection, with temporal state kept per tracked node.
+filters over small windows around each detection, with temporal state kept per tracked node
+and, given the camera's motion, moved by each node's expected disparity change (an average of a
+moving scene otherwise lags by (1 - alpha) / alpha frames of motion).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -351,8 +353,17 @@ class NodeDenoiser:
                 used.add(tid)
         return out
 
-    def process(self, dets: Sequence[tuple[float, float, float]], depth_m: np.ndarray) -> list[NodeWindow | None]:
-        """Denoised windows for each (u, v, radius_px) detection (None when it lies off the image)."""
+    def process(
+        self,
+        dets: Sequence[tuple[float, float, float]],
+        depth_m: np.ndarray,
+        state_shift: Callable[[int], float] | None = None,
+    ) -> list[NodeWindow | None]:
+        """Denoised windows for each (u, v, radius_px) detection (None when it lies off the image).
+
+        state_shift(track): the disparity change (px) expected for that node since the last frame
+        (from the camera's motion), added to its temporal state so the average does not lag.
+        """
         depth_m = np.asarray(depth_m)
         if depth_m.ndim != 2:
             raise DenoiseError(f"depth must be a 2-D image, got shape {depth_m.shape}")
@@ -380,6 +391,10 @@ class NodeDenoiser:
                 if prev is not None and prev.shape == d.shape:
                     temporal = prev.temporal
                     _shift_state(temporal, prev.u0 - u0, prev.v0 - v0)
+                    shift = state_shift(tid) if state_shift is not None else 0.0
+                    if shift and temporal.state is not None:
+                        held = temporal.state > 0
+                        temporal.state[held] += np.float32(shift)
                 else:
                     temporal = TemporalFilter(p)
                 d = temporal.update(d)

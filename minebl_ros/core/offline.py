@@ -18,7 +18,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.association import AnchorIdentifier, Identification, IdentifierConfig, ViewModel
+from minebl_ros.core.association import (
+    AnchorIdentifier,
+    Identification,
+    IdentifierConfig,
+    ViewModel,
+    camera_motion,
+)
 from minebl_ros.core.camera_model import CameraIntrinsics
 from minebl_ros.core.detection.classical import ClassicalParams, detect_nodes
 from minebl_ros.core.localizer import (
@@ -122,6 +128,7 @@ class OfflinePipeline:
         self.identifier = AnchorIdentifier(anchors, camera_in_base, idc, initial_pose)
         self.tracker = TargetTracker(config.tracker)
         self.ranger = NodeRanger(config.ranging)
+        self._last_stamp: float | None = None
         self.view = None
         if intrinsics is not None and config.view:
             r = config.ranging
@@ -135,7 +142,9 @@ class OfflinePipeline:
         stamp: float,
     ) -> list[NodeMeasurement]:
         """Ball centres of a frame's (u, v, radius_px) detections (those with enough depth)."""
-        return [m for m in self.ranger.measure(detections, depth_m, intr, stamp) if m is not None]
+        motion = camera_motion(self.identifier, self._last_stamp, stamp)
+        self._last_stamp = stamp
+        return [m for m in self.ranger.measure(detections, depth_m, intr, stamp, motion) if m is not None]
 
     def process(self, stamp: float, measurements: Sequence[NodeMeasurement]) -> StepResult:
         cfg = self.config

@@ -30,6 +30,7 @@ import numpy as np
 
 from minebl_ros.core.camera_model import CameraIntrinsics, pixel_rays
 from minebl_ros.core.denoise import DenoiseChain, DenoisedFrame, DenoiseParams, NodeDenoiser, depth_to_disparity
+from minebl_ros.core.transforms import Transform
 
 D455_BASELINE_M = 0.095
 DENOISE_MODES = ("per_node", "full_frame", "raw")
@@ -151,34 +152,35 @@ def measure_window(
     """
     fb = intr.fx * params.baseline
     hh, ww = disparity.shape
-    vv, uu = np.mgrid[v0 : v0 + hh, u0 : u0 + ww]
-    d_px = np.hypot(uu - u, vv - v)
     rwin = max(1.0, radius_px * params.window_scale)
     d = disparity - np.float32(offset_px)
-    ok = (d_px <= rwin) & (disparity > 0) & (d > 0)
+    zmin, zmax = params.min_depth, params.max_depth
+    # disparity in (fb / zmax, fb / zmin) <=> depth in range; also excludes holes (0)
+    ok = (d >= fb / zmax) & (d <= fb / zmin) & (disparity > 0)
     if usable is not None:
         ok &= usable
-    z = np.zeros_like(d)
-    np.divide(fb, d, out=z, where=ok)
-    ok &= (z >= params.min_depth) & (z <= params.max_depth)
-    if np.count_nonzero(ok) < params.min_pixels:
+    ys, xs = np.nonzero(ok)
+    du, dv = xs + (u0 - u), ys + (v0 - v)
+    d_px = np.sqrt(du * du + dv * dv)
+    inside = d_px <= rwin
+    ys, xs, d_px = ys[inside], xs[inside], d_px[inside]
+    if ys.size < params.min_pixels:
         return None
+    z = fb / d[ys, xs].astype(float)
     # Along each pixel's ray n_i (unit), the surface is at range s_i = z_i / n_iz; at angle a from
     # the centre ray n_c, the centre's range is s_i cos a + sqrt(r^2 - (s_i sin a)^2).
-    rays = unit_rays(intr)
-    n_i = rays[v0 : v0 + hh, u0 : u0 + ww][ok]
+    n_i = unit_rays(intr)[ys + v0, xs + u0]
     n_c = _unit_ray(u, v, intr)
-    s_i = z[ok] / n_i[:, 2]
-    cos_a = np.clip(n_i @ n_c, -1.0, 1.0)
-    sin_a = np.sqrt(1.0 - cos_a * cos_a)
+    s_i = z / n_i[:, 2]
+    cos_a = np.minimum(n_i @ n_c, 1.0)
     r = params.ball_radius
-    rc = s_i * cos_a + np.sqrt(np.clip(r * r - (s_i * sin_a) ** 2, 0.0, None))
+    rc = s_i * cos_a + np.sqrt(np.maximum(r * r - s_i * s_i * (1.0 - cos_a * cos_a), 0.0))
     front = _front_cluster(rc, r, params, intr.fx)
-    if front.sum() < params.min_pixels:
+    if np.count_nonzero(front) < params.min_pixels:
         return None
-    med = float(np.median(rc[front]))
+    med = _median(rc[front])
     sigma_pix = float(stereo_depth_sigma(med, intr.fx, params))
-    mad = 1.4826 * float(np.median(np.abs(rc[front] - med)))
+    mad = 1.4826 * _median(np.abs(rc[front] - med))
     keep = front & (np.abs(rc - med) <= 3.0 * max(mad, sigma_pix) + 0.5 * r)
     n = int(np.count_nonzero(keep))
     if n < params.min_pixels:
@@ -186,24 +188,31 @@ def measure_window(
     # The window follows the detector's radius, which can exceed the ball (blooming, blur): keep
     # only pixels inside the disc a ball of this size subtends at the range found, where the
     # wall the anchor is mounted on cannot pass for the ball.
-    r_disc = intr.fx * r / max(float(np.mean(rc[keep])), 1e-6)
-    inner = keep & (d_px[ok] <= max(1.0, 0.9 * r_disc))
+    r_disc = intr.fx * r / max(float(rc[keep].mean()), 1e-6)
+    inner = keep & (d_px <= max(1.0, 0.9 * r_disc))
     if np.count_nonzero(inner) >= params.min_pixels:
         keep = inner
         n = int(np.count_nonzero(keep))
-    range_hat = float(np.mean(rc[keep]))
-    pix = np.stack([uu[ok][keep], vv[ok][keep]], axis=1).astype(float)
+    range_hat = float(rc[keep].mean())
     factor = 1.0
     if variance_factor is not None and params.temporal_variance:
-        factor = float(np.mean(variance_factor[ok][keep]))
+        factor = float(variance_factor[ys[keep], xs[keep]].mean())
     dr_dd = range_hat * range_hat * float(n_c[2]) / fb
-    var_mean_d = params.pixel_disparity_variance() * factor * _correlation_sum(pix, params.disparity_corr_px) / n**2
+    corr = _correlation_sum(xs[keep], ys[keep], params.disparity_corr_px)
+    var_mean_d = params.pixel_disparity_variance() * factor * corr / n**2
     var_d = var_mean_d + params.node_disparity_sigma_px**2 + offset_var
     var_r = dr_dd**2 * var_d + params.radius_sigma**2
     position = n_c * range_hat
     var_lat = (range_hat * params.centre_sigma_px / intr.fx) ** 2
-    cov = var_r * np.outer(n_c, n_c) + var_lat * (np.eye(3) - np.outer(n_c, n_c))
+    nn = np.outer(n_c, n_c)
+    cov = var_r * nn + var_lat * (np.eye(3) - nn)
     return NodeMeasurement(float(u), float(v), position, cov, n)
+
+
+def _median(x: np.ndarray) -> float:
+    """Median by partial sort (upper median for an even count): a fraction of np.median's overhead."""
+    k = x.size // 2
+    return float(np.partition(x, k)[k])
 
 
 _RAYS: dict[CameraIntrinsics, np.ndarray] = {}
@@ -235,18 +244,19 @@ def _unit_ray(u: float, v: float, intr: CameraIntrinsics) -> np.ndarray:
 EXACT_CORRELATION_MAX = 64
 
 
-def _correlation_sum(pix: np.ndarray, corr_px: float) -> float:
+def _correlation_sum(xs: np.ndarray, ys: np.ndarray, corr_px: float) -> float:
     """sum_ij rho(|p_i - p_j|) for noise correlated by a Gaussian of corr_px (rho = exp(-r^2 / (4 s^2))).
 
     Exact for up to EXACT_CORRELATION_MAX pixels; beyond, each pixel's row sums to the plane's
     integral 4 pi s^2 (capped at N), which slightly overstates it at the region's edge.
     """
-    n = pix.shape[0]
+    n = xs.size
     if corr_px <= 0:
         return float(n)
     if n <= EXACT_CORRELATION_MAX:
-        diff = pix[:, None, :] - pix[None, :, :]
-        return float(np.exp(-(diff**2).sum(axis=2) / (4.0 * corr_px**2)).sum())
+        dx = xs[:, None] - xs[None, :]
+        dy = ys[:, None] - ys[None, :]
+        return float(np.exp(-(dx * dx + dy * dy) / (4.0 * corr_px**2)).sum())
     return float(n * min(n, max(1.0, 4.0 * math.pi * corr_px**2)))
 
 
@@ -259,13 +269,13 @@ def _front_cluster(zc: np.ndarray, r: float, params: RangingParams, fx: float) -
     order = np.argsort(zc, kind="stable")
     srt = zc[order]
     gap = np.maximum(2.0 * r, 3.0 * stereo_depth_sigma(srt[:-1], fx, params))
-    cuts = np.flatnonzero(np.diff(srt) > gap) + 1
+    bounds = np.concatenate(([0], np.flatnonzero(np.diff(srt) > gap) + 1, [srt.size]))
     need = max(params.min_pixels, int(0.15 * srt.size))
     mask = np.zeros(zc.size, bool)
-    for seg in np.split(np.arange(srt.size), cuts):
-        if seg.size >= need:
-            mask[order[seg]] = True
-            return mask
+    for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+        if hi - lo >= need:
+            mask[order[lo:hi]] = True
+            break
     return mask
 
 
@@ -419,11 +429,13 @@ class NodeRanger:
         self._stamp: float | None = None
         self._nodes: NodeDenoiser | None = None
         self._chain: DenoiseChain | None = None
+        self._last_points: dict[int, np.ndarray] = {}
 
     def reset(self) -> None:
         """Forget temporal state (not the offset estimate: the camera is the same)."""
         self._nodes = self._chain = self._fb = None
         self.last_frame = None
+        self._last_points = {}
 
     def measure(
         self,
@@ -431,8 +443,14 @@ class NodeRanger:
         depth_m: np.ndarray,
         intr: CameraIntrinsics,
         stamp: float | None = None,
+        camera_motion: Transform | None = None,
     ) -> list[NodeMeasurement | None]:
-        """Measure each (u, v, radius_px) detection; entries without enough depth are None."""
+        """Measure each (u, v, radius_px) detection; entries without enough depth are None.
+
+        camera_motion: the last frame's camera to this frame's (points p_now = T p_last), e.g.
+        from the pose prediction; the per-node temporal state then follows each node's motion as
+        a static point's, which removes the lag of the average for anchors.
+        """
         p = self.params
         depth_m = _check_depth(depth_m, intr)
         dets = [tuple(float(x) for x in d[:3]) for d in detections]
@@ -470,17 +488,28 @@ class NodeRanger:
                     )
                 )  # fmt: skip
             return out
+        last = self._last_points
+
+        def shift(track: int) -> float:
+            q = last.get(track)
+            if q is None or camera_motion is None:
+                return 0.0
+            moved = camera_motion.apply(q)
+            return fb / moved[2] - fb / q[2] if moved[2] > 0 and q[2] > 0 else 0.0
+
         out = []
-        for (u, v, r), win in zip(dets, self._nodes.process(dets, depth_m), strict=True):
+        self._last_points = {}
+        for (u, v, r), win in zip(dets, self._nodes.process(dets, depth_m, shift), strict=True):
             if win is None:
                 out.append(None)
                 continue
-            out.append(
-                measure_window(
-                    u, v, r, win.disparity, win.u0, win.v0, intr, p,
-                    usable=win.valid_raw, variance_factor=win.variance_factor, **kw,
-                )
+            m = measure_window(
+                u, v, r, win.disparity, win.u0, win.v0, intr, p,
+                usable=win.valid_raw, variance_factor=win.variance_factor, **kw,
             )  # fmt: skip
+            if m is not None:
+                self._last_points[win.track] = m.position
+            out.append(m)
         return out
 
     def update_offset(

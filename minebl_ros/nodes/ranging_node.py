@@ -23,7 +23,7 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from minebl_msgs.msg import AnchorMap, NodeDetectionArray, RangeArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
-from minebl_ros.core.association import AnchorIdentifier, IdentifierConfig, ViewModel
+from minebl_ros.core.association import AnchorIdentifier, IdentifierConfig, ViewModel, camera_motion
 from minebl_ros.core.camera_model import CameraIntrinsics
 from minebl_ros.core.denoise import DenoiseChain, DenoiseParams
 from minebl_ros.core.localizer import label_frame, labelled_anchors, node_ranges
@@ -168,6 +168,7 @@ class RangingNode(Node):
         if old is not None and old.params.baseline == cfg.ranging.baseline:
             self._ranger.offset = old.offset  # same camera: keep its calibration
         self._chain: DenoiseChain | None = None
+        self._last_stamp: float | None = None
         self._tracker = TargetTracker(cfg.tracker)
         self._sync = StampSynchronizer(
             ["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns, on_event=self._on_sync_event
@@ -247,7 +248,9 @@ class RangingNode(Node):
             if kept.dropped:
                 self.health.fault("detection_outside", kept.reason)
             stamp = stamp_to_ns(det.header.stamp) * 1e-9
-            measured = self._ranger.measure(kept.uvr, depth_m, intr, stamp)
+            motion = camera_motion(self._identifier, self._last_stamp, stamp)
+            measured = self._ranger.measure(kept.uvr, depth_m, intr, stamp, motion)
+            self._last_stamp = stamp
         except inputs.InputError as exc:
             self.health.fault(exc.fault, f"frame skipped: {exc}")
             return
