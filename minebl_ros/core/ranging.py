@@ -56,7 +56,7 @@ class RangingParams:
     disparity_sigma_px: float = 0.08
     disparity_corr_px: float = 1.0
     disparity_subpixel: int = 32
-    centre_sigma_px: float = 0.12
+    centre_sigma_px: float = 0.15
     radius_sigma: float = 0.01
     node_disparity_sigma_px: float = 0.0
     min_depth: float = 0.3

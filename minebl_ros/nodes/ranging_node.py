@@ -65,7 +65,7 @@ SPECS = [
     ParamSpec("target_timeout_s", 1.0, "A target unseen this long is dropped (s).", (0.05, 60.0)),
     ParamSpec("sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)),
     ParamSpec("disparity_corr_px", 1.0, "Correlation length of the matcher's disparity noise (px).", (0.0, 10.0)),
-    ParamSpec("centre_sigma_px", 0.12, "Detector's ball-centre error (px).", (0.0, 10.0)),
+    ParamSpec("centre_sigma_px", 0.15, "Detector's ball-centre error (px).", (0.0, 10.0)),
     ParamSpec("denoise_mode", "per_node", f"Depth denoising for ranging: one of {', '.join(DENOISE_MODES)}."),
     ParamSpec("denoise_spatial", True, "Edge-preserving spatial filter (disparity domain)."),
     ParamSpec("spatial_alpha", 0.5, "Spatial filter smoothing alpha (librealsense's default 0.5).", (0.01, 1.0)),
