@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from minebl_ros.core.denoise import (
     DenoiseChain,
@@ -142,3 +144,26 @@ def test_bad_images_raise_denoise_error() -> None:
         spatial_filter(np.zeros((2, 2, 2), np.float32))
     with pytest.raises(DenoiseError):
         DenoiseChain(0.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    box=st.tuples(st.integers(0, 30), st.integers(0, 40), st.integers(7, 18), st.integers(7, 24)),
+    iterations=st.integers(0, 3),
+    frames=st.integers(1, 3),
+)
+def test_denoising_never_creates_depth_inside_an_empty_region(seed, box, iterations, frames) -> None:
+    """Fill reaches `iterations` px into a hole, spatial and temporal none: deeper inside stays empty."""
+    rng = np.random.default_rng(seed)
+    y0, x0, hh, ww = box
+    chain = DenoiseChain(FB, DenoiseParams(fill_iterations=iterations))
+    for _ in range(frames):
+        z = rng.uniform(0.5, 10.0, (48, 64)).astype(np.float32)
+        z[rng.random(z.shape) < 0.1] = 0.0
+        z[y0 : y0 + hh, x0 : x0 + ww] = 0.0
+        out = chain.process(z)
+    k = iterations
+    inner = out.depth_m[y0 + k : y0 + hh - k, x0 + k : x0 + ww - k]
+    assert (inner == 0).all()
+    assert np.isfinite(out.depth_m).all() and (out.depth_m >= 0).all()
