@@ -21,6 +21,7 @@ import numpy as np
 import yaml
 
 from minebl_ros.benchmarks import detection as detection_benchmark
+from minebl_ros.benchmarks import live as live_benchmark
 from minebl_ros.benchmarks import ranging as ranging_benchmark
 from minebl_ros.benchmarks import solvers as solver_benchmarks
 from minebl_ros.core.anchors import AnchorMap
@@ -274,6 +275,7 @@ def run(out_root: Path) -> int:
     simulator = bench_simulator()
     detection = detection_benchmark.run()
     ranging = ranging_benchmark.bench()
+    transport_soak = live_benchmark.run()
     machine = _machine()
     try:
         commit = subprocess.run(
@@ -297,6 +299,7 @@ def run(out_root: Path) -> int:
         "simulator_render": simulator,
         "detection_heldout": detection,
         "ranging_denoise": ranging,
+        "transport_soak_dds": transport_soak,
     }
     (out_root / "bench").mkdir(exist_ok=True)
     (out_root / "bench" / "results.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -374,6 +377,7 @@ def write_markdown(results: dict, out_root: Path) -> None:
         "",
         *(detection_benchmark.markdown(results["detection_heldout"]) if "detection_heldout" in results else []),
         *(ranging_benchmark.markdown(results["ranging_denoise"]) if "ranging_denoise" in results else []),
+        *(live_benchmark.markdown(results["transport_soak_dds"]) if "transport_soak_dds" in results else []),
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
