@@ -125,7 +125,7 @@ class RealSenseChain:
         self.w = intr.width
 
     def process(self, depth_mm: np.ndarray) -> tuple[np.ndarray, float]:
-        """Filtered depth (m) and the filters' time (s)."""
+        """Filtered depth (m) and the filters' CPU time in this thread (s)."""
         rs = self._rs
         px = np.ascontiguousarray(depth_mm, dtype=np.uint16)
         self._keep = [*self._keep[-7:], px]
@@ -136,10 +136,10 @@ class RealSenseChain:
         self._n += 1
         self._sensor.on_video_frame(fr)
         f = self._queue.wait_for_frame(2000)
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for flt in self._filters:
             f = flt.process(f)
-        dt = time.perf_counter() - t0
+        dt = time.thread_time() - t0
         return np.asanyarray(f.get_data()).astype(np.float32) * np.float32(0.001), dt
 
     def close(self) -> None:
@@ -343,7 +343,10 @@ if __name__ == "__main__":
 
 
 def timing(scene: str = "tunnel", frames: int = 30, nodes: int = 12) -> dict[str, dict[str, float]]:
-    """Milliseconds per 848x480 frame: full-frame chain vs librealsense's, per-node path for `nodes` balls.
+    """CPU milliseconds per 848x480 frame: full-frame chain vs librealsense's, per-node path for `nodes` balls.
+
+    CPU time of the calling thread (librealsense filters in it too), not wall time: the machines
+    here are shared, and the wall clock counts other processes' turns.
 
     The per-node windows sit on the frame's detected balls, topped up with windows on random
     valid pixels to make `nodes`; "per-node ranging" adds the centre estimates to the filters.
@@ -366,13 +369,13 @@ def timing(scene: str = "tunnel", frames: int = 30, nodes: int = 12) -> dict[str
             dets = [o.det for o in matched_detections(f)][:nodes]
             while len(dets) < nodes:
                 dets.append((float(rng.uniform(20, intr.width - 20)), float(rng.uniform(20, intr.height - 20)), 3.0))
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         chain.process(depth)
-        t1 = time.perf_counter()
+        t1 = time.thread_time()
         nd.process(dets, depth)
-        t2 = time.perf_counter()
+        t2 = time.thread_time()
         ranger.measure(dets, depth, intr, f.stamp)
-        t3 = time.perf_counter()
+        t3 = time.thread_time()
         _, dt_rs = rs_chain.process(f.depth_mm)
         t_full.append(t1 - t0)
         t_node.append(t2 - t1)
@@ -441,7 +444,7 @@ def markdown(res: dict) -> list[str]:
         + ", ".join(f"{b}: {any_row.get(f'tgt_n_{b}', 0)}" for b in bins)
         + ".",
         "",
-        "### Denoising cost per 848x480 frame (one thread; peer: librealsense's chain in pyrealsense2)",
+        "### Denoising cost per 848x480 frame (CPU ms of one thread; peer: librealsense's chain in pyrealsense2)",
         "",
         "| stage | median ms | p99 ms | ratio vs librealsense |",
         "|---|---|---|---|",

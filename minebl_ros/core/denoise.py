@@ -174,22 +174,27 @@ def fill_holes(disp: np.ndarray, iterations: int = 2) -> tuple[np.ndarray, np.nd
     filled = np.zeros(d.shape, bool)
     if d.size == 0:
         return d, filled
-    # Farthest = smallest disparity: with q = K - d on valid pixels and 0 on holes, the largest q
-    # among the neighbours (a dilation) is the farthest valid one, and holes never win.
-    top = np.float32(float(d.max()) + 1.0)
-    holes = d <= 0
+    # Farthest = largest 1 / d; with 1 / d = 0 on holes, a dilation finds the farthest valid
+    # neighbour and a hole never wins. Masks are OpenCV's 8-bit ones (0 / 255) for speed.
+    holes = cv2.compare(d, 0.0, cv2.CMP_LE)
+    n_holes = cv2.countNonZero(holes)
+    if n_holes == 0 or n_holes == d.size or iterations == 0:
+        return d, filled
+    inv = np.zeros_like(d)
+    np.divide(np.float32(1.0), d, out=inv, where=d > 0)
+    filled_u8 = np.zeros(d.shape, np.uint8)
     for _ in range(iterations):
-        if not holes.any() or holes.all():
+        far = cv2.dilate(inv, _NEIGHBOURS, borderType=cv2.BORDER_CONSTANT, borderValue=0.0)
+        new = cv2.bitwise_and(cv2.compare(far, 0.0, cv2.CMP_GT), holes)
+        if cv2.countNonZero(new) == 0:
             break
-        q = np.subtract(top, d)
-        q[holes] = 0.0
-        far = cv2.dilate(q, _NEIGHBOURS, borderType=cv2.BORDER_CONSTANT, borderValue=0.0)
-        new = holes & (far > 0)
-        if not new.any():
+        cv2.copyTo(far, new, inv)
+        cv2.copyTo(cv2.divide(1.0, far), new, d)
+        cv2.bitwise_or(filled_u8, new, dst=filled_u8)
+        cv2.bitwise_xor(holes, new, dst=holes)
+        if cv2.countNonZero(holes) == 0:
             break
-        np.copyto(d, top - far, where=new)
-        filled |= new
-        holes &= ~new
+    filled = filled_u8 > 0
     return d, filled
 
 
@@ -206,9 +211,11 @@ class TemporalFilter:
         self.state: np.ndarray | None = None
         self.history: np.ndarray | None = None
         self.variance_factor: np.ndarray | None = None
+        self._ones: np.ndarray | None = None
 
     def reset(self) -> None:
         self.state = self.history = self.variance_factor = None
+        self._ones: np.ndarray | None = None
 
     def update(self, disp: np.ndarray) -> np.ndarray:
         x = np.asarray(disp, dtype=np.float32)
@@ -221,26 +228,26 @@ class TemporalFilter:
             self.variance_factor = np.ones(x.shape, np.float32)
             return self.state.copy()
         p = self.params
-        al = np.float32(p.temporal_alpha)
+        al = p.temporal_alpha
         s, f = self.state, self.variance_factor
-        step = x - s
-        close = np.abs(step) <= np.float32(p.temporal_delta_px)
-        close &= valid
-        close &= s > 0
-        out = step
-        out *= al
-        out += s
-        np.copyto(out, x, where=~close)
+        valid_u8 = cv2.compare(x, 0.0, cv2.CMP_GT)
+        close = cv2.compare(cv2.absdiff(x, s), float(p.temporal_delta_px), cv2.CMP_LE)
+        cv2.bitwise_and(close, valid_u8, dst=close)
+        cv2.bitwise_and(close, cv2.compare(s, 0.0, cv2.CMP_GT), dst=close)
+        out = cv2.addWeighted(x, al, s, 1.0 - al, 0.0)
+        not_close = cv2.bitwise_not(close)
+        cv2.copyTo(x, not_close, out)
         hist = np.left_shift(self.history, 1, dtype=np.uint8)
         hist |= valid
         if p.persistence > 0:
-            hold = _POPCOUNT[hist] >= p.persistence
-            hold &= ~valid
-            np.copyto(out, s, where=hold)
-        f *= np.float32((1.0 - p.temporal_alpha) ** 2)
-        f += np.float32(p.temporal_alpha**2)
-        np.copyto(f, np.float32(1.0), where=~close)
-        self.state, self.history = out, hist
+            hold = cv2.compare(cv2.LUT(hist, _POPCOUNT), float(p.persistence), cv2.CMP_GE)
+            cv2.bitwise_and(hold, cv2.bitwise_not(valid_u8), dst=hold)
+            cv2.copyTo(s, hold, out)
+        f = cv2.addWeighted(f, (1.0 - al) ** 2, f, 0.0, al * al)
+        if self._ones is None or self._ones.shape != f.shape:
+            self._ones = np.ones_like(f)
+        cv2.copyTo(self._ones, not_close, f)
+        self.state, self.history, self.variance_factor = out, hist, f
         return out.copy()
 
 
