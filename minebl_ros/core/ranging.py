@@ -57,7 +57,7 @@ class RangingParams:
     disparity_corr_px: float = 1.0
     disparity_subpixel: int = 32
     centre_sigma_px: float = 0.15
-    radius_sigma: float = 0.01
+    radius_sigma: float = 0.005
     node_disparity_sigma_px: float = 0.0
     min_depth: float = 0.3
     max_depth: float = 10.0
