@@ -34,6 +34,8 @@ from minebl_ros.core.transforms import Transform
 
 D455_BASELINE_M = 0.095
 DENOISE_MODES = ("per_node", "full_frame", "raw")
+BORDER_CUT_MAX = 0.25
+"""A detection whose disc extends beyond the image by more than this fraction of its radius is not ranged."""
 
 
 class RangingError(ValueError):
@@ -150,6 +152,12 @@ def measure_window(
     filter's per-pixel factor; offset_px / offset_var: the disparity offset to remove and its
     variance.
     """
+    # A ball cut by the image border has no reliable centre (the detector sees part of the disc):
+    # refused beyond a quarter of its radius, its centre error grown by half the cut below that.
+    cut = radius_px - min(u + 0.5, v + 0.5, intr.width - 0.5 - u, intr.height - 0.5 - v)
+    if cut > BORDER_CUT_MAX * radius_px:
+        return None
+    centre_var_px = params.centre_sigma_px**2 + (0.5 * max(cut, 0.0)) ** 2
     fb = intr.fx * params.baseline
     hh, ww = disparity.shape
     rwin = max(1.0, radius_px * params.window_scale)
@@ -163,7 +171,7 @@ def measure_window(
     du, dv = xs + (u0 - u), ys + (v0 - v)
     d_px = np.sqrt(du * du + dv * dv)
     inside = d_px <= rwin
-    ys, xs, d_px = ys[inside], xs[inside], d_px[inside]
+    ys, xs, d_px, du, dv = ys[inside], xs[inside], d_px[inside], du[inside], dv[inside]
     if ys.size < params.min_pixels:
         return None
     z = fb / d[ys, xs].astype(float)
@@ -188,8 +196,11 @@ def measure_window(
     # The window follows the detector's radius, which can exceed the ball (blooming, blur): keep
     # only pixels inside the disc a ball of this size subtends at the range found, where the
     # wall the anchor is mounted on cannot pass for the ball.
-    r_disc = intr.fx * r / max(float(rc[keep].mean()), 1e-6)
-    inner = keep & (d_px <= max(1.0, 0.9 * r_disc))
+    # (in angle from the centre ray, so the lens's distortion and the stretch of off-axis images
+    # do not matter; at least the central pixel's worth)
+    sin_disc = min(0.9 * r / max(float(rc[keep].mean()), r), 1.0)
+    sin_a2 = 1.0 - cos_a * cos_a
+    inner = keep & ((sin_a2 <= sin_disc * sin_disc) | (d_px <= 1.0))
     if np.count_nonzero(inner) >= params.min_pixels:
         keep = inner
         n = int(np.count_nonzero(keep))
@@ -201,12 +212,33 @@ def measure_window(
     corr = _correlation_sum(xs[keep], ys[keep], params.disparity_corr_px)
     var_mean_d = params.pixel_disparity_variance() * factor * corr / n**2
     var_d = var_mean_d + params.node_disparity_sigma_px**2 + offset_var
-    var_r = dr_dd**2 * var_d + params.radius_sigma**2
+    var_r = (
+        dr_dd**2 * var_d
+        + params.radius_sigma**2
+        + _centre_ray_variance(
+            s_i[keep], cos_a[keep], du[keep], dv[keep], d_px[keep], r, centre_var_px / (intr.fx * intr.fx)
+        )
+    )
     position = n_c * range_hat
-    var_lat = (range_hat * params.centre_sigma_px / intr.fx) ** 2
+    var_lat = range_hat * range_hat * centre_var_px / (intr.fx * intr.fx)
     nn = np.outer(n_c, n_c)
     cov = var_r * nn + var_lat * (np.eye(3) - nn)
     return NodeMeasurement(float(u), float(v), position, cov, n)
+
+
+def _centre_ray_variance(
+    s: np.ndarray, cos_a: np.ndarray, du: np.ndarray, dv: np.ndarray, d_px: np.ndarray, r: float, var_angle: float
+) -> float:
+    """Range variance from the error of the centre ray: each pixel's centre estimate moves with the
+    angle a between its ray and the centre's, d rc / d a = -s sin a (1 + s cos a / sqrt(r^2 - s^2 sin^2 a));
+    a centre error shifts every pixel's angle along its direction from the centre, so pixels all
+    round the disc cancel and pixels on one side (a limb, a half-hidden ball) add up."""
+    sin_a = np.sqrt(np.maximum(1.0 - cos_a * cos_a, 0.0))
+    root = np.sqrt(np.maximum(r * r - (s * sin_a) ** 2, (0.05 * r) ** 2))
+    slope = -s * sin_a * (1.0 + s * cos_a / root)
+    inv = 1.0 / np.maximum(d_px, 1e-6)
+    gx, gy = float(np.mean(slope * du * inv)), float(np.mean(slope * dv * inv))
+    return (gx * gx + gy * gy) * var_angle
 
 
 def _median(x: np.ndarray) -> float:
