@@ -34,8 +34,9 @@ from minebl_ros.core.transforms import Transform
 
 D455_BASELINE_M = 0.095
 DENOISE_MODES = ("per_node", "full_frame", "raw")
-BORDER_CUT_MAX = 0.25
-"""A detection whose disc extends beyond the image by more than this fraction of its radius is not ranged."""
+BORDER_CUT_MAX = 0.0
+"""A detection whose disc extends beyond the image by more than this fraction of its radius is not
+ranged: the centroid of a truncated disc is not the ball's centre (0: any cut)."""
 
 
 class RangingError(ValueError):
@@ -153,7 +154,7 @@ def measure_window(
     variance.
     """
     # A ball cut by the image border has no reliable centre (the detector sees part of the disc):
-    # refused beyond a quarter of its radius, its centre error grown by half the cut below that.
+    # refused beyond BORDER_CUT_MAX of its radius, its centre error grown by half the cut below.
     cut = radius_px - min(u + 0.5, v + 0.5, intr.width - 0.5 - u, intr.height - 0.5 - v)
     if cut > BORDER_CUT_MAX * radius_px:
         return None
