@@ -109,7 +109,9 @@ class Pipeline:
             out = open(self.log_dir / f"{node}.log", mode)  # noqa: SIM115 - closed in stop()
             self._logs.append(out)
         cmd = node_command(node, self.param_files, self.overrides.get(node))
-        env = {**self.env, "MINEBL_SUPERVISOR_PID": str(os.getpid())}  # nodes die with us (ros.runtime)
+        # Nodes die with us (ros.runtime.die_with_supervisor). Linux ties the parent-death signal to the
+        # thread that forks: start and restart nodes from a thread that lives as long as the pipeline.
+        env = {**self.env, "MINEBL_SUPERVISOR_PID": str(os.getpid())}
         if not warm:
             return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
         r, w = os.pipe()

@@ -401,3 +401,91 @@ def test_solver_too_few_anchors_is_a_reason_not_a_crash(ros, solver) -> None:
     pub.publish(_ranges(_now_ns(node)))
     assert ros.spin_until(lambda: bool(poses))
     assert node.health.level()[0] == diag.OK
+
+
+# ---------------------------------------------------------------------------------------------
+# detector_node
+
+
+@pytest.fixture
+def detector(ros):
+    from minebl_ros.nodes.detector_node import DetectorNode
+
+    node = ros.add(DetectorNode(context=ros.context))
+    probe = ros.add(Node("probe_bad_det", context=ros.context))
+    got: list[NodeDetectionArray] = []
+    probe.create_subscription(NodeDetectionArray, "/minebl/detections", got.append, qos.RELIABLE)
+    assert ros.spin_until(lambda: node._pub.get_subscription_count() > 0)
+    return node, got
+
+
+def _color(stamp_ns: int, encoding: str = "rgb8") -> Image:
+    f, _ = sim_frame(45)
+    rgb = f.color
+    arr = {"rgb8": rgb, "bgr8": rgb[:, :, ::-1], "mono8": rgb.mean(axis=2).astype(np.uint8)}[encoding]
+    return numpy_to_image(arr, encoding, header(stamp_ns))
+
+
+DETECTOR_CASES = {
+    "yuv422": (Image(height=H, width=W, encoding="yuv422", step=2 * W, data=bytes(2 * W * H)), "encoding", "yuv422"),
+    "depth as colour": (
+        Image(height=H, width=W, encoding="16UC1", step=2 * W, data=bytes(2 * W * H)),
+        "encoding",
+        "'16UC1' is not accepted",
+    ),
+    "empty": (Image(height=0, width=0, encoding="rgb8", step=0, data=b""), "empty_image", "0x0"),
+    "oversized": (
+        Image(height=4000, width=8000, encoding="rgb8", step=24000, data=b""),
+        "oversized_image",
+        "8000x4000",
+    ),
+    "truncated": (Image(height=H, width=W, encoding="rgb8", step=3 * W, data=bytes(99)), "size_mismatch", "99 bytes"),
+}
+
+
+@pytest.mark.parametrize("case", list(DETECTOR_CASES))
+def test_detector_bad_image_refused_by_name_and_recovers(ros, detector, case) -> None:
+    node, got = detector
+    bad, key, text = DETECTOR_CASES[case]
+    bad.header = header(T0)
+    node._on_image(bad)
+    assert key in node.health.faults
+    assert any(f"[{key}," in m and text in m for m in node.health.logged), list(node.health.logged)
+    good = _color(T0 + PERIOD)
+    node._on_image(good)
+    assert ros.spin_until(lambda: bool(got))
+    assert got[0].header.stamp == good.header.stamp and len(got[0].detections) >= 4
+
+
+def test_detector_accepts_bgr8_and_mono8(ros, detector) -> None:
+    node, got = detector
+    for k, enc in enumerate(("rgb8", "bgr8", "mono8")):
+        node._on_image(_color(T0 + k * PERIOD, enc))
+    assert ros.spin_until(lambda: len(got) == 3)
+    uv = [sorted((round(d.u), round(d.v)) for d in m.detections) for m in got]
+    assert uv[0] == uv[1], "bgr8 must give the rgb8 detections (channels reordered)"
+    assert len(uv[2]) >= 4
+    assert not node.health.faults
+
+
+def test_every_node_reports_its_fault_on_diagnostics(ros, rig, detector) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    seen: dict[str, DiagnosticStatus] = {}
+    probe = ros.add(Node("probe_diag", context=ros.context))
+    probe.create_subscription(
+        DiagnosticArray, "/diagnostics", lambda m: seen.update({s.name: s for s in m.status}), qos.RELIABLE
+    )
+    node, _ = detector
+    node._on_image(DETECTOR_CASES["yuv422"][0])
+    rig.stamp += PERIOD
+    m = _with(rig.stamp)
+    m["depth"] = numpy_to_image(np.zeros((H, W), np.uint16), "16UC1", m["depth"].header)
+    rig.send(**m)
+    want = {"detector_node: detector": "yuv422", "ranging_node: ranging": "no valid reading"}
+    assert ros.spin_until(lambda: all(n in seen and t in seen[n].message for n, t in want.items()), 3.0), {
+        n: (s.level, s.message) for n, s in seen.items()
+    }
+    for name in want:
+        assert seen[name].level in (DiagnosticStatus.WARN, DiagnosticStatus.ERROR)
+        assert any(kv.key.startswith("fault ") for kv in seen[name].values)

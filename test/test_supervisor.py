@@ -82,7 +82,15 @@ def test_restart_delay_grows_for_quick_failures_and_resets_after_stable_run() ->
 DOMAIN = (int(os.environ.get("ROS_DOMAIN_ID", "42")) + 100) % 200
 
 
+def _need_ros() -> None:
+    from conftest import REQUIRE_ROS
+
+    if not REQUIRE_ROS:
+        pytest.importorskip("rclpy")
+
+
 def test_pipeline_publishes_poses_within_2s_of_each_node_being_killed(tmp_path) -> None:
+    _need_ros()
     import rclpy
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from rclpy.context import Context
@@ -157,6 +165,7 @@ def test_pipeline_publishes_poses_within_2s_of_each_node_being_killed(tmp_path) 
 
 
 def test_minebl_run_stops_its_nodes_on_sigterm(tmp_path) -> None:
+    _need_ros()
     env = ros_env(DOMAIN)
     cmd = [sys.executable, "-m", "minebl_ros.cli", "run", "--no-camera", "--log-dir", str(tmp_path)]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -178,6 +187,7 @@ def test_minebl_run_stops_its_nodes_on_sigterm(tmp_path) -> None:
 
 
 def test_nodes_die_with_a_killed_minebl_run(tmp_path) -> None:
+    _need_ros()
     env = ros_env(DOMAIN)
     cmd = [sys.executable, "-m", "minebl_ros.cli", "run", "--no-camera", "--log-dir", str(tmp_path)]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -33,6 +33,8 @@ TARGETS = {"latency_p50_ms": 15.0, "latency_p99_ms": 40.0, "dropped_fraction": 0
 """Issue 8's done-when figures for the soak."""
 
 PROFILES = ("fastdds_defaults", "shm_profile")
+PROC = "processing median (ms)"
+"""The NodeHealth value the soak reads from each node's /diagnostics."""
 RELIABILITY = ("reliable", "best_effort")
 
 
@@ -349,7 +351,12 @@ class _Sampler:
 
 
 def soak(
-    seconds: float = 600.0, warmup_s: float = 10.0, frames: int = 60, start: int = 0, log_dir: Path | None = None
+    seconds: float = 600.0,
+    warmup_s: float = 10.0,
+    frames: int = 60,
+    start: int = 0,
+    log_dir: Path | None = None,
+    node_env: dict[str, str] | None = None,
 ) -> dict:
     """The pipeline without camera_node, fed at 30 Hz with pre-rendered frames; see the module docstring."""
     import rclpy
@@ -367,7 +374,9 @@ def soak(
     files, overrides = scenario_setup("default")
     overrides.pop("camera_node", None)
     env = ros_env()
-    pipe = Pipeline(param_files=files, overrides=overrides, nodes=NODES[1:], env=env, log_dir=log_dir)
+    pipe = Pipeline(
+        param_files=files, overrides=overrides, nodes=NODES[1:], env={**env, **(node_env or {})}, log_dir=log_dir
+    )
     feeder = _child("feed", env, "--frames", str(frames), "--start", str(start), "--seconds", str(seconds + warmup_s))
     ctx = Context()
     rclpy.init(args=[], context=ctx)
@@ -385,6 +394,15 @@ def soak(
     probe.create_subscription(
         RangeArray, "/minebl/ranges", lambda m: ranged.append(stamp_to_ns(m.header.stamp)), qos.RELIABLE
     )
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    status: dict[str, dict[str, str]] = {}
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            status[st.name] = {kv.key: kv.value for kv in st.values} | {"message": st.message}
+
+    probe.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos.RELIABLE)
     sent: dict = {}
     load0 = _loadavg()
     try:
@@ -442,9 +460,13 @@ def soak(
         "latency_p99_ms": lat["p99_ms"],
         "latency_max_ms": lat["max_ms"],
         "cpu_percent": cpu,
+        "processing_median_ms": {
+            n.split(":")[0]: float(v[PROC]) for n, v in status.items() if PROC in v and n.split(":")[0] in pipe.procs
+        },
         "rss_mb_start": {n: s[0][1] for n, s in sampler.rss.items()},
         "rss_mb_end": {n: s[-1][1] for n, s in sampler.rss.items()},
         "memory_growth_pct": sampler.growth_percent(),
+        "rss_mb_series": {n: [[round(t, 1), round(m, 1)] for t, m in s] for n, s in sampler.rss.items()},
         "exit_codes": codes,
     }
 
@@ -497,7 +519,10 @@ def markdown(results: dict) -> list[str]:
         ),
         "",
         f"Sustained {s['sustained_rate_hz']:.1f} frames/s ranged, {s['poses']} poses "
-        f"({s['pose_availability']:.0%} of frames), latency max {s['latency_max_ms']:.0f} ms.",
+        f"({s['pose_availability']:.0%} of frames), latency max {s['latency_max_ms']:.0f} ms. Processing per",
+        "frame inside each node (median, from its /diagnostics): "
+        + ", ".join(f"{n} {v:.1f} ms" for n, v in s.get("processing_median_ms", {}).items())
+        + ".",
         "",
         "| process | CPU (% of a core) | RSS start (MB) | RSS end (MB) | growth |",
         "|---|---|---|---|---|",

@@ -7,9 +7,11 @@ onnxruntime on ``num_threads`` CPU threads) and ``classical`` (bright, round blo
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 
@@ -17,8 +19,9 @@ from minebl_msgs.msg import NodeDetectionArray
 from minebl_ros.bag.convert import image_to_mono
 from minebl_ros.core.detection.classical import ClassicalParams, detect_nodes
 from minebl_ros.core.detection.onnx_detector import OnnxDetector, OnnxParams
-from minebl_ros.ros import qos
-from minebl_ros.ros.convert import ConversionError, detections_msg, image_to_rgb
+from minebl_ros.ros import diagnostics as diag
+from minebl_ros.ros import inputs, qos
+from minebl_ros.ros.convert import ConversionError, detections_msg
 from minebl_ros.ros.params import ParamBinding, ParamSpec
 from minebl_ros.ros.runtime import spin_node
 
@@ -86,8 +89,15 @@ class DetectorNode(Node):
         self._sub = None
         self._stream: str | None = None
         self._pub = self.create_publisher(NodeDetectionArray, "/minebl/detections", qos.RELIABLE)
+        self.health = diag.NodeHealth(f"{self.get_name()}: detector", self.get_logger(), ("image",))
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
         self._params = ParamBinding(self, SPECS, self._build, self._configure)
         self._configure(self._params.snapshot)
+        self.create_timer(0.5, self._publish_diagnostics)
+
+    def _publish_diagnostics(self) -> None:
+        self.health.values["detector"] = self._params.snapshot.detector
+        self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), self.health.status()))
 
     def _build(self, v: dict[str, Any]) -> DetectorConfig:
         """Validate, and for 'onnx' also load the model, so a bad model_path is refused at set time."""
@@ -115,18 +125,30 @@ class DetectorNode(Node):
             self._stream = cfg.input_stream
 
     def _on_image(self, msg: Image) -> None:
+        t0 = time.perf_counter()
+        self.health.input("image")
         cfg = self._params.snapshot
         try:
-            img = image_to_mono(msg) if cfg.input_stream == "infra1" else image_to_rgb(msg)
+            if cfg.input_stream == "infra1":
+                inputs.check_image(msg, "infrared image", ("mono8",))
+                img = image_to_mono(msg)
+            else:
+                img = inputs.color_to_rgb(msg)
             if cfg.detector == "onnx":
                 dets = self._load(cfg).detect(img)
             else:
                 dets = detect_nodes(img, self._classical)
+        except inputs.InputError as exc:
+            self.health.fault(exc.fault, f"{cfg.input_stream} image rejected: {exc}")
+            return
         except (ConversionError, ValueError) as exc:
-            self.get_logger().warning(f"{cfg.input_stream} image rejected: {exc}", throttle_duration_sec=5.0)
+            self.health.fault("bad_image", f"{cfg.input_stream} image rejected: {exc}")
             return
         dets = sorted((d for d in dets if d.score >= cfg.min_score), key=lambda d: -d.score)
         self._pub.publish(detections_msg(dets[: cfg.max_detections], msg.header))
+        self.health.output("/minebl/detections")
+        self.health.processing(time.perf_counter() - t0)
+        self.health.values["detections"] = min(len(dets), cfg.max_detections)
 
 
 def main(args: list[str] | None = None) -> int:

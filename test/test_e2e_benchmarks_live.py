@@ -1,0 +1,29 @@
+"""The live DDS benchmarks in short: one transport case and a few seconds of the 30 Hz soak (make bench runs 10 min)."""
+
+from __future__ import annotations
+
+import math
+
+from minebl_ros.benchmarks import live
+
+
+def test_shm_profile_carries_every_best_effort_frame() -> None:
+    r = live.transport_case("shm_profile", "best_effort", 2.0)
+    assert r["sent"] == 60
+    # The point of the shipped profile: whole frames through shared memory, none lost to UDP fragments.
+    assert r["delivered_fraction"] >= 0.95, r
+    assert 0.0 < r["p50_ms"] <= r["p99_ms"] < 1000.0
+
+
+def test_soak_measures_latency_rate_cpu_and_memory(tmp_path) -> None:
+    r = live.soak(4.0, warmup_s=2.0, frames=20, log_dir=tmp_path)
+    logs = {p.name: p.read_text()[-1500:] for p in tmp_path.glob("*.log")}
+    assert r["frames_sent"] >= 90, r
+    assert r["frames_ranged"] > 0.5 * r["frames_sent"], (r, logs)
+    assert r["poses"] > 0 and 0.0 < r["latency_p50_ms"] <= r["latency_p99_ms"], (r, logs)
+    assert set(r["cpu_percent"]) == {"detector_node", "ranging_node", "pose_solver_node", "frame feeder", "collector"}
+    assert all(v > 0 for v in r["cpu_percent"].values()), r["cpu_percent"]
+    assert all(math.isfinite(v) for v in r["memory_growth_pct"].values())
+    assert all(c == 0 for c in r["exit_codes"].values()), (r["exit_codes"], logs)
+    md = "\n".join(live.markdown({"transport_848x480_30hz": {}, "soak_e2e_30hz": r}))
+    assert "ranging_node" in md and "latency" in md
