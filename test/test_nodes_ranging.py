@@ -89,3 +89,43 @@ def test_ranging_node_labels_anchors_and_ranges_them(ros) -> None:
     assert not [n for n in got[0].nodes if n.id.startswith("target_")]
     targets = [n for n in msg.nodes if n.id.startswith("target_")]
     assert len(targets) == sum(1 for n in f.visible if n.kind == "target")
+
+
+def test_ranging_node_publishes_the_denoised_depth_when_asked(ros) -> None:
+    """publish_denoised: the full-frame chain's depth (16UC1 mm) on the depth image's header,
+    holes no wider than the fill reach filled, and no depth where the frame had none at all."""
+    sim = default_simulator()
+    f, _, depth, info = frame_messages(45)
+    overrides = [
+        Parameter("publish_denoised", value=True),
+        Parameter("initial_pose", value=f.base_in_map.to_xyzquat().tolist()),
+        Parameter("camera_in_base", value=list(sim.scenario.camera_in_base)),
+    ]
+    node = ros.add(RangingNode(context=ros.context, parameter_overrides=overrides))
+    probe = ros.add(Node("probe_denoised", context=ros.context))
+    got: list[Image] = []
+    probe.create_subscription(Image, "/minebl/depth/denoised", got.append, qos.SENSOR)
+    anchors_pub = probe.create_publisher(AnchorMap, "/minebl/anchors", qos.LATCHED)
+    det_pub = probe.create_publisher(NodeDetectionArray, "/minebl/detections", qos.RELIABLE)
+    depth_pub = probe.create_publisher(Image, f"{DEPTH}/image_raw", qos.SENSOR)
+    info_pub = probe.create_publisher(CameraInfo, f"{DEPTH}/camera_info", qos.SENSOR)
+    anchors_pub.publish(anchor_map_msg(bundled_anchors(), Header(frame_id="map")))
+    pubs = (det_pub, depth_pub, info_pub)
+    assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs))
+    assert ros.spin_until(lambda: probe.count_publishers("/minebl/depth/denoised") > 0)
+    assert ros.spin_until(lambda: node._anchors is not None)
+    dets = NodeDetectionArray(header=depth.header)
+    dets.detections = [NodeDetection(u=n.u, v=n.v, radius=n.radius_px, score=1.0, label="node") for n in f.visible]
+    depth_pub.publish(depth)
+    info_pub.publish(info)
+    det_pub.publish(dets)
+    assert ros.spin_until(lambda: bool(got))
+    msg = got[0]
+    assert msg.header.stamp == depth.header.stamp and msg.encoding == "16UC1"
+    out = np.frombuffer(bytes(msg.data), np.uint16).reshape(msg.height, msg.width)
+    raw = f.depth_mm
+    assert out.shape == raw.shape
+    both = (raw > 0) & (out > 0)
+    rel = np.abs(out[both].astype(float) - raw[both]) / raw[both]
+    assert np.median(rel) < 0.01  # smoothing, not a different scene
+    assert np.count_nonzero(out) > np.count_nonzero(raw)  # small holes filled
