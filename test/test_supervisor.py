@@ -167,7 +167,7 @@ def test_pipeline_publishes_poses_within_2s_of_each_node_being_killed(tmp_path) 
 def test_minebl_run_stops_its_nodes_on_sigterm(tmp_path) -> None:
     _need_ros()
     env = ros_env(DOMAIN)
-    cmd = [sys.executable, "-m", "minebl_ros.cli", "run", "--no-camera", "--log-dir", str(tmp_path)]
+    cmd = [sys.executable, "-m", "minebl_ros.cli", "run", "--no-camera", "--no-spares", "--log-dir", str(tmp_path)]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         first = proc.stdout.readline()
@@ -189,7 +189,7 @@ def test_minebl_run_stops_its_nodes_on_sigterm(tmp_path) -> None:
 def test_nodes_die_with_a_killed_minebl_run(tmp_path) -> None:
     _need_ros()
     env = ros_env(DOMAIN)
-    cmd = [sys.executable, "-m", "minebl_ros.cli", "run", "--no-camera", "--log-dir", str(tmp_path)]
+    cmd = [sys.executable, "-m", "minebl_ros.cli", "run", "--no-camera", "--no-spares", "--log-dir", str(tmp_path)]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         first = proc.stdout.readline()
