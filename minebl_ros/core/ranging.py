@@ -124,12 +124,7 @@ def measure_node(
     """Centre of the ball detected at (u, v) from raw depth (no denoising); None when too few pixels."""
     h, w = depth_m.shape
     _check_detection(u, v, radius_px, w, h)
-    rwin = max(1.0, radius_px * params.window_scale)
-    u0, u1 = max(0, int(np.floor(u - rwin))), min(w, int(np.ceil(u + rwin)) + 1)
-    v0, v1 = max(0, int(np.floor(v - rwin))), min(h, int(np.ceil(v + rwin)) + 1)
-    fb = intr.fx * params.baseline
-    disp = depth_to_disparity(depth_m[v0:v1, u0:u1], fb)
-    return measure_window(u, v, radius_px, disp, u0, v0, intr, params)
+    return measure_node_offset(u, v, radius_px, depth_m, intr, params, 0.0, 0.0)
 
 
 def measure_window(
