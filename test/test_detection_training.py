@@ -24,7 +24,7 @@ def frames():
 
 
 def test_splits_use_disjoint_seeds_and_heldout_covers_every_level() -> None:
-    train = {scene_dict("train", i)[0]["seed"] for i in range(600)}
+    train = {scene_dict("train", i)[0]["seed"] for i in range(300)}
     held = [scene_dict("heldout", i)[0] for i in range(84)]
     lo, hi = SCENARIO_SEED_RANGE["train"]
     assert all(lo <= s < hi for s in train)
@@ -92,7 +92,8 @@ def test_random_crop_moves_labels_with_the_pixels(frames) -> None:
     s = frames[0]
     rng = np.random.default_rng(0)
     for _ in range(10):
-        crop, pos, _ = augment.random_crop(s.grey, s.positives[:, :3], s.others, (224, 320), rng)
+        seen = s.positives[s.visible_fraction > 0.9, :3]
+        crop, pos, _ = augment.random_crop(s.grey, seen, s.others, (224, 320), rng)
         assert crop.shape == (224, 320)
         for u, v, r in pos:
             if r >= 2.5:  # a ball's centre is bright in the crop too

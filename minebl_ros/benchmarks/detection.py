@@ -33,7 +33,11 @@ MAX_RANGE_M = 10.0
 MIN_VISIBLE = 0.5
 TARGETS = {"recall_0_5": 0.99, "recall_5_10": 0.95, "precision": 0.99, "latency_median_ms": 10.0}
 PAPER = {"recall_0_5": 0.90, "recall_5_10": 0.80, "across_light": 0.97}
-ABLATION_MODEL = DEFAULT_MODEL.with_name("ballnet_no_reorg.onnx")
+# The ablation pair: one recipe, 2000 iterations, with and without small-target reorganization.
+ABLATION_MODELS = (
+    DEFAULT_MODEL.with_name("ballnet_ablation_reorg.onnx"),
+    DEFAULT_MODEL.with_name("ballnet_ablation_no_reorg.onnx"),
+)
 FX_848 = 424.0  # D455 at 848 px and 90 degrees
 BALL_RADIUS_M = 0.035
 
@@ -172,7 +176,9 @@ def check_targets(res: dict) -> dict[str, dict[str, float | bool]]:
     return out
 
 
-def run(scenes: int = 70, frames: int = 2, model: Path | None = None, ablation_model: Path | None = None) -> dict:
+def run(
+    scenes: int = 70, frames: int = 2, model: Path | None = None, ablation_models: tuple[Path, Path] | None = None
+) -> dict:
     """Held-out figures of the ONNX model (colour and infrared), the classical baseline and the ablation."""
     t0 = time.time()
     samples = heldout_samples(scenes, frames)
@@ -184,10 +190,13 @@ def run(scenes: int = 70, frames: int = 2, model: Path | None = None, ablation_m
         "classical": evaluate(detect_nodes, samples, "color"),
         "onnx_infra1": evaluate(onnx.detect, samples, "infra1"),
     }
-    abl_path = ablation_model or ABLATION_MODEL
-    if Path(abl_path).is_file():
-        abl = OnnxDetector(abl_path, OnnxParams(num_threads=1))
-        results["onnx_no_reorganization"] = evaluate(abl.detect, samples, "color")
+    with_path, without_path = ablation_models or ABLATION_MODELS
+    if Path(with_path).is_file() and Path(without_path).is_file():
+        for key, path in (
+            ("ablation_with_reorganization", with_path),
+            ("ablation_without_reorganization", without_path),
+        ):
+            results[key] = evaluate(OnnxDetector(path, OnnxParams(num_threads=1)).detect, samples, "color")
     return {
         "heldout": {
             "split": "heldout",
@@ -200,7 +209,7 @@ def run(scenes: int = 70, frames: int = 2, model: Path | None = None, ablation_m
         "model": str(onnx.path.name),
         "score_threshold": onnx.score_threshold,
         "detectors": results,
-        "targets": {k: check_targets(v) for k, v in results.items() if k != "onnx_infra1"},
+        "targets": {k: check_targets(v) for k, v in results.items() if k in ("onnx", "classical")},
         "paper": PAPER,
     }
 
@@ -277,23 +286,25 @@ def markdown(res: dict) -> list[str]:
         lat = t["latency_median_ms"]
         cells.append(f"{lat['value']:.2f}{'' if lat['met'] else ' (short)'}")
         md.append(f"| {name} | " + " | ".join(cells) + f" | {'yes' if all(v['met'] for v in t.values()) else 'no'} |")
-    abl = det.get("onnx_no_reorganization")
+    abl = det.get("ablation_without_reorganization")
     if abl is not None:
+        withr = det["ablation_with_reorganization"]
         md += [
             "",
-            "Ablation: the same training without small-target reorganization (copy-paste + histogram matching),"
-            " `models/ballnet_no_reorg.onnx`:",
+            "Ablation: the shipped recipe at 2000 iterations, with (`models/ballnet_ablation_reorg.onnx`) and without"
+            " (`models/ballnet_ablation_no_reorg.onnx`) small-target reorganization (copy-paste + histogram matching),"
+            " each at its own validation-chosen threshold:",
             "",
             "| distance (m) | recall with | recall without | precision with | precision without | recall ratio |",
             "|---|---|---|---|---|---|",
         ]
-        for b, o in onnx["by_distance"].items():
+        for b, o in withr["by_distance"].items():
             a = abl["by_distance"][b]
             md.append(
                 f"| {b} | {_f(o['recall'])} | {_f(a['recall'])} | {_f(o['precision'])} | {_f(a['precision'])} | "
                 f"{_ratio(o['recall'], a['recall'])} |"
             )
-        o, a = onnx["overall"], abl["overall"]
+        o, a = withr["overall"], abl["overall"]
         md.append(
             f"| all | {_f(o['recall'])} | {_f(a['recall'])} | {_f(o['precision'])} | {_f(a['precision'])} | "
             f"{_ratio(o['recall'], a['recall'])} |"
@@ -306,7 +317,7 @@ def markdown(res: dict) -> list[str]:
         "| detector | median ms | p99 ms | median ratio vs classical | target median ms |",
         "|---|---|---|---|---|",
     ]
-    rows = [("onnx", onnx), ("classical", cls)] + ([("onnx_no_reorganization", abl)] if abl else [])
+    rows = [("onnx", onnx), ("classical", cls)]
     for name, r in rows:
         lat = r["latency_ms"]
         md.append(

@@ -121,15 +121,27 @@ def random_crop(
     out_hw: tuple[int, int],
     rng: np.random.Generator,
     scale_range: tuple[float, float] = (0.75, 1.35),
-    centre_on_ball: float = 0.5,
+    centre_on_ball: float = 0.4,
+    hard_negatives: np.ndarray | None = None,
+    centre_on_negative: float = 0.3,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A rescaled, flipped crop of out_hw and its positives / ignore (u, v, r) in crop pixels."""
+    """A rescaled, flipped crop of out_hw and its positives / ignore (u, v, r) in crop pixels.
+
+    The crop holds a random ball with probability centre_on_ball, else one of the hard_negatives
+    (u, v) with probability centre_on_negative, else it lies anywhere.
+    """
     oh, ow = out_hw
     h, w = img.shape
     s = float(np.exp(rng.uniform(*np.log(scale_range))))
     ch, cw = min(h, int(round(oh / s))), min(w, int(round(ow / s)))
-    if len(positives) and rng.random() < centre_on_ball:
-        u, v = positives[int(rng.integers(len(positives)))][:2]
+    pick = rng.random()
+    centre = None
+    if len(positives) and pick < centre_on_ball:
+        centre = positives[int(rng.integers(len(positives)))][:2]
+    elif hard_negatives is not None and len(hard_negatives) and pick < centre_on_ball + centre_on_negative:
+        centre = hard_negatives[int(rng.integers(len(hard_negatives)))][:2]
+    if centre is not None:
+        u, v = centre
         x0 = int(np.clip(u - rng.uniform(0.1, 0.9) * cw, 0, w - cw))
         y0 = int(np.clip(v - rng.uniform(0.1, 0.9) * ch, 0, h - ch))
     else:
@@ -162,10 +174,31 @@ def random_crop(
     return np.ascontiguousarray(crop), pos[keep], ign
 
 
+def hard_negatives(img: np.ndarray, balls: np.ndarray, limit: int = 64, rng: np.random.Generator | None = None):
+    """Bright local maxima (u, v) that are no ball: lamps, strips, dust, highlights, for crop centring."""
+    grey = img.astype(np.float32)
+    peak = (grey >= cv2.dilate(grey, np.ones((5, 5), np.uint8))) & (grey >= 120.0)
+    peak &= grey - cv2.blur(grey, (21, 21)) > 25.0
+    ys, xs = np.nonzero(peak)
+    pts = np.c_[xs, ys].astype(float)
+    b = np.asarray(balls, dtype=float).reshape(-1, 3)
+    if len(pts) and len(b):
+        d = np.hypot(pts[:, None, 0] - b[None, :, 0], pts[:, None, 1] - b[None, :, 1])
+        pts = pts[(d > 2.0 * b[None, :, 2] + 4.0).all(axis=1)]
+    if len(pts):  # one point per 8 px cell, so a saturated strip does not outnumber the dust motes
+        _, first = np.unique((pts // 8.0).astype(np.int64) @ np.array([1, 1 << 20]), return_index=True)
+        pts = pts[np.sort(first)]
+    if len(pts) > limit:
+        pts = pts[(rng or np.random.default_rng(0)).choice(len(pts), limit, replace=False)]
+    return pts
+
+
 def photometric(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Gain, gamma, offset, optional blur and sensor noise on a uint8 crop; float32 in [0, 1]."""
     x = img.astype(np.float32) / 255.0
-    x = np.clip(x * rng.uniform(0.7, 1.3) + rng.uniform(-0.04, 0.04), 0.0, 1.0) ** rng.uniform(0.7, 1.4)
+    # Mild gain (mostly >= 1) and gamma, which keep saturated pixels saturated: saturation is what
+    # tells a retroreflector lit by the robot's lamp from a dimmer dust mote or wet highlight.
+    x = np.clip(x * rng.uniform(0.9, 1.25) + rng.uniform(-0.02, 0.02), 0.0, 1.0) ** rng.uniform(0.8, 1.25)
     if rng.random() < 0.3:
         x = cv2.GaussianBlur(x, (0, 0), rng.uniform(0.3, 1.0))
     if rng.random() < 0.7:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -56,7 +57,9 @@ class Sample:
     scene_seed: int
 
 
+@cache
 def _load_base(name: str) -> dict[str, Any]:
+    """The base scenario's dict (callers deep-copy it)."""
     return yaml.safe_load((PARAMS / f"{name}.yaml").read_text())
 
 

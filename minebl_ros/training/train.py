@@ -41,7 +41,7 @@ class TrainConfig:
     scenes: int = 560
     val_scenes: int = 40
     frames_per_scene: int = 2
-    iterations: int = 4000
+    iterations: int = 8000
     batch: int = 16
     lr: float = 3e-3
     width: int = 16
@@ -96,6 +96,7 @@ class Item:
     img: np.ndarray
     pos: np.ndarray
     ign: np.ndarray
+    negatives: np.ndarray | None = None  # bright non-ball spots (u, v) that crops are centred on
 
 
 def build_items(scenes: list[list[Sample]], cfg: TrainConfig, rng: np.random.Generator) -> list[Item]:
@@ -113,14 +114,15 @@ def build_items(scenes: list[list[Sample]], cfg: TrainConfig, rng: np.random.Gen
             hidden = s.visible_fraction < 0.5
             pos = s.positives[~hidden, :3]
             ign = np.vstack([s.others, s.positives[hidden, :3]])
-            items.append(Item(img, pos, ign))
+            negs = augment.hard_negatives(img, np.vstack([pos, ign]), rng=rng)
+            items.append(Item(img, pos, ign, negs))
             if cfg.reorganize:
                 picks = rng.choice(len(stream), size=2, replace=False)
                 sources = [(stream[j][0], stream[j][1].positives, stream[j][1].visible_fraction) for j in picks]
                 new, labels = augment.reorganize(
                     img, s.positives[~hidden], ign, sources, rng, use_histogram_matching=cfg.histogram_matching
                 )
-                items.append(Item(new, labels, ign))
+                items.append(Item(new, labels, ign, negs))
     return items
 
 
@@ -153,7 +155,7 @@ def batch_of(items: list[Item], cfg: TrainConfig, rng: np.random.Generator) -> t
     xs, hs, rs, ms, ws = [], [], [], [], []
     for j in rng.integers(0, len(items), cfg.batch):
         it = items[int(j)]
-        crop, pos, ign = augment.random_crop(it.img, it.pos, it.ign, CROP_HW, rng)
+        crop, pos, ign = augment.random_crop(it.img, it.pos, it.ign, CROP_HW, rng, hard_negatives=it.negatives)
         xs.append(augment.photometric(crop, rng))
         h, r, m, w = make_targets(pos, ign, hc, wc)
         hs.append(h)
@@ -213,31 +215,58 @@ def export(net: BallNet, path: Path, metadata: dict[str, str]) -> None:
 
 
 def choose_threshold(path: Path, scenes: list[list[Sample]]) -> tuple[float, dict]:
-    """Lowest score threshold whose validation precision is >= 99.8 % (recall counted within 10 m)."""
+    """Score threshold (0.30 to 0.90 in steps of 0.05) of best F1 on the validation frames (colour and infrared).
+
+    Recall counts balls up to 10 m; precision counts detections on no ball as false (as the benchmark).
+    """
     from minebl_ros.benchmarks.detection import match_frame
-    from minebl_ros.core.detection.onnx_detector import OnnxDetector, OnnxParams
+    from minebl_ros.core.detection.onnx_detector import OnnxDetector, OnnxParams, decode
 
     det = OnnxDetector(path, OnnxParams(score_threshold=0.05))
-    rows = []  # (score, is_true) per detection; n_truth per frame
-    n_truth = 0
+    frames = []
     for samples in scenes:
         for s in samples:
             for img in (s.grey, s.infra) if s.infra is not None else (s.grey,):
-                dets = det.detect(img)
-                m = match_frame(dets, s.positives, s.visible_fraction, s.others)
-                n_truth += m.n_truth
-                rows += list(zip([d.score for d in dets], m.det_true, strict=True))
-    rows.sort(key=lambda r: -r[0])
-    best = (0.5, {})
-    tp = fp = 0
-    for score, ok in rows:
-        tp += int(ok == 1)
-        fp += int(ok == 0)
-        prec = tp / max(tp + fp, 1)
-        if prec >= 0.998 and score >= 0.1:
-            best = (score, {"precision": prec, "recall_proxy": tp / max(n_truth, 1), "threshold": score})
-    thr = max(0.1, min(0.9, best[0] - 1e-3))
-    return thr, best[1]
+                frames.append((s, det.raw(img), img.shape))
+    best: tuple[float, dict] = (0.5, {"f1": -1.0})
+    curve = {}
+    for thr in np.round(np.arange(0.30, 0.901, 0.05), 2):
+        found = truth = true_det = false_det = 0
+        for s, maps, shape in frames:
+            dets = decode(maps, math.log(thr / (1.0 - thr)), shape, OnnxParams())
+            m = match_frame(dets, s.positives, s.visible_fraction, s.others)
+            found += int((m.truth_hit == 1).sum())
+            truth += m.n_truth
+            true_det += int(m.det_true.sum())
+            false_det += int((m.det_true == 0).sum())
+        rec, prec = found / max(truth, 1), true_det / max(true_det + false_det, 1)
+        f1 = 2.0 * rec * prec / max(rec + prec, 1e-9)
+        curve[f"{thr:.2f}"] = {"recall": rec, "precision": prec, "f1": f1}
+        if f1 > best[1]["f1"]:
+            best = (float(thr), {"threshold": float(thr), "recall": rec, "precision": prec, "f1": f1})
+    best[1]["curve"] = curve
+    return best
+
+
+def calibrate(cfg: TrainConfig, out: Path, cache: Path) -> dict:
+    """Choose the threshold of an exported model again and rewrite its metadata (weights untouched)."""
+    import onnx
+
+    scenes = render_cached(cfg, cache)[cfg.scenes - cfg.val_scenes :]
+    thr, val = choose_threshold(out, scenes)
+    model = onnx.load(str(out))
+    meta = {p.key: p.value for p in model.metadata_props}
+    meta["score_threshold"] = f"{thr:.4f}"
+    del model.metadata_props[:]
+    for k, v in meta.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = k, v
+    onnx.save(model, str(out))
+    side = out.with_suffix(".json")
+    info = json.loads(side.read_text()) if side.exists() else {}
+    info.update({"score_threshold": thr, "validation": val})
+    side.write_text(json.dumps(info, indent=2) + "\n")
+    return info
 
 
 def train(cfg: TrainConfig, out: Path, cache: Path) -> dict:
@@ -262,7 +291,8 @@ def train(cfg: TrainConfig, out: Path, cache: Path) -> dict:
         loss.backward()
         opt.step()
         sched.step()
-        avg = float(loss) if avg is None else 0.98 * avg + 0.02 * float(loss)
+        value = loss.item()
+        avg = value if avg is None else 0.98 * avg + 0.02 * value
         if it % 100 == 0 or it == cfg.iterations - 1:
             print(f"it {it} loss {avg:.3f} {time.time() - t1:.0f} s", flush=True)
     net.eval()
@@ -298,6 +328,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=d.threads, help="torch threads (1 keeps a core free)")
     ap.add_argument("--workers", type=int, default=d.workers, help="processes rendering the frames")
     ap.add_argument("--render-only", action="store_true", help="render the training frames into --cache and stop")
+    ap.add_argument("--calibrate-only", action="store_true", help="choose the score threshold of --out again")
     a = ap.parse_args(argv)
     if a.scenes <= a.val_scenes or a.iterations < 1:
         raise TrainError(
@@ -316,6 +347,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     if a.render_only:
         render_cached(cfg, a.cache)
+        return 0
+    if a.calibrate_only:
+        print(json.dumps(calibrate(cfg, a.out, a.cache)["validation"], indent=2))
         return 0
     train(cfg, a.out, a.cache)
     return 0

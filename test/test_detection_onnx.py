@@ -1,0 +1,148 @@
+"""The shipped BallNet ONNX model: held-out simulated frames, pre/post-processing, errors, speed."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from minebl_ros.benchmarks.detection import evaluate, heldout_samples
+from minebl_ros.core.detection import Detection
+from minebl_ros.core.detection.onnx_detector import (
+    DEFAULT_MODEL,
+    OnnxDetector,
+    OnnxDetectorError,
+    OnnxParams,
+    decode,
+)
+from minebl_ros.training.dataset import LUX_LEVELS
+
+
+@pytest.fixture(scope="module")
+def detector() -> OnnxDetector:
+    return OnnxDetector()
+
+
+@pytest.fixture(scope="module")
+def heldout():
+    # Held-out scenes 70, 78, .., 174: two per light level, mixed bases, past the 70 the benchmark uses.
+    from minebl_ros.training.dataset import render_scene
+
+    return [s for i in range(70, 182, 8) for s in render_scene("heldout", i, 1)]
+
+
+def test_shipped_model_is_small_and_calibrated(detector: OnnxDetector) -> None:
+    assert DEFAULT_MODEL.is_file()
+    assert DEFAULT_MODEL.stat().st_size <= 10 * 1024 * 1024
+    assert 0.1 <= detector.score_threshold <= 0.9
+    assert "config" in detector.metadata
+
+
+def test_shipped_model_on_heldout_frames(detector: OnnxDetector, heldout) -> None:
+    res = evaluate(detector.detect, heldout, "color")
+    assert {float(k) for k in res["by_lux"]} == set(LUX_LEVELS)
+    near = sum(v["0-5"]["truth"] for v in res["by_lux"].values())
+    far = sum(v["5-10"]["truth"] for v in res["by_lux"].values())
+    assert near >= 80 and far >= 80, (near, far)
+    found_near = sum(v["0-5"]["recall"] * v["0-5"]["truth"] for v in res["by_lux"].values() if v["0-5"]["truth"])
+    found_far = sum(v["5-10"]["recall"] * v["5-10"]["truth"] for v in res["by_lux"].values() if v["5-10"]["truth"])
+    # Shipped model on these frames: 99.0 % / 85.7 % recall, 94.7 % precision (classical: 96.2 / 81.3 / 87.6).
+    assert found_near / near >= 0.96, res["by_lux"]
+    assert found_far / far >= 0.80, res["by_lux"]
+    assert res["overall"]["precision"] >= 0.92, res["overall"]
+    # The infrared stream goes through the same model.
+    ir = evaluate(detector.detect, heldout, "infra1")
+    assert ir["frames"] >= 5
+    assert ir["overall"]["recall"] >= 0.88 and ir["overall"]["precision"] >= 0.88, ir["overall"]  # 94.1, 91.4
+
+
+def test_centres_and_radii_are_subpixel_on_simulated_frames(detector: OnnxDetector, heldout) -> None:
+    errs, rad = [], []
+    for s in heldout:
+        dets = detector.detect(s.grey)
+        if not dets:
+            continue
+        du = np.array([[d.u, d.v, d.radius] for d in dets])
+        for u, v, r, rng in s.positives:
+            if rng > 8.0:
+                continue
+            k = int(np.argmin(np.hypot(du[:, 0] - u, du[:, 1] - v)))
+            e = float(np.hypot(du[k, 0] - u, du[k, 1] - v))
+            if e <= max(3.0, r):
+                errs.append(e)
+                rad.append(du[k, 2] / r)
+    assert len(errs) >= 100
+    assert np.median(errs) < 0.6, np.median(errs)
+    assert 0.8 < np.median(rad) < 1.25, np.median(rad)
+
+
+def test_rgb_grey_and_padding_agree(detector: OnnxDetector, heldout) -> None:
+    s = heldout[3]
+    rgb = np.repeat(s.grey[..., None], 3, axis=2)
+    a, b = detector.detect(s.grey), detector.detect(rgb)
+    assert a == b and a
+    assert all(isinstance(d, Detection) for d in a)
+    # A crop whose size is no multiple of 16 is padded, not resized: the same balls at the same place.
+    crop = s.grey[5:467, 9:839]
+    c = detector.detect(crop)
+    inner = [d for d in a if 30 < d.u - 9 < 800 and 30 < d.v - 5 < 430]
+    for d in inner:
+        # (the stride-4 grid shifts against the balls by the crop offset: sub-pixel changes only)
+        assert min(np.hypot(e.u + 9 - d.u, e.v + 5 - d.v) for e in c) < 1.0
+
+
+def test_decode_peaks_offsets_and_nms() -> None:
+    maps = np.zeros((4, 12, 16), np.float32)
+    maps[0] = -8.0
+    maps[0, 3, 5] = 4.0  # one ball: cell (5, 3), offset (+0.25, -0.25), radius 2
+    maps[1, 3, 5], maps[2, 3, 5], maps[3, 3, 5] = 0.25, -0.25, np.log(2.0)
+    maps[0, 3, 6] = 3.0  # its neighbour: not a local maximum
+    maps[0, 8, 10] = 2.0  # a large ball lighting two cells 4 px apart ...
+    maps[0, 8, 12] = 1.5
+    maps[3, 8, 10] = maps[3, 8, 12] = np.log(9.0)  # ... radius 9: NMS keeps the better one
+    maps[0, 10, 2] = -1.0  # below threshold
+    dets = decode(maps, 0.0, (48, 64), OnnxParams())
+    assert len(dets) == 2
+    d = dets[0]
+    assert d.u == pytest.approx(4 * 5.25 + 1.5) and d.v == pytest.approx(4 * 2.75 + 1.5)
+    assert d.radius == pytest.approx(2.0, rel=1e-5) and d.score == pytest.approx(1 / (1 + np.exp(-4.0)), rel=1e-5)
+    assert dets[1].u == pytest.approx(41.5) and dets[1].radius == pytest.approx(9.0, rel=1e-5)
+
+
+def test_blank_frames_give_nothing(detector: OnnxDetector) -> None:
+    assert detector.detect(np.zeros((480, 848), np.uint8)) == []
+    assert detector.detect(np.full((480, 848), 128, np.uint8)) == []
+
+
+def test_bad_inputs_are_named(tmp_path) -> None:
+    with pytest.raises(OnnxDetectorError, match="nowhere.onnx"):
+        OnnxDetector(tmp_path / "nowhere.onnx")
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"not a model")
+    with pytest.raises(OnnxDetectorError, match="junk.onnx"):
+        OnnxDetector(junk)
+    with pytest.raises(OnnxDetectorError, match="num_threads"):
+        OnnxParams(num_threads=0)
+    with pytest.raises(OnnxDetectorError, match="1.5"):
+        OnnxParams(score_threshold=1.5)
+    det = OnnxDetector()
+    with pytest.raises(OnnxDetectorError, match="float32"):
+        det.detect(np.zeros((480, 848), np.float32))
+
+
+def test_latency_on_one_thread(detector: OnnxDetector, heldout) -> None:
+    img = heldout[0].grey
+    detector.detect(img)
+    ts = []
+    for _ in range(15):
+        t0 = time.perf_counter()
+        detector.detect(img)
+        ts.append(time.perf_counter() - t0)
+    # The target is 10 ms (make bench measures it); CI machines are shared, so only gross regressions fail.
+    assert np.median(ts) < 0.03, np.median(ts)
+
+
+def test_heldout_set_is_balanced_over_light_levels() -> None:
+    samples = heldout_samples(7, 1)
+    assert sorted(s.lux for s in samples) == sorted(LUX_LEVELS)
