@@ -29,6 +29,7 @@ perturbation about the fixed map axes.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Sequence
@@ -36,14 +37,12 @@ from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
-from scipy import stats
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.camera_model import CameraIntrinsics, project
-from minebl_ros.core.pose import PoseError, estimate_camera_pose
+from minebl_ros.core.pose import PoseError, estimate_camera_pose, matrix_to_rotvec, rotvec_to_matrix
 from minebl_ros.core.ranging import NodeMeasurement
 from minebl_ros.core.transforms import Transform
 
@@ -58,6 +57,27 @@ _DENSE_MAX = 400
 
 class AssociationError(ValueError):
     """Inputs to anchor association that do not fit together."""
+
+
+# Chi-square quantiles: scipy.stats.chi2.isf / .ppf evaluate these same special functions, but cost
+# tens of microseconds a call (and scipy.stats half a second to import); the gates are per-config
+# constants, so they are computed once per (probability, dof).
+
+
+@functools.lru_cache(maxsize=256)
+def chi2_isf(p: float, dof: int) -> float:
+    """x with P(chi-square_dof > x) = p (scipy.stats.chi2.isf), cached."""
+    from scipy.special import chdtri
+
+    return float(chdtri(dof, p))
+
+
+@functools.lru_cache(maxsize=256)
+def chi2_ppf(q: float, dof: int) -> float:
+    """x with P(chi-square_dof <= x) = q (scipy.stats.chi2.ppf), cached."""
+    from scipy.special import gammaincinv
+
+    return float(2.0 * gammaincinv(dof / 2, q))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -141,7 +161,7 @@ class IdentifierConfig:
     @property
     def gate(self) -> float:
         """Chi-square gate (3 dof) on a point's squared Mahalanobis distance to its anchor."""
-        return float(stats.chi2.ppf(self.gate_probability, 3))
+        return chi2_ppf(self.gate_probability, 3)
 
 
 class PosePrior(NamedTuple):
@@ -287,7 +307,7 @@ def _mahalanobis(m: np.ndarray, S: np.ndarray, anchors: np.ndarray) -> np.ndarra
 
 def _pose_difference(a: Transform, b: Transform) -> np.ndarray:
     """[t_a - t_b, rotvec(R_a R_b^T)]: a relative to b in the module's left-perturbation convention."""
-    rot = Rotation.from_matrix(a.rotation @ b.rotation.T).as_rotvec()
+    rot = matrix_to_rotvec(a.rotation @ b.rotation.T)
     return np.concatenate([a.translation - b.translation, rot])
 
 
@@ -423,6 +443,16 @@ def _refine(
     gate = cfg.gate
     lab = labels.copy()
     seen = {lab.tobytes()}
+    fits: dict[bytes, object] = {}
+
+    def fit(lab: np.ndarray):
+        # The same labels give the same alignment: the verification below usually refits the labels
+        # the re-association settled on, which the pruning loop has just fitted.
+        key = lab.tobytes()
+        if key not in fits:
+            fits[key] = _fit(p, C, A, lab)
+        return fits[key]
+
     try:
         for _ in range(8):
             # Prune: drop the point least consistent with the others while one lies outside its gate
@@ -430,7 +460,7 @@ def _refine(
             while True:
                 if np.count_nonzero(lab >= 0) < 3:
                     return None, "fewer than 3 points left to align"
-                est = _fit(p, C, A, lab)
+                est = fit(lab)
                 mp, Sp = _predictive(p, C, A, lab, est)
                 idx = np.flatnonzero(lab >= 0)
                 e = mp[idx] - A[lab[idx]]
@@ -451,10 +481,10 @@ def _refine(
             n = int(np.count_nonzero(lab >= 0))
             if n < cfg.min_anchors:
                 return None, f"{n} anchors consistent with the map, {cfg.min_anchors} needed"
-            est = _fit(p, C, A, lab)
+            est = fit(lab)
             dof = 3 * n - 6
             total = float(_point_chi2(p, C, A, lab, est.transform).sum())
-            if total <= stats.chi2.isf(cfg.consistency_p, dof):
+            if total <= chi2_isf(cfg.consistency_p, dof):
                 break
             mp, Sp = _predictive(p, C, A, lab, est)
             idx = np.flatnonzero(lab >= 0)
@@ -471,7 +501,7 @@ def _refine(
             return None, f"camera at {np.round(c, 2).tolist()} outside the workspace"
     if prior is not None:
         hyp.prior_d2 = prior_distance(est.transform, est.covariance, prior)
-        if hyp.prior_d2 > stats.chi2.ppf(cfg.prior_probability, 6):
+        if hyp.prior_d2 > chi2_ppf(cfg.prior_probability, 6):
             return None, f"pose inconsistent with the prior (chi2 {hyp.prior_d2:.1f}, 6 dof)"
     return hyp, ""
 
@@ -584,7 +614,7 @@ def _triple_candidates(
     d = np.linalg.norm(diff, axis=1)
     u = diff / np.maximum(d, 1e-9)[:, None]
     var = np.einsum("ni,nij,nj->n", u, C[gi] + C[gj], u)
-    k = math.sqrt(stats.chi2.ppf(cfg.pair_probability, 1))
+    k = math.sqrt(chi2_ppf(cfg.pair_probability, 1))
     half = k * np.sqrt(var)
     q, a_pairs, b_pairs = index.pairs(d - half, d + half)
     M2 = M * M
@@ -679,7 +709,7 @@ def _batch_refine(
         e = q + t[:, None, :] - Q
         g = np.matmul(JtW, e[..., None])[..., 0].sum(axis=1)
         delta = -np.linalg.solve(info, g[..., None])[..., 0]
-        R = np.matmul(Rotation.from_rotvec(delta[:, 3:]).as_matrix(), R)
+        R = np.matmul(rotvec_to_matrix(delta[:, 3:]), R)
         t = t + delta[:, :3]
     return R, t, np.linalg.inv(info)
 
@@ -715,7 +745,7 @@ def _screen(
         dt = t - prior.camera_in_map.translation
         St = Ph[:, :3, :3] + prior.covariance[:3, :3]
         d2t = np.einsum("hi,hi->h", dt, np.linalg.solve(St, dt[..., None])[..., 0])
-        alive &= d2t <= stats.chi2.ppf(cfg.prior_probability, 6)
+        alive &= d2t <= chi2_ppf(cfg.prior_probability, 6)
     if cfg.workspace is not None:
         lo, hi = cfg.workspace
         alive &= np.all((t >= lo - cfg.workspace_margin) & (t <= hi + cfg.workspace_margin), axis=1)
@@ -921,7 +951,7 @@ class MotionPredictor:
         return self._stamp
 
     def _propagate(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        R = Rotation.from_rotvec(self._w * dt).as_matrix() @ self._R
+        R = rotvec_to_matrix(self._w * dt) @ self._R
         t = self._t + self._v * dt
         F = np.eye(12)
         F[0:3, 6:9] = dt * np.eye(3)
@@ -956,14 +986,14 @@ class MotionPredictor:
         R, t, P = self._propagate(dt)
         y = _pose_difference(camera_in_map, Transform(R, t))
         S = P[:6, :6] + cov
-        if y @ np.linalg.solve(S, y) > stats.chi2.isf(1e-9, 6):
+        if y @ np.linalg.solve(S, y) > chi2_isf(1e-9, 6):
             self._start(camera_in_map, cov, stamp)  # a jump the motion model cannot explain: start over
             return True
         K = np.linalg.solve(S, P[:6, :]).T
         dx = K @ y
         P = P - K @ S @ K.T
         self._t = t + dx[0:3]
-        self._R = Rotation.from_rotvec(dx[3:6]).as_matrix() @ R
+        self._R = rotvec_to_matrix(dx[3:6]) @ R
         self._v = self._v + dx[6:9]
         self._w = self._w + dx[9:12]
         self._P = 0.5 * (P + P.T)

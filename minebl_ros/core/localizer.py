@@ -18,10 +18,9 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy import stats
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.association import Identification, points_to_map
+from minebl_ros.core.association import Identification, chi2_isf, points_to_map
 from minebl_ros.core.pose import PoseError, compose_base_pose, estimate_camera_pose
 from minebl_ros.core.ranging import NodeMeasurement, point_range
 from minebl_ros.core.solver import locate
@@ -185,7 +184,7 @@ def solve_pose(
     covs = np.array([n.measurement.covariance for n in seen])
     rigid = estimate_camera_pose(points, amap, covs)
     chi2, dof = _alignment_chi2(rigid.transform, points, amap, covs)
-    if dof > 0 and chi2 > stats.chi2.isf(CONSISTENCY_P, dof):
+    if dof > 0 and chi2 > chi2_isf(CONSISTENCY_P, dof):
         raise LocalizerError(
             f"anchor labels inconsistent with the map: chi2 {chi2:.1f} over {dof} dof "
             f"(RMS residual {rigid.rms_residual:.3f} m)"
@@ -346,7 +345,7 @@ class _FrameGeometry:
             gain = np.linalg.solve(D, (PA - PAB).T).T
         except np.linalg.LinAlgError:
             chi, gain = float("inf"), None
-        if gain is None or chi > stats.chi2.isf(CONSISTENCY_P, 3):
+        if gain is None or chi > chi2_isf(CONSISTENCY_P, 3):
             return TargetSolution(tid, xB, PB, fix.residual, K, "pose", (xA, PA), (xB, PB), chi)
         x = xA + gain @ d
         P = _sym(PA - gain @ (PA - PAB.T))

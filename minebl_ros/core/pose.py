@@ -8,10 +8,10 @@ geometry_msgs/PoseWithCovariance whose rotation covariance is about the fixed ma
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from minebl_ros.core.transforms import Transform
 
@@ -85,18 +85,20 @@ def estimate_camera_pose(
     if C is None:
         e = p @ R.T + t - a
         sigma2 = max(float(np.sum(e**2)) / (3 * n - 6), MIN_POINT_VARIANCE)
-        C = np.broadcast_to(sigma2 * np.eye(3), (n, 3, 3))
+        C_inv = np.broadcast_to(np.eye(3) / sigma2, (n, 3, 3))
     else:
+        # The map-frame weights (R C R^T)^-1 = R C^-1 R^T: C inverted once, not per iteration.
+        C_inv = np.linalg.inv(C)
         for _ in range(GN_MAX_ITERATIONS):
-            J, e, cov_map = _linearise(R, t, p, a, C)
-            H, g = _normal_equations(J, e, cov_map)
+            J, e = _linearise(R, t, p, a)
+            H, g = _normal_equations(J, e, R @ C_inv @ R.T)
             delta = -np.linalg.solve(H, g)
-            R = Rotation.from_rotvec(delta[3:]).as_matrix() @ R
+            R = rotvec_to_matrix(delta[3:]) @ R
             t = t + delta[:3]
             if np.linalg.norm(delta) < GN_TOLERANCE:
                 break
-    J, e, cov_map = _linearise(R, t, p, a, C)
-    H, _ = _normal_equations(J, e, cov_map)
+    J, e = _linearise(R, t, p, a)
+    H, _ = _normal_equations(J, e, R @ C_inv @ R.T)
     cov = np.linalg.inv(H)
     rms = float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
     return PoseEstimate(Transform(R, t), 0.5 * (cov + cov.T), rms, n)
@@ -126,18 +128,78 @@ def compose_base_pose(
 
 def pose_error(estimate: Transform, truth: Transform) -> np.ndarray:
     """6-vector [dx, dy, dz, rx, ry, rz] with estimate = Exp(r) @ truth, in the module convention."""
-    rot = Rotation.from_matrix(estimate.rotation @ truth.rotation.T).as_rotvec()
+    rot = matrix_to_rotvec(estimate.rotation @ truth.rotation.T)
     return np.concatenate([estimate.translation - truth.translation, rot])
+
+
+# Rotation vector <-> matrix for single 3-vectors and stacks, with scipy's Rotation formulas (through the
+# unit quaternion, Taylor series below 1e-3 rad) but without building Rotation objects, which cost
+# tens of microseconds each in the per-frame Gauss-Newton loops.
+
+
+def _quaternion_matrix(x, y, z, w):
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    return (
+        (x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw)),
+        (2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw)),
+        (2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2),
+    )
+
+
+def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of a rotation vector (3,), or (H, 3, 3) of a stack (H, 3): Exp([w]_x)."""
+    v = np.asarray(rotvec, dtype=float)
+    if v.ndim == 1:
+        x, y, z = float(v[0]), float(v[1]), float(v[2])
+        angle = math.sqrt(x * x + y * y + z * z)
+        if angle <= 1e-3:
+            a2 = angle * angle
+            s = 0.5 - a2 / 48 + a2 * a2 / 3840
+        else:
+            s = math.sin(angle / 2) / angle
+        return np.array(_quaternion_matrix(x * s, y * s, z * s, math.cos(angle / 2)))
+    angle = np.sqrt(np.einsum("hi,hi->h", v, v))
+    small = angle <= 1e-3
+    a2 = angle * angle
+    s = np.where(small, 0.5 - a2 / 48 + a2 * a2 / 3840, np.sin(angle / 2) / np.where(small, 1.0, angle))
+    rows = _quaternion_matrix(v[:, 0] * s, v[:, 1] * s, v[:, 2] * s, np.cos(angle / 2))
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def matrix_to_rotvec(matrix: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of a rotation matrix (3, 3): Log, angle in [0, pi] (Shepperd's method)."""
+    m = np.asarray(matrix, dtype=float).tolist()
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
+    tr = m00 + m11 + m22
+    choice = max(range(4), key=(m00, m11, m22, tr).__getitem__)
+    if choice == 0:
+        q = [1 - tr + 2 * m00, m10 + m01, m20 + m02, m21 - m12]
+    elif choice == 1:
+        q = [m10 + m01, 1 - tr + 2 * m11, m21 + m12, m02 - m20]
+    elif choice == 2:
+        q = [m20 + m02, m21 + m12, 1 - tr + 2 * m22, m10 - m01]
+    else:
+        q = [m21 - m12, m02 - m20, m10 - m01, 1 + tr]
+    norm = math.sqrt(sum(c * c for c in q))
+    x, y, z, w = (c / norm for c in q)
+    if w < 0 or (w == 0 and next((c for c in (x, y, z) if c != 0), 0.0) < 0):
+        x, y, z, w = -x, -y, -z, -w
+    angle = 2 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
+    if angle <= 1e-3:
+        a2 = angle * angle
+        scale = 2 + a2 / 12 + 7 * a2 * a2 / 2880
+    else:
+        scale = angle / math.sin(angle / 2)
+    return np.array([scale * x, scale * y, scale * z])
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-def _linearise(
-    R: np.ndarray, t: np.ndarray, p: np.ndarray, a: np.ndarray, C: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Residuals (N, 3), their Jacobians (N, 3, 6) in the module convention, and map-frame covariances."""
+def _linearise(R: np.ndarray, t: np.ndarray, p: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobians (N, 3, 6) of the residuals in the module convention, and the residuals (N, 3)."""
     q = p @ R.T
     e = q + t - a
     J = np.zeros((len(p), 3, 6))
@@ -145,11 +207,11 @@ def _linearise(
     J[:, 0, 4], J[:, 0, 5] = q[:, 2], -q[:, 1]
     J[:, 1, 3], J[:, 1, 5] = -q[:, 2], q[:, 0]
     J[:, 2, 3], J[:, 2, 4] = q[:, 1], -q[:, 0]
-    return J, e, R @ C @ R.T
+    return J, e
 
 
-def _normal_equations(J: np.ndarray, e: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    W = np.linalg.inv(cov)
+def _normal_equations(J: np.ndarray, e: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """J^T W J and J^T W e, W (N, 3, 3) the residuals' map-frame weights (inverse covariances)."""
     JtW = np.einsum("nki,nkl->nil", J, W)
     return np.einsum("nil,nlj->ij", JtW, J), np.einsum("nil,nl->i", JtW, e)
 

@@ -12,6 +12,7 @@ when not seen for ``timeout_s`` (a tentative track also when it can no longer re
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -19,8 +20,8 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from scipy import stats
 from scipy.optimize import linear_sum_assignment
+from scipy.special import gammaincinv
 
 
 class TrackingError(ValueError):
@@ -67,7 +68,14 @@ class TrackerConfig:
 
     @property
     def gate(self) -> float:
-        return float(stats.chi2.ppf(self.gate_probability, 3))
+        """Chi-square gate (3 dof) on the innovation's squared Mahalanobis distance."""
+        return _chi2_ppf3(self.gate_probability)
+
+
+@functools.lru_cache(maxsize=64)
+def _chi2_ppf3(q: float) -> float:
+    # scipy.stats.chi2.ppf(q, 3), the same special function without scipy.stats' per-call overhead.
+    return float(2.0 * gammaincinv(1.5, q))
 
 
 class TrackState(NamedTuple):
