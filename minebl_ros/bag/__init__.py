@@ -11,26 +11,44 @@
 
 from __future__ import annotations
 
-from minebl_ros.bag.reader import (
-    BagMessage,
-    BagSummary,
-    BagTruth,
-    TopicSummary,
-    bag_info,
-    iter_frames,
-    read_anchor_map,
-    read_bag,
-)
-from minebl_ros.bag.types import BagError, BagTypeError, MessageDefinitionError, check_definition, typestore
+import importlib
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from minebl_ros.bag.reader import (
+        BagMessage,
+        BagSummary,
+        BagTruth,
+        TopicSummary,
+        bag_info,
+        iter_frames,
+        read_anchor_map,
+        read_bag,
+    )
+    from minebl_ros.bag.simbag import DEFAULT_START_NS, load_anchor_map, write_sim_bag
+    from minebl_ros.bag.types import BagError, BagTypeError, MessageDefinitionError, check_definition, typestore
+
+# Every name is imported on first use (PEP 562): the nodes import minebl_ros.bag.convert (image
+# decoding) and must not pay for rosbags and the bag reader (about 0.3 s a start) they never use;
+# and `python -m minebl_ros.bag.simbag` does not import simbag twice.
+_READER = ("BagMessage", "BagSummary", "BagTruth", "TopicSummary")
+_READER += ("bag_info", "iter_frames", "read_anchor_map", "read_bag")
+_TYPES = ("BagError", "BagTypeError", "MessageDefinitionError", "check_definition", "typestore")
+_SIMBAG = ("write_sim_bag", "DEFAULT_START_NS", "load_anchor_map")
+_LAZY = {**dict.fromkeys(_READER, "reader"), **dict.fromkeys(_TYPES, "types"), **dict.fromkeys(_SIMBAG, "simbag")}
 
 
 def __getattr__(name: str):
-    # Lazy, so `python -m minebl_ros.bag.simbag` does not import simbag twice.
-    if name in ("write_sim_bag", "DEFAULT_START_NS", "load_anchor_map"):
-        from minebl_ros.bag import simbag
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
 
-        return getattr(simbag, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
 
 
 __all__ = [
