@@ -37,7 +37,6 @@ from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from minebl_ros.core.anchors import AnchorMap
@@ -396,6 +395,10 @@ def _associate(d2: np.ndarray, gate: float) -> np.ndarray:
     cols_any = np.flatnonzero(ok[rows_any].any(axis=0))
     sub = sub[:, cols_any]
     cost = np.where(sub <= gate, sub, _BIG)
+    # Imported here: the pose solver imports this module for its geometry but never assigns, and
+    # scipy.optimize costs it a tenth of a second to start (the ranging node has it from tracking).
+    from scipy.optimize import linear_sum_assignment
+
     r, c = linear_sum_assignment(cost)
     keep = cost[r, c] <= gate
     labels[rows_any[r[keep]]] = cols_any[c[keep]]

@@ -15,17 +15,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.association import Identification, chi2_isf, points_to_map
-from minebl_ros.core.pose import PoseError, compose_base_pose, estimate_camera_pose
+from minebl_ros.core.pose import PoseError, PoseEstimate, compose_base_pose, estimate_camera_pose
 from minebl_ros.core.ranging import NodeMeasurement, point_range
-from minebl_ros.core.solver import locate
-from minebl_ros.core.tracking import TargetTracker, TrackState
+from minebl_ros.core.solver import locate, locate_batch
 from minebl_ros.core.transforms import Transform
+
+if TYPE_CHECKING:  # the pose solver does not track, so it does not import the tracker (nor scipy.optimize)
+    from minebl_ros.core.tracking import TargetTracker, TrackState
 
 CAMERA_ID = "camera"
 """target_id of the ranges from the camera itself to the anchors."""
@@ -156,6 +158,15 @@ def node_ranges(nodes: Sequence[LabelledNode], anchor_ids: set[str]) -> list[Ran
     return out
 
 
+class _RigidFit(NamedTuple):
+    """The rigid alignment of a frame's anchors (ids in node order) and the arrays it was fitted to."""
+
+    ids: list[str]
+    points: np.ndarray
+    covs: np.ndarray
+    estimate: PoseEstimate
+
+
 def solve_pose(
     nodes: Sequence[LabelledNode],
     ranges: Sequence[RangeRecord],
@@ -173,6 +184,22 @@ def solve_pose(
     ``locate`` on the camera-to-anchor ranges (Eq. 8-11 for method "ls"), orientation from the
     rigid alignment.
     """
+    return _solve_pose(
+        nodes, ranges, anchors, camera_in_base, method=method, pose_method=pose_method, min_anchors=min_anchors
+    )[0]
+
+
+def _solve_pose(
+    nodes: Sequence[LabelledNode],
+    ranges: Sequence[RangeRecord],
+    anchors: AnchorMap,
+    camera_in_base: Transform,
+    *,
+    method: str,
+    pose_method: str,
+    min_anchors: int,
+) -> tuple[PoseSolution, _RigidFit]:
+    """:func:`solve_pose`, and the rigid alignment it made (for :func:`solve_frame` to reuse)."""
     if pose_method not in POSE_METHODS:
         raise LocalizerError(f"pose_method '{pose_method}' is unknown (known: {', '.join(POSE_METHODS)})")
     cam = {r.anchor_id: r for r in ranges if r.target_id == CAMERA_ID}
@@ -199,7 +226,8 @@ def solve_pose(
         cov6[3:, 3:] = rigid.covariance[3:, 3:]
         residual = fix.residual
     base_in_map, cov_base = compose_base_pose(camera_in_map, camera_in_base, cov6)
-    return PoseSolution(base_in_map, camera_in_map, cov_base, len(seen), residual, cov6)
+    solution = PoseSolution(base_in_map, camera_in_map, cov_base, len(seen), residual, cov6)
+    return solution, _RigidFit([n.id for n in seen], points, covs, rigid)
 
 
 def _alignment_chi2(
@@ -221,6 +249,7 @@ def solve_targets(
     min_anchors: int = 4,
     nodes: Sequence[LabelledNode] | None = None,
     workspace: tuple[np.ndarray, np.ndarray] | None = None,
+    _rigid: _RigidFit | None = None,
 ) -> list[TargetSolution]:
     """Each target located from its ranges to the anchors and, given ``nodes``, through the camera pose.
 
@@ -233,13 +262,14 @@ def solve_targets(
     independent with their 3x3 covariances), which gives each route's covariance and the
     cross-covariance between them, then the best linear unbiased combination. A ranges' fix that
     disagrees with the pose route beyond chi-square (3 dof, p = CONSISTENCY_P) or leaves a direction
-    unobserved is dropped and the pose route reported alone.
+    unobserved is dropped and the pose route reported alone. (``_rigid``: :func:`solve_frame`'s
+    alignment of the same anchors, used instead of fitting them again.)
     """
     per_target: dict[str, list[RangeRecord]] = {}
     for r in ranges:
         if r.target_id != CAMERA_ID and r.anchor_id in anchors.ids:
             per_target.setdefault(r.target_id, []).append(r)
-    frame = _FrameGeometry.build(nodes, anchors, min_anchors) if nodes is not None else None
+    frame = _FrameGeometry.build(nodes, anchors, min_anchors, _rigid) if nodes is not None else None
     targets = {n.id: n.measurement for n in nodes or () if n.id not in anchors.ids and n.id != CAMERA_ID}
     out = []
     for tid in sorted(set(per_target) | (set(targets) if frame is not None else set())):
@@ -271,17 +301,23 @@ class _FrameGeometry:
     gains: np.ndarray  # (K, 6, 3): d pose / d point_k
 
     @classmethod
-    def build(cls, nodes: Sequence[LabelledNode], anchors: AnchorMap, min_anchors: int) -> _FrameGeometry | None:
+    def build(
+        cls, nodes: Sequence[LabelledNode], anchors: AnchorMap, min_anchors: int, rigid: _RigidFit | None = None
+    ) -> _FrameGeometry | None:
+        """None with too few anchors or no alignment; ``rigid``: an alignment of the same anchors to reuse."""
         seen = [n for n in nodes if n.id in anchors.ids]
         if len(seen) < max(min_anchors, 3):
             return None
-        p = np.array([n.measurement.position for n in seen])
-        C = np.array([n.measurement.covariance for n in seen])
-        a = np.array([anchors.position(n.id) for n in seen])
-        try:
-            est = estimate_camera_pose(p, a, C)
-        except PoseError:
-            return None
+        if rigid is not None and rigid.ids == [n.id for n in seen]:
+            p, C, est = rigid.points, rigid.covs, rigid.estimate
+        else:
+            p = np.array([n.measurement.position for n in seen])
+            C = np.array([n.measurement.covariance for n in seen])
+            a = np.array([anchors.position(n.id) for n in seen])
+            try:
+                est = estimate_camera_pose(p, a, C)
+            except PoseError:
+                return None
         R = est.transform.rotation
         q = p @ R.T
         J = np.zeros((len(p), 3, 6))
@@ -370,15 +406,15 @@ def _range_jacobian(
     var = np.array([r.variance for r in rs])
     x0 = np.asarray(fix.position, dtype=float)
     col = {id(r): i for i, r in enumerate(rs)}
-    L = np.zeros((3, len(usable)))
+    # One row of ranges per usable range, that one stepped; re-solved with the anchors' geometry shared.
+    bumped = np.tile(rho, (len(usable), 1))
     for j, r in enumerate(usable):
-        d = rho.copy()
-        d[col[id(r)]] += FD_STEP
-        try:
-            x1 = locate(pos, d, var, method=method, workspace=workspace).position
-        except ValueError:
-            return None
-        L[:, j] = (x1 - x0) / FD_STEP
+        bumped[j, col[id(r)]] += FD_STEP
+    try:
+        x1 = np.array([f.position for f in locate_batch(pos, bumped, var, method=method, workspace=workspace)])
+    except ValueError:
+        return None
+    L = ((x1 - x0) / FD_STEP).T
     if not np.all(np.isfinite(L)) or np.max(np.abs(L)) > 1e3:
         return None
     return L
@@ -412,8 +448,12 @@ def solve_frame(
     fuse_targets: bool = True,
     workspace: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[PoseSolution, list[TargetSolution]]:
-    """The pose solver's work on one frame: the robot pose, then the targets (fused through it)."""
-    pose = solve_pose(
+    """The pose solver's work on one frame: the robot pose, then the targets (fused through it).
+
+    The targets' pose route reuses the robot pose's rigid alignment when it is of the same anchors
+    (always, for nodes and ranges from :func:`node_ranges`), so the anchors are fitted once.
+    """
+    pose, rigid = _solve_pose(
         nodes, ranges, anchors, camera_in_base, method=method, pose_method=pose_method, min_anchors=min_anchors
     )
     targets = solve_targets(
@@ -423,5 +463,6 @@ def solve_frame(
         min_anchors=min_anchors,
         nodes=nodes if fuse_targets else None,
         workspace=workspace,
+        _rigid=rigid,
     )
     return pose, targets

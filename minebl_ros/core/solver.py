@@ -215,14 +215,70 @@ def locate(
     name = resolve_method(method)
     a, rho, var = _validate(anchors, ranges, variances, name, "" if name == method else f"{method!r} (= {name!r})")
     box = _validate_workspace(workspace)
-    centroid = a.sum(axis=0) * (1.0 / len(a))
-    ac = a - centroid
-    if not ac.any():
-        raise SolverError(f"all {len(a)} anchors coincide at {a[0].tolist()}; they give no direction")
-    reference = 0.5 * (box[0] + box[1]) - centroid if box is not None else -centroid
-    cbox = None if box is None else box - centroid
+    return _locate(_Geometry.of(a, box, name), rho, var, name, box)
+
+
+def locate_batch(
+    anchors: np.ndarray,
+    ranges: np.ndarray,
+    variances: np.ndarray | None = None,
+    method: str = DEFAULT_METHOD,
+    workspace: tuple[np.ndarray, np.ndarray] | None = None,
+) -> list[LocateResult]:
+    """:func:`locate` for each row of ``ranges`` (K, N), all against the same anchors, variances and workspace.
+
+    The same results as K calls of :func:`locate` (the same arithmetic), with the anchors, variances
+    and workspace checked once and the anchors' geometry (centroid, principal axes) computed once:
+    for re-solving with perturbed ranges (finite differences). Raises SolverError as :func:`locate`
+    would, for the first row that fails.
+    """
+    name = resolve_method(method)
+    rows = _as_float("ranges", ranges)
+    if rows.ndim != 2 or len(rows) == 0:
+        raise SolverError(f"ranges must have shape (K, N) with K >= 1, got {rows.shape}")
+    shown = "" if name == method else f"{method!r} (= {name!r})"
+    a, rho, var = _validate(anchors, rows[0], variances, name, shown)
+    box = _validate_workspace(workspace)
+    geo = _Geometry.of(a, box, name)
+    out = [_locate(geo, rho, var, name, box)]
+    n = len(a)
+    for rho in rows[1:]:
+        if rho.shape != (n,):
+            raise SolverError(f"ranges must have shape ({n},) to match {n} anchors, got {rho.shape}")
+        if not isfinite(float(rho.sum())):
+            _check_finite("ranges", rho)
+        if rho.min() < 0.0:
+            neg = int(np.flatnonzero(rho < 0.0)[0])
+            raise SolverError(f"ranges[{neg}] = {float(rho[neg])} is negative")
+        out.append(_locate(geo, rho, var, name, box))
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class _Geometry:
+    """What :func:`locate` derives from the anchors and workspace alone, before the ranges."""
+
+    centroid: np.ndarray
+    ac: np.ndarray  # anchors minus their centroid
+    reference: np.ndarray
+    cbox: np.ndarray | None
+    plane: tuple[np.ndarray, np.ndarray, float] | None  # _plane(ac), for "robust"
+
+    @classmethod
+    def of(cls, a: np.ndarray, box: np.ndarray | None, name: str) -> _Geometry:
+        centroid = a.sum(axis=0) * (1.0 / len(a))
+        ac = a - centroid
+        if not ac.any():
+            raise SolverError(f"all {len(a)} anchors coincide at {a[0].tolist()}; they give no direction")
+        reference = 0.5 * (box[0] + box[1]) - centroid if box is not None else -centroid
+        cbox = None if box is None else box - centroid
+        return cls(centroid, ac, reference, cbox, _plane(ac) if name == "robust" else None)
+
+
+def _locate(geo: _Geometry, rho: np.ndarray, var: np.ndarray | None, name: str, box: np.ndarray | None) -> LocateResult:
+    centroid, ac, reference, cbox = geo.centroid, geo.ac, geo.reference, geo.cbox
     if name == "robust":
-        x, cov, rank, inliers, residual = _solve_robust(ac, rho, var, reference, cbox)
+        x, cov, rank, inliers, residual = _solve_robust(ac, rho, var, reference, cbox, geo.plane)
         return _result(x + centroid, cov, inliers, residual, name, box, rank)
     if name == "ls":
         x, cov, rank = _solve_ls(ac, rho, var)
@@ -927,7 +983,12 @@ def _resolve_mirror(
 
 
 def _solve_robust(
-    a: np.ndarray, rho: np.ndarray, var: np.ndarray | None, reference: np.ndarray, box: np.ndarray | None
+    a: np.ndarray,
+    rho: np.ndarray,
+    var: np.ndarray | None,
+    reference: np.ndarray,
+    box: np.ndarray | None,
+    plane: tuple[np.ndarray, np.ndarray, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, float]:
     """Robust weighted nonlinear least squares on the ranges (Eq. 8) with their variances.
 
@@ -953,10 +1014,11 @@ def _solve_robust(
     6. Covariance: the inverse Fisher information sum u_i u_i^T / var_i over the inliers; without
        variances, var = sum e_i^2 / (n_in - 3) of the inliers (floored at MIN_RANGE_VARIANCE).
 
-    Returns the position, covariance, rank, inlier mask and RMS inlier residual.
+    Returns the position, covariance, rank, inlier mask and RMS inlier residual. ``plane``: _plane(a)
+    when already known.
     """
     n = len(rho)
-    lam, vec, thickness = _plane(a)
+    lam, vec, thickness = plane if plane is not None else _plane(a)
     span = int(np.count_nonzero(lam > (RANK_RCOND**2) * lam[2])) if lam[2] > 0.0 else 0
     inv_var = None if var is None else 1.0 / var
     w = np.ones(n) if inv_var is None else inv_var
