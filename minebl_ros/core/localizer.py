@@ -343,17 +343,16 @@ class _FrameGeometry:
         K = len(self.ids)
         Cq = np.asarray(target.covariance, dtype=float)
         # Measurement vector z = [q, p_1 .. p_K] (camera frame), block-diagonal covariance.
-        Sz = np.zeros((3 * (K + 1), 3 * (K + 1)))
-        Sz[:3, :3] = Cq
-        for k in range(K):
-            Sz[3 * (k + 1) : 3 * (k + 2), 3 * (k + 1) : 3 * (k + 2)] = self.covs[k]
+        blocks = np.arange(K + 1)
+        Sz = np.zeros((K + 1, 3, K + 1, 3))
+        Sz[blocks, :, blocks, :] = np.concatenate([Cq[None], self.covs])
+        Sz = Sz.reshape(3 * (K + 1), 3 * (K + 1))
         # Route B: x = R q + t, pose from the anchors.
         rq = R @ target.position
         Jq = np.hstack([np.eye(3), -_skew_rows(rq[None])[0]])
-        JB = np.zeros((3, 3 * (K + 1)))
+        JB = np.empty((3, 3 * (K + 1)))
         JB[:, :3] = R
-        for k in range(K):
-            JB[:, 3 * (k + 1) : 3 * (k + 2)] = Jq @ self.gains[k]
+        JB[:, 3:] = np.matmul(Jq, self.gains).transpose(1, 0, 2).reshape(3, 3 * K)
         xB = rq + t
         PB = _sym(JB @ Sz @ JB.T)
         usable = [r for r in rs if r.anchor_id in k_of]
@@ -365,13 +364,14 @@ class _FrameGeometry:
         L = _range_jacobian(fix, rs, usable, anchors, method, workspace)
         if L is None:
             return TargetSolution(tid, xB, PB, fix.residual, K, "pose", None, (xB, PB))
-        JA = np.zeros((3, 3 * (K + 1)))
-        for i, r in enumerate(usable):
-            k = k_of[r.anchor_id]
-            v = target.position - self.points[k]
-            v = v / np.linalg.norm(v)
-            JA[:, :3] += np.outer(L[:, i], v)
-            JA[:, 3 * (k + 1) : 3 * (k + 2)] -= np.outer(L[:, i], v)
+        ks = np.array([k_of[r.anchor_id] for r in usable])
+        v = target.position - self.points[ks]
+        v = v / np.sqrt(np.einsum("ij,ij->i", v, v))[:, None]
+        outer = L.T[:, :, None] * v[:, None, :]  # (usable, 3, 3): d x_A / d q through each range
+        JA = np.zeros((3, K + 1, 3))
+        JA[:, 0] = outer.sum(axis=0)
+        np.subtract.at(JA.transpose(1, 0, 2), ks + 1, outer)  # and through each anchor point
+        JA = JA.reshape(3, 3 * (K + 1))
         PA = _sym(JA @ Sz @ JA.T)
         PAB = JA @ Sz @ JB.T
         D = _sym(PA + PB - PAB - PAB.T)

@@ -124,6 +124,7 @@ class TargetTracker:
         self._tracks: list[_Track] = []
         self._next = 1
         self._stamp: float | None = None
+        self._fq: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}
 
     def reset(self) -> None:
         """Drop every track (ids keep counting up, so an old id never names a new target)."""
@@ -140,15 +141,25 @@ class TargetTracker:
         return [t.state() for t in self._tracks if t.confirmed]
 
     def _predict(self, tr: _Track, stamp: float) -> tuple[np.ndarray, np.ndarray]:
-        dt = max(0.0, stamp - tr.stamp)
-        F = np.eye(6)
-        F[:3, 3:] = dt * np.eye(3)
-        q = self.config.accel_sigma**2
-        Q = np.zeros((6, 6))
-        Q[:3, :3] = q * dt**3 / 3.0 * np.eye(3)
-        Q[:3, 3:] = Q[3:, :3] = q * dt**2 / 2.0 * np.eye(3)
-        Q[3:, 3:] = q * dt * np.eye(3)
+        F, Q = self._transition(max(0.0, stamp - tr.stamp))
         return F @ tr.x, F @ tr.P @ F.T + Q
+
+    def _transition(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Transition matrix F and process noise Q over dt (kept for the last few dt: tracks share them)."""
+        key = (dt, self.config.accel_sigma)
+        FQ = self._fq.get(key)
+        if FQ is None:
+            F = np.eye(6)
+            F[:3, 3:] = dt * np.eye(3)
+            q = self.config.accel_sigma**2
+            Q = np.zeros((6, 6))
+            Q[:3, :3] = q * dt**3 / 3.0 * np.eye(3)
+            Q[:3, 3:] = Q[3:, :3] = q * dt**2 / 2.0 * np.eye(3)
+            Q[3:, 3:] = q * dt * np.eye(3)
+            if len(self._fq) >= 8:
+                self._fq.clear()
+            FQ = self._fq[key] = (F, Q)
+        return FQ
 
     def update(
         self,
@@ -243,7 +254,7 @@ class TargetTracker:
             for k in kept:
                 d = tr.x[:3] - k.x[:3]
                 if (
-                    np.linalg.norm(d) < cfg.merge_distance
+                    math.sqrt(d @ d) < cfg.merge_distance
                     and d @ np.linalg.solve(tr.P[:3, :3] + k.P[:3, :3], d) <= cfg.gate
                 ):
                     same = True
