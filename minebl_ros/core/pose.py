@@ -167,10 +167,9 @@ def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
 
 
-def matrix_to_rotvec(matrix: np.ndarray) -> np.ndarray:
-    """Rotation vector (3,) of a rotation matrix (3, 3): Log, angle in [0, pi] (Shepperd's method)."""
-    m = np.asarray(matrix, dtype=float).tolist()
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
+def matrix_to_quaternion(matrix: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion (x, y, z, w) of a rotation matrix (3, 3) by Shepperd's method, either sign."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(matrix, dtype=float).tolist()
     tr = m00 + m11 + m22
     choice = max(range(4), key=(m00, m11, m22, tr).__getitem__)
     if choice == 0:
@@ -183,6 +182,12 @@ def matrix_to_rotvec(matrix: np.ndarray) -> np.ndarray:
         q = [m21 - m12, m02 - m20, m10 - m01, 1 + tr]
     norm = math.sqrt(sum(c * c for c in q))
     x, y, z, w = (c / norm for c in q)
+    return x, y, z, w
+
+
+def matrix_to_rotvec(matrix: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of a rotation matrix (3, 3): Log, angle in [0, pi]."""
+    x, y, z, w = matrix_to_quaternion(matrix)
     if w < 0 or (w == 0 and next((c for c in (x, y, z) if c != 0), 0.0) < 0):
         x, y, z, w = -x, -y, -z, -w
     angle = 2 * math.atan2(math.sqrt(x * x + y * y + z * z), w)

@@ -27,6 +27,7 @@ from minebl_ros.bag.convert import image_to_rgb as image_to_rgb
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.camera_model import CameraIntrinsics, CameraModelError
 from minebl_ros.core.localizer import LabelledNode, RangeRecord
+from minebl_ros.core.pose import matrix_to_quaternion
 from minebl_ros.core.ranging import NodeMeasurement
 from minebl_ros.core.transforms import Transform
 
@@ -106,9 +107,21 @@ def point_to_numpy(p: Point) -> np.ndarray:
 def transform_to_pose(t: Transform) -> Pose:
     pose = Pose()
     pose.position = point_msg(t.translation)
-    q = t.quaternion()
-    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (float(x) for x in q)
+    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = _quaternion(t)
     return pose
+
+
+def _quaternion(t: Transform) -> tuple[float, float, float, float]:
+    """t.quaternion() (qw >= 0) as floats, without a scipy Rotation for an orthonormal rotation (every
+    pose the solver makes): the same formulas; anything else goes through Transform.quaternion."""
+    R = t.rotation
+    if float(np.max(np.abs(R @ R.T - _EYE3))) <= 1e-12 and np.linalg.det(R) > 0.0:
+        x, y, z, w = matrix_to_quaternion(R)
+        return (-x, -y, -z, -w) if w < 0 else (x, y, z, w)
+    return tuple(float(x) for x in t.quaternion())
+
+
+_EYE3 = np.eye(3)
 
 
 def pose_to_transform(pose: Pose) -> Transform:
@@ -184,13 +197,17 @@ def range_array_msg(nodes: Sequence[LabelledNode], ranges: Sequence[RangeRecord]
 
 def range_array_from_msg(msg: RangeArray) -> tuple[list[LabelledNode], list[RangeRecord]]:
     """Labelled nodes and ranges of a RangeArray; raises ConversionError on NaN or bad covariance."""
-    nodes = []
-    for n in msg.nodes:
-        p = point_to_numpy(n.position)
-        cov = np.reshape(np.asarray(n.covariance, dtype=float), (3, 3))
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(cov))):
-            raise ConversionError(f"node '{n.id}' has a NaN or inf position or covariance")
-        nodes.append(LabelledNode(n.id, NodeMeasurement(n.u, n.v, p, cov, int(n.num_pixels))))
+    # All nodes' positions and covariances as two arrays, checked at once.
+    ns = msg.nodes
+    pos = np.array([(n.position.x, n.position.y, n.position.z) for n in ns], dtype=float).reshape(-1, 3)
+    covs = np.array([n.covariance for n in ns], dtype=float).reshape(-1, 3, 3)
+    bad = np.flatnonzero(~(np.isfinite(pos).all(axis=1) & np.isfinite(covs).all(axis=(1, 2))))
+    if bad.size:
+        raise ConversionError(f"node '{ns[bad[0]].id}' has a NaN or inf position or covariance")
+    nodes = [
+        LabelledNode(n.id, NodeMeasurement(n.u, n.v, p, cov, int(n.num_pixels)))
+        for n, p, cov in zip(ns, pos, covs, strict=True)
+    ]
     ranges = [RangeRecord(r.anchor_id, r.target_id, float(r.range), float(r.variance)) for r in msg.ranges]
     return nodes, ranges
 
