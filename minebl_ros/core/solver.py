@@ -276,6 +276,13 @@ class _Geometry:
 
 
 def _locate(geo: _Geometry, rho: np.ndarray, var: np.ndarray | None, name: str, box: np.ndarray | None) -> LocateResult:
+    try:
+        return _solve(geo, rho, var, name, box)
+    except np.linalg.LinAlgError as exc:  # values so large that the linear algebra overflows
+        raise SolverError(f"anchors and ranges cannot be solved in floating point: {exc}") from None
+
+
+def _solve(geo: _Geometry, rho: np.ndarray, var: np.ndarray | None, name: str, box: np.ndarray | None) -> LocateResult:
     centroid, ac, reference, cbox = geo.centroid, geo.ac, geo.reference, geo.cbox
     if name == "robust":
         x, cov, rank, inliers, residual = _solve_robust(ac, rho, var, reference, cbox, geo.plane)
