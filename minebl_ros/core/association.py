@@ -938,6 +938,7 @@ class MotionPredictor:
         self.speed_sigma = speed_sigma
         self.rate_sigma = rate_sigma
         self.max_age = max_age
+        self._fq: dict[tuple[float, float, float], tuple[np.ndarray, np.ndarray]] = {}
         self.reset()
 
     def reset(self) -> None:
@@ -956,6 +957,16 @@ class MotionPredictor:
     def _propagate(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         R = rotvec_to_matrix(self._w * dt) @ self._R
         t = self._t + self._v * dt
+        F, Q = self._transition(dt)
+        return R, t, F @ self._P @ F.T + Q
+
+    def _transition(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Transition F and process noise Q over dt; the last few kept (a frame predicts the same dt
+        several times: identification, the ranging node's motion compensation)."""
+        key = (dt, self.accel_sigma, self.angular_accel_sigma)
+        FQ = self._fq.get(key)
+        if FQ is not None:
+            return FQ
         F = np.eye(12)
         F[0:3, 6:9] = dt * np.eye(3)
         F[3:6, 9:12] = dt * np.eye(3)
@@ -966,7 +977,10 @@ class MotionPredictor:
             Q[off : off + 3, off + 6 : off + 9] = q * dt**2 / 2.0 * np.eye(3)
             Q[off + 6 : off + 9, off : off + 3] = q * dt**2 / 2.0 * np.eye(3)
             Q[off + 6 : off + 9, off + 6 : off + 9] = q * dt * np.eye(3)
-        return R, t, F @ self._P @ F.T + Q
+        if len(self._fq) >= 8:
+            self._fq.clear()
+        self._fq[key] = (F, Q)
+        return F, Q
 
     def _start(self, pose: Transform, cov: np.ndarray, stamp: float) -> None:
         self._R, self._t = pose.rotation.copy(), pose.translation.copy()
