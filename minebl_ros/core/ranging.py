@@ -383,7 +383,7 @@ class DisparityOffsetEstimator:
     ) -> OffsetUpdate:
         """Fuse one frame: anchors' centres in the camera (already corrected by the current value,
         with covariances that include its variance) against their map positions."""
-        from scipy import stats
+        from minebl_ros.core.association import chi2_isf
 
         from minebl_ros.core.pose import PoseError, rigid_align
 
@@ -429,7 +429,7 @@ class DisparityOffsetEstimator:
         chi2 = float(np.einsum("ni,nij,nj->", e, W, e))
         dof = 3 * n - 7
         var = float(np.linalg.inv(H)[6, 6])
-        if stats.chi2.sf(chi2, dof) < cfg.consistency_p:
+        if dof > 0 and chi2 > chi2_isf(cfg.consistency_p, dof):
             return OffsetUpdate(delta, var, False, f"anchor fit improbable (chi2 {chi2:.1f}, {dof} dof)")
         if delta * delta > cfg.gate_sigma**2 * (var + self.variance):
             return OffsetUpdate(delta, var, False, f"estimate {delta:+.3f} px disagrees with the running one")
