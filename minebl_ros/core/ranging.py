@@ -384,7 +384,6 @@ class DisparityOffsetEstimator:
         """Fuse one frame: anchors' centres in the camera (already corrected by the current value,
         with covariances that include its variance) against their map positions."""
         from minebl_ros.core.association import chi2_isf
-
         from minebl_ros.core.pose import PoseError, rigid_align
 
         cfg = self.config
