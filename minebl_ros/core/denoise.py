@@ -88,23 +88,36 @@ class DenoiseParams:
             raise DenoiseError(f"persistence must be in [0, {HISTORY_BITS}] frames, got {self.persistence}")
 
 
+def _reciprocal(scale: float, x: np.ndarray) -> np.ndarray:
+    """scale / x (float32) with 0 wherever x is 0, negative, NaN or infinite (OpenCV, vectorised)."""
+    out = cv2.divide(float(scale), np.ascontiguousarray(x, dtype=np.float32))
+    cv2.patchNaNs(out, 0.0)
+    cv2.threshold(out, 0.0, 0.0, cv2.THRESH_TOZERO, dst=out)  # negatives
+    cv2.threshold(out, 3.0e38, 0.0, cv2.THRESH_TOZERO_INV, dst=out)  # x = 0 gave inf
+    return out
+
+
 def depth_to_disparity(depth_m: np.ndarray, focal_baseline: float) -> np.ndarray:
     """Disparity (px, float32) of depth in metres; 0 where there is no valid reading."""
     if not (math.isfinite(focal_baseline) and focal_baseline > 0):
         raise DenoiseError(f"focal length x baseline must be positive, got {focal_baseline}")
     z = np.asarray(depth_m, dtype=np.float32)
-    out = np.zeros(z.shape, np.float32)
-    ok = np.isfinite(z) & (z > 0)
-    np.divide(np.float32(focal_baseline), z, out=out, where=ok)
-    return out
+    if z.ndim != 2 or z.size == 0:
+        out = np.zeros(z.shape, np.float32)
+        ok = np.isfinite(z) & (z > 0)
+        np.divide(np.float32(focal_baseline), z, out=out, where=ok)
+        return out
+    return _reciprocal(focal_baseline, z)
 
 
 def disparity_to_depth(disp: np.ndarray, focal_baseline: float) -> np.ndarray:
     """Depth (m, float32) of disparity in px; 0 where the disparity is 0."""
     d = np.asarray(disp, dtype=np.float32)
-    out = np.zeros(d.shape, np.float32)
-    np.divide(np.float32(focal_baseline), d, out=out, where=d > 0)
-    return out
+    if d.ndim != 2 or d.size == 0:
+        out = np.zeros(d.shape, np.float32)
+        np.divide(np.float32(focal_baseline), d, out=out, where=d > 0)
+        return out
+    return _reciprocal(focal_baseline, d)
 
 
 def _scan_steps(alpha: float) -> int:
@@ -138,11 +151,11 @@ def _recursive_rows(x: np.ndarray, alpha: float, delta: float, steps: int) -> np
 
 def spatial_filter(disp: np.ndarray, params: DenoiseParams = DenoiseParams()) -> np.ndarray:
     """Edge-preserving recursive smoothing of a disparity image (0 = hole, left untouched)."""
-    x = np.array(disp, dtype=np.float32, order="C", copy=True)
+    x = np.ascontiguousarray(disp, dtype=np.float32)
     if x.ndim != 2:
         raise DenoiseError(f"disparity must be a 2-D image, got shape {x.shape}")
     if x.size == 0 or params.spatial_passes == 0:
-        return x
+        return x.copy()
     al, de = params.spatial_alpha, params.spatial_delta_px
     if params.spatial_method == "bilateral":
         sigma_s = math.sqrt(2.0 * (1.0 - al)) / al
@@ -150,8 +163,9 @@ def spatial_filter(disp: np.ndarray, params: DenoiseParams = DenoiseParams()) ->
         holes = x <= 0
         for _ in range(params.spatial_passes):
             x = cv2.bilateralFilter(x, diameter, 0.5 * de, sigma_s, borderType=cv2.BORDER_REPLICATE)
-        x[holes] = 0.0
+        np.copyto(x, np.float32(0.0), where=holes)
         return x
+    x = x.copy()
     steps = _scan_steps(al)
     for _ in range(params.spatial_passes):
         x = _recursive_rows(x, al, de, steps)
@@ -166,9 +180,12 @@ def spatial_filter(disp: np.ndarray, params: DenoiseParams = DenoiseParams()) ->
 _NEIGHBOURS = np.ones((3, 3), np.uint8)
 
 
-def fill_holes(disp: np.ndarray, iterations: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """Fill holes with the farthest valid 8-neighbour, `iterations` rounds; returns (disparity, filled mask)."""
-    d = np.array(disp, dtype=np.float32, copy=True)
+def fill_holes(disp: np.ndarray, iterations: int = 2, inplace: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Fill holes with the farthest valid 8-neighbour, `iterations` rounds; returns (disparity, filled mask).
+
+    ``inplace``: fill a float32 C-contiguous ``disp`` itself instead of a copy.
+    """
+    d = disp if inplace and disp.dtype == np.float32 and disp.flags.c_contiguous else np.array(disp, np.float32)
     if d.ndim != 2:
         raise DenoiseError(f"disparity must be a 2-D image, got shape {d.shape}")
     filled = np.zeros(d.shape, bool)
@@ -217,7 +234,8 @@ class TemporalFilter:
         self.state = self.history = self.variance_factor = None
         self._ones: np.ndarray | None = None
 
-    def update(self, disp: np.ndarray) -> np.ndarray:
+    def update(self, disp: np.ndarray, copy: bool = True) -> np.ndarray:
+        """The filtered frame (a copy of the new state unless ``copy`` is False: then do not modify it)."""
         x = np.asarray(disp, dtype=np.float32)
         if x.ndim != 2:
             raise DenoiseError(f"disparity must be a 2-D image, got shape {x.shape}")
@@ -248,7 +266,7 @@ class TemporalFilter:
             self._ones = np.ones_like(f)
         cv2.copyTo(self._ones, not_close, f)
         self.state, self.history, self.variance_factor = out, hist, f
-        return out.copy()
+        return out.copy() if copy else out
 
 
 class DenoisedFrame(NamedTuple):
@@ -285,9 +303,9 @@ class DenoiseChain:
         d = spatial_filter(disp, p) if p.spatial else np.asarray(disp, np.float32)
         filled = np.zeros(d.shape, bool)
         if p.fill:
-            d, filled = fill_holes(d, p.fill_iterations)
+            d, filled = fill_holes(d, p.fill_iterations, inplace=d is not disp)
         if p.temporal:
-            d = self._temporal.update(d)
+            d = self._temporal.update(d, copy=False)  # never changed in place: a new array each frame
             factor = self._temporal.variance_factor
         else:
             factor = np.ones(d.shape, np.float32)
