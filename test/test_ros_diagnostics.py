@@ -69,3 +69,16 @@ def test_reason_without_fault_warns_until_next_output() -> None:
     assert h.level() == (diag.WARN, "too few anchors: 3 of 4")
     h.output("out")
     assert h.level() == (diag.OK, "ok")
+
+
+def test_faults_of_both_severities_log_through_a_real_rclpy_logger() -> None:
+    """rclpy refuses a call site whose severity changes; a warning then an error must both log."""
+    from rclpy.logging import get_logger
+
+    from minebl_ros.ros.diagnostics import ERROR, WARN, NodeHealth
+
+    health = NodeHealth("severity_probe", get_logger("severity_probe"), ("a",), throttle_s=0.0)
+    assert health.fault("one", "first", WARN)
+    assert health.fault("two", "second", ERROR)
+    assert health.fault("one", "third", WARN)
+    assert len(health.logged) == 3

@@ -123,7 +123,12 @@ class NodeHealth:
             return False
         f.logged = now
         text = f"{message} [{key}, {f.count} so far]"
-        (self._logger.error if level == ERROR else self._logger.warning)(text)
+        # One call site per severity: rclpy refuses a call site whose severity changes
+        # ("Logger severity cannot be changed between calls"), which killed a node.
+        if level == ERROR:
+            self._logger.error(text)
+        else:
+            self._logger.warning(text)
         self.logged.append(text)
         return True
 
