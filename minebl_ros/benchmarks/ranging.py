@@ -25,6 +25,7 @@ import yaml
 
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.camera_model import CameraIntrinsics, back_project
+from minebl_ros.core.denoise import depth_to_disparity
 from minebl_ros.core.detection.classical import detect_nodes
 from minebl_ros.core.ranging import NodeMeasurement, NodeRanger, RangingParams, measure_window, point_range
 from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
@@ -215,9 +216,7 @@ def _realsense_method(params: RangingParams) -> Callable:
                 h, w = depth.shape
                 u0, u1 = max(0, int(np.floor(u - r))), min(w, int(np.ceil(u + r)) + 1)
                 v0, v1 = max(0, int(np.floor(v - r))), min(h, int(np.ceil(v + r)) + 1)
-                z = depth[v0:v1, u0:u1]
-                disp = np.zeros_like(z)
-                np.divide(np.float32(fb), z, out=disp, where=z > 0)
+                disp = depth_to_disparity(depth[v0:v1, u0:u1], fb)
                 out.append(measure_window(u, v, r, disp, u0, v0, intr, params, usable=raw_ok[v0:v1, u0:u1]))
             return out, dt
 

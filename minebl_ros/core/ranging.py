@@ -504,10 +504,8 @@ class NodeRanger:
             usable = np.isfinite(depth_m) & (depth_m > 0)
             out = []
             for u, v, r in dets:
-                rwin = max(1.0, r * p.window_scale)
-                u0, u1 = max(0, int(np.floor(u - rwin))), min(w, int(np.ceil(u + rwin)) + 1)
-                v0, v1 = max(0, int(np.floor(v - rwin))), min(h, int(np.ceil(v + rwin)) + 1)
-                win = (slice(v0, v1), slice(u0, u1))
+                win = ball_window(u, v, r, depth_m.shape, p.window_scale)
+                u0, v0 = win[1].start, win[0].start
                 out.append(
                     measure_window(
                         u, v, r, fr.disparity[win], u0, v0, intr, p,
@@ -561,12 +559,20 @@ def measure_node_offset(
     offset_var: float,
 ) -> NodeMeasurement | None:
     """:func:`measure_node` with a disparity offset removed."""
-    h, w = depth_m.shape
-    rwin = max(1.0, radius_px * params.window_scale)
+    win = ball_window(u, v, radius_px, depth_m.shape, params.window_scale)
+    disp = depth_to_disparity(depth_m[win], intr.fx * params.baseline)
+    return measure_window(
+        u, v, radius_px, disp, win[1].start, win[0].start, intr, params, offset_px=offset_px, offset_var=offset_var
+    )
+
+
+def ball_window(u: float, v: float, radius_px: float, shape: tuple[int, ...], scale: float = 1.0) -> tuple[slice, ...]:
+    """(rows, columns) of the square around a detection's disc (radius times scale, at least 1 px), clipped."""
+    h, w = shape[:2]
+    rwin = max(1.0, radius_px * scale)
     u0, u1 = max(0, int(np.floor(u - rwin))), min(w, int(np.ceil(u + rwin)) + 1)
     v0, v1 = max(0, int(np.floor(v - rwin))), min(h, int(np.ceil(v + rwin)) + 1)
-    disp = depth_to_disparity(depth_m[v0:v1, u0:u1], intr.fx * params.baseline)
-    return measure_window(u, v, radius_px, disp, u0, v0, intr, params, offset_px=offset_px, offset_var=offset_var)
+    return slice(v0, v1), slice(u0, u1)
 
 
 def _check_depth(depth_m: np.ndarray, intr: CameraIntrinsics) -> np.ndarray:
