@@ -600,3 +600,35 @@ def test_deletion_gate_is_students_t_at_the_normal_gates_p() -> None:
     p = erfc(solver.GATE / sqrt(2.0))
     expected = [float(stdtrit(dof, 1.0 - p / 2.0)) for dof in range(1, len(solver.T_GATE) + 1)]
     np.testing.assert_allclose(solver.T_GATE, expected, rtol=1e-3)
+
+
+@pytest.mark.parametrize("weighted", [True, False])
+def test_float_refinement_takes_the_numpy_steps(weighted: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Few anchors are refined on Python floats; the numpy loop (used for many) takes the same steps."""
+    rng = np.random.default_rng(21)
+    for _ in range(200):
+        n = int(rng.integers(4, 9))
+        anchors = spread_anchors(rng, n)
+        point = rng.uniform(-8.0, 8.0, 3)
+        sigma = rng.uniform(0.01, 0.3, n)
+        rho = np.abs(ranges_to(point, anchors) + rng.normal(0.0, 1.0, n) * sigma)
+        inv_var = 1.0 / sigma**2 if weighted else None
+        start = point + rng.normal(0.0, 1.0, 3)
+        for iterations in (1, 2, solver.GN_ITERATIONS):
+            fast = solver._refine(start, anchors, rho, inv_var, False, iterations)
+            monkeypatch.setattr(solver, "FLOAT_REFINE_MAX_ANCHORS", 0)
+            slow = solver._refine(start, anchors, rho, inv_var, False, iterations)
+            monkeypatch.undo()
+            np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-9)
+
+
+def test_cached_anchor_geometry_follows_the_anchors() -> None:
+    """Solving again with changed anchors (the same array edited in place) uses the new anchors."""
+    anchors = roof_anchors().copy()
+    anchors[:, 2] += np.array([0.0, 0.4, -0.3, 0.2, 0.5])
+    point = np.array([5.0, 0.3, 1.0])
+    first = locate(anchors, ranges_to(point, anchors))
+    anchors[:, 0] += 1.0
+    second = locate(anchors, ranges_to(point, anchors))
+    np.testing.assert_allclose(first.position, point, atol=1e-6)
+    np.testing.assert_allclose(second.position, point, atol=1e-6)

@@ -53,8 +53,6 @@ class _MethodNames(tuple):
         return tuple.__contains__(self, name) or name in ALIASES
 
 
-_ONES3 = np.ones(3)  # row sums of (N, 3) arrays as a product: cheaper than einsum or sum(axis=1)
-
 METHODS = _MethodNames(("robust", "ls", "weighted_centroid", "centroid", "trilateration"))
 ALIASES = {"wls": "robust", "wcentroid": "weighted_centroid"}
 DEFAULT_METHOD = "robust"
@@ -149,9 +147,13 @@ decimetre noise took the conventional side against 2-sigma evidence: RMS 1.06 ti
 
 GN_ITERATIONS = 12
 GN_TOLERANCE = 1e-4
-"""The nonlinear solve stops when a step is shorter than this (m). Its steps converge
-quadratically near the solution (error left about step^2 / range, ~1e-9 m), and at least linearly
-at a rate of about residual / range (~1e-2) when it falls back to Gauss-Newton."""
+"""The nonlinear solve stops when a step is shorter than this (m) or than GN_RELATIVE_TOLERANCE
+times the smallest range sigma, whichever is larger. Its steps converge quadratically near the
+solution (error left about step^2 / range), and at least linearly at a rate of about
+residual / range (~1e-2) when it falls back to Gauss-Newton: either way what is left is a small
+fraction of the step, far below the solution's own uncertainty."""
+
+GN_RELATIVE_TOLERANCE = 1e-2
 
 MIN_SIGMA = 1e-3
 """Floor (m) on a range standard deviation estimated from residuals."""
@@ -215,7 +217,7 @@ def locate(
     name = resolve_method(method)
     a, rho, var = _validate(anchors, ranges, variances, name, "" if name == method else f"{method!r} (= {name!r})")
     box = _validate_workspace(workspace)
-    return _locate(_Geometry.of(a, box, name), rho, var, name, box)
+    return _locate(_Geometry.cached(a, box, name), rho, var, name, box)
 
 
 def locate_batch(
@@ -239,7 +241,7 @@ def locate_batch(
     shown = "" if name == method else f"{method!r} (= {name!r})"
     a, rho, var = _validate(anchors, rows[0], variances, name, shown)
     box = _validate_workspace(workspace)
-    geo = _Geometry.of(a, box, name)
+    geo = _Geometry.cached(a, box, name)
     out = [_locate(geo, rho, var, name, box)]
     n = len(a)
     for rho in rows[1:]:
@@ -272,7 +274,29 @@ class _Geometry:
             raise SolverError(f"all {len(a)} anchors coincide at {a[0].tolist()}; they give no direction")
         reference = 0.5 * (box[0] + box[1]) - centroid if box is not None else -centroid
         cbox = None if box is None else box - centroid
-        return cls(centroid, ac, reference, cbox, _plane(ac) if name == "robust" else None)
+        geo = cls(centroid, ac, reference, cbox, _plane(ac) if name == "robust" else None)
+        for v in (centroid, ac, reference, cbox, *(geo.plane or ())):
+            if isinstance(v, np.ndarray):
+                v.flags.writeable = False
+        return geo
+
+    @classmethod
+    def cached(cls, a: np.ndarray, box: np.ndarray | None, name: str) -> _Geometry:
+        """:meth:`of`, remembered for the last GEOMETRY_CACHE_SIZE anchor sets: a tracker solves the
+        same anchors frame after frame (and every target of a frame against them)."""
+        key = (a.tobytes(), a.shape, None if box is None else box.tobytes(), name == "robust")
+        geo = _GEOMETRY_CACHE.get(key)
+        if geo is None:
+            geo = cls.of(a, box, name)
+            if len(_GEOMETRY_CACHE) >= GEOMETRY_CACHE_SIZE:
+                del _GEOMETRY_CACHE[next(iter(_GEOMETRY_CACHE))]
+            _GEOMETRY_CACHE[key] = geo
+        return geo
+
+
+GEOMETRY_CACHE_SIZE = 64
+_SUM = np.add.reduce  # ndarray.sum without its Python wrapper, for the per-iteration sums
+_GEOMETRY_CACHE: dict[tuple, _Geometry] = {}
 
 
 def _locate(geo: _Geometry, rho: np.ndarray, var: np.ndarray | None, name: str, box: np.ndarray | None) -> LocateResult:
@@ -381,7 +405,7 @@ def _validate(
         var = _as_float("variances", variances)
         if var.shape != (n,):
             raise SolverError(f"variances must have shape ({n},) to match {n} anchors, got {var.shape}")
-    total = float(a.sum() + rho.sum() + (0.0 if var is None else var.sum()))
+    total = float(_SUM(a, axis=None) + _SUM(rho) + (0.0 if var is None else _SUM(var)))
     if not isfinite(total):
         _check_finite_rows("anchors", a)
         _check_finite("ranges", rho)
@@ -460,10 +484,26 @@ def _solve_sym3(H: np.ndarray, g: np.ndarray, shift: float = 0.0) -> tuple[float
     """(H + shift I)^-1 g for a symmetric 3x3 H by its adjugate in Python floats (faster than
     numpy's solve at this size); None unless H + shift I is clearly positive definite."""
     (h00, h01, h02), (_, h11, h12), (_, _, h22) = H.tolist()
+    g0, g1, g2 = g.tolist()
+    return _solve_sym3_floats(h00, h01, h02, h11, h12, h22, g0, g1, g2, shift)
+
+
+def _solve_sym3_floats(
+    h00: float,
+    h01: float,
+    h02: float,
+    h11: float,
+    h12: float,
+    h22: float,
+    g0: float,
+    g1: float,
+    g2: float,
+    shift: float,
+) -> tuple[float, float, float] | None:
+    """:func:`_solve_sym3` on the upper triangle and g as floats."""
     h00 += shift
     h11 += shift
     h22 += shift
-    g0, g1, g2 = g.tolist()
     c00 = h11 * h22 - h12 * h12
     c01 = h02 * h12 - h01 * h22
     c02 = h01 * h12 - h02 * h11
@@ -816,7 +856,7 @@ def _linear_start(
     """
     r2 = rho * rho
     wr = w / (r2 + 1e-12)  # 1 / Var(rho^2) up to a factor that cancels
-    wr = wr / wr.sum()
+    wr = wr * (1.0 / float(_SUM(wr)))
     y = r2 - ((a * a) @ _ONES3)
     a_mean = wr @ a
     y_mean = float(wr @ y)
@@ -872,6 +912,9 @@ def _refine(
     (corrected for the 3 fitted unknowns, floored at MIN_SIGMA).
     """
     n = len(rho)
+    tol = GN_TOLERANCE if inv_var is None else max(GN_TOLERANCE, GN_RELATIVE_TOLERANCE / sqrt(float(inv_var.max())))
+    if not huber and n <= FLOAT_REFINE_MAX_ANCHORS:
+        return _refine_floats(x, a, rho, inv_var, iterations, tol)
     w = np.ones(n) if inv_var is None else inv_var
     wr = w * rho
     sq = None if inv_var is None else np.sqrt(inv_var)
@@ -879,6 +922,7 @@ def _refine(
     prev_x = x
     step = (0.0, 0.0, 0.0)
     halvings = 0
+    tol2 = tol * tol
     for _ in range(iterations):
         d = x - a
         dist = np.maximum(np.sqrt((d * d) @ _ONES3), 1e-12)
@@ -909,7 +953,7 @@ def _refine(
         qe = we / dist
         dt = d.T
         g = dt @ qe
-        s = _solve_sym3((dt * (wr / (dist * dist * dist))) @ d, g, float(qe.sum()))
+        s = _solve_sym3((dt * (wr / (dist * dist * dist))) @ d, g, float(_SUM(qe)))
         if s is None:
             H = (dt * (w / (dist * dist))) @ d
             s = _solve_sym3(H, g)
@@ -917,9 +961,85 @@ def _refine(
                 s = tuple(np.linalg.lstsq(H, g, rcond=RANK_RCOND)[0].tolist())
         prev_x, prev_cost, step = x, cost, s
         x = x - s
-        if s[0] * s[0] + s[1] * s[1] + s[2] * s[2] < GN_TOLERANCE * GN_TOLERANCE:
+        if s[0] * s[0] + s[1] * s[1] + s[2] * s[2] < tol2:
             break
     return x
+
+
+FLOAT_REFINE_MAX_ANCHORS = 12
+"""Up to this many ranges the weighted least-squares steps of :func:`_refine` run on Python floats:
+for a handful of anchors numpy's per-call overhead costs more than the arithmetic (measured 40 %
+faster with 6 anchors)."""
+
+
+def _refine_floats(
+    x: np.ndarray, a: np.ndarray, rho: np.ndarray, inv_var: np.ndarray | None, iterations: int, tol: float
+) -> np.ndarray:
+    """:func:`_refine` without the Huber loss, the same steps in Python floats (few anchors)."""
+    ax, ay, az = a.T.tolist()
+    r = rho.tolist()
+    w = [1.0] * len(r) if inv_var is None else inv_var.tolist()
+    terms = list(zip(ax, ay, az, r, w, strict=True))
+    x0, x1, x2 = x.tolist()
+    p0, p1, p2 = x0, x1, x2
+    prev_cost = float("inf")
+    s0 = s1 = s2 = 0.0
+    halvings = 0
+    tol2 = tol * tol
+    for _ in range(iterations):
+        cost = 0.0
+        rows = []
+        for bx, by, bz, ri, wi in terms:
+            d0, d1, d2 = x0 - bx, x1 - by, x2 - bz
+            dd = d0 * d0 + d1 * d1 + d2 * d2
+            dist = sqrt(dd) if dd > 1e-24 else 1e-12
+            we = wi * (dist - ri)
+            cost += we * (dist - ri)
+            rows.append((d0, d1, d2, dist, we, wi, ri))
+        if cost > prev_cost * (1.0 + 1e-12) and halvings < 4:
+            halvings += 1
+            s0, s1, s2 = 0.5 * s0, 0.5 * s1, 0.5 * s2
+            x0, x1, x2 = p0 - s0, p1 - s1, p2 - s2
+            continue
+        halvings = 0
+        g0 = g1 = g2 = shift = 0.0
+        h00 = h01 = h02 = h11 = h12 = h22 = 0.0
+        for d0, d1, d2, dist, we, wi, ri in rows:
+            qe = we / dist
+            g0 += d0 * qe
+            g1 += d1 * qe
+            g2 += d2 * qe
+            shift += qe
+            c = wi * ri / (dist * dist * dist)
+            c0, c1 = c * d0, c * d1
+            h00 += c0 * d0
+            h01 += c0 * d1
+            h02 += c0 * d2
+            h11 += c1 * d1
+            h12 += c1 * d2
+            h22 += c * d2 * d2
+        s = _solve_sym3_floats(h00, h01, h02, h11, h12, h22, g0, g1, g2, shift)
+        if s is None:
+            h00 = h01 = h02 = h11 = h12 = h22 = 0.0
+            for d0, d1, d2, dist, _, wi, _ in rows:
+                c = wi / (dist * dist)
+                c0, c1 = c * d0, c * d1
+                h00 += c0 * d0
+                h01 += c0 * d1
+                h02 += c0 * d2
+                h11 += c1 * d1
+                h12 += c1 * d2
+                h22 += c * d2 * d2
+            s = _solve_sym3_floats(h00, h01, h02, h11, h12, h22, g0, g1, g2, 0.0)
+            if s is None:
+                H = np.array([[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]])
+                s = tuple(np.linalg.lstsq(H, np.array([g0, g1, g2]), rcond=RANK_RCOND)[0].tolist())
+        p0, p1, p2, prev_cost = x0, x1, x2, cost
+        s0, s1, s2 = s
+        x0, x1, x2 = x0 - s0, x1 - s1, x2 - s2
+        if s0 * s0 + s1 * s1 + s2 * s2 < tol2:
+            break
+    return np.array([x0, x1, x2])
 
 
 def _scale(e: np.ndarray, n: int) -> float:
