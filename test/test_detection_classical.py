@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import yaml
 
-from minebl_ros.core.detection import ClassicalParams, Detection, DetectionError, detect_nodes
+from minebl_ros.core.detection import ClassicalParams, Detection, DetectionError, classical, detect_nodes
 from minebl_ros.core.sim import Scenario, TunnelSimulator
 
 DEFAULT_YAML = Path(__file__).resolve().parents[1] / "params" / "scenarios" / "default.yaml"
@@ -155,3 +156,19 @@ def test_detector_on_simulated_frames() -> None:
     assert recall >= 0.9, recall
     assert precision >= 0.9, precision
     assert np.median(errors) < 1.0
+
+
+def test_component_stats_match_opencv() -> None:
+    """The sparse-mask stats are OpenCV's: same labels, boxes and areas (blobs touching the border too)."""
+    rng = np.random.default_rng(4)
+    for _ in range(30):
+        mask = (rng.random((60, 90)) < rng.uniform(0.001, 0.3)).astype(np.uint8)
+        mask[0, :3] = 1
+        mask[-1, -2:] = 1
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        n2, labels2, stats2 = classical._components(mask)
+        assert n2 == n
+        np.testing.assert_array_equal(labels2, labels)
+        np.testing.assert_array_equal(stats2[1:], stats[1:, :5])
+    n, _, stats = classical._components(np.zeros((5, 5), np.uint8))
+    assert n == 1 and stats.shape == (1, 5)

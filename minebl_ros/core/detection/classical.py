@@ -98,8 +98,8 @@ def detect_nodes(rgb: np.ndarray, params: ClassicalParams = ClassicalParams()) -
     thr = adaptive_threshold(grey, params)
     if thr >= 255.0:
         return []
-    mask = (grey > thr).view(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    mask = cv2.threshold(grey, thr, 1, cv2.THRESH_BINARY)[1]  # grey > thr (uint8 compares to floor(thr))
+    n, labels, stats = _components(mask)
     if n <= 1:
         return []
     areas = stats[1:, cv2.CC_STAT_AREA]
@@ -113,6 +113,29 @@ def detect_nodes(rgb: np.ndarray, params: ClassicalParams = ClassicalParams()) -
             out.append(det)
     out.sort(key=lambda d: (-d.score, d.v, d.u))
     return out
+
+
+def _components(mask: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """cv2.connectedComponentsWithStats (8-connected) for a sparse mask: count, labels and the
+    (x, y, w, h, area) rows, from the labels of the set pixels alone. OpenCV's stats pass visits
+    every pixel (1.8 ms at 848x480); bright pixels are a fraction of a percent (0.35 ms)."""
+    n, labels = cv2.connectedComponents(mask, connectivity=8)
+    stats = np.zeros((n, 5), np.int32)
+    pts = cv2.findNonZero(mask)
+    if n <= 1 or pts is None:
+        return n, labels, stats
+    pts = pts.reshape(-1, 2)
+    lab = labels[pts[:, 1], pts[:, 0]]
+    order = np.argsort(lab, kind="stable")
+    lab, xs, ys = lab[order], pts[order, 0], pts[order, 1]
+    starts = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]])
+    rows = lab[starts]
+    x0, y0 = np.minimum.reduceat(xs, starts), np.minimum.reduceat(ys, starts)
+    stats[rows, 0], stats[rows, 1] = x0, y0
+    stats[rows, 2] = np.maximum.reduceat(xs, starts) - x0 + 1
+    stats[rows, 3] = np.maximum.reduceat(ys, starts) - y0 + 1
+    stats[rows, 4] = np.diff(np.r_[starts, len(lab)])
+    return n, labels, stats
 
 
 def _examine(
