@@ -25,3 +25,11 @@ def default_simulator() -> TunnelSimulator:
     sc = Scenario.from_dict(yaml.safe_load((PARAMS / "scenarios" / "default.yaml").read_text()))
     amap = bundled_anchors()
     return TunnelSimulator(sc, list(amap.ids), amap.positions)
+
+
+def scenario_simulator(name: str) -> tuple[TunnelSimulator, AnchorMap]:
+    """A bundled scenario's simulator and the anchor map it names."""
+    sc = Scenario.from_dict(yaml.safe_load((PARAMS / "scenarios" / f"{name}.yaml").read_text()))
+    p = yaml.safe_load((PARAMS / sc.anchor_map).read_text())["/**"]["ros__parameters"]
+    amap = AnchorMap.from_flat(p["anchor_ids"], p["anchor_positions"], radius=p["anchor_radius"])
+    return TunnelSimulator(sc, list(amap.ids), amap.positions), amap

@@ -116,3 +116,6 @@ def test_match_frame_counts_hits_false_and_ignored() -> None:
     assert m.truth_hit.tolist() == [1, 0, -1]
     assert m.det_true.tolist() == [1, 1, 1, 0, 1]
     assert m.det_range[0] == 3.0
+    # centre errors of found balls only
+    np.testing.assert_array_equal(m.centre_error[0], [1.0, -0.5])
+    assert np.isnan(m.centre_error[1:]).all()

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from simdata import bundled_anchors, default_simulator
+import pytest
+from simdata import bundled_anchors, default_simulator, scenario_simulator
 
 from minebl_ros.core.offline import run_offline
 
@@ -36,3 +37,19 @@ def test_offline_pipeline_tracks_the_default_run() -> None:
     assert len(ids) == 2, ids
     assert all(t.source in ("fused", "pose") for r in posed for t in r.targets)
     assert {"render", "detect", "range", "identify", "solve"} <= set(results[0].timings)
+
+
+@pytest.mark.parametrize("scene", ["default", "corridor"])
+def test_pose_covariance_is_calibrated_at_camera_rate(scene: str) -> None:
+    """Normalised squared robot-position errors average between 0.5 and 2 over 5 s at 30 Hz."""
+    sim, amap = scenario_simulator(scene)
+    results = run_offline(sim, amap, None, frames=range(90, 240))
+    posed = [r for r in results if r.pose is not None]
+    assert len(posed) >= 0.95 * len(results)
+    nees = [
+        (d := r.pose.base_in_map.translation - r.frame.base_in_map.translation)
+        @ np.linalg.solve(r.pose.covariance[:3, :3], d)
+        / 3.0
+        for r in posed
+    ]
+    assert 0.5 < np.mean(nees) < 2.0

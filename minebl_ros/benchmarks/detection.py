@@ -48,12 +48,14 @@ class BenchmarkError(ValueError):
 
 class FrameMatch(NamedTuple):
     """truth_hit (K,): 1 found, 0 missed, -1 not counted; det_true (D,): 1 on a ball, 0 false;
-    det_range (D,): range of the matched truth, else the range implied by the radius."""
+    det_range (D,): range of the matched truth, else the range implied by the radius;
+    centre_error (K, 2): detection minus true centre (px) of each found truth, NaN for the rest."""
 
     n_truth: int
     truth_hit: np.ndarray
     det_true: np.ndarray
     det_range: np.ndarray
+    centre_error: np.ndarray
 
 
 def match_frame(dets: list[Detection], positives: np.ndarray, frac: np.ndarray, others: np.ndarray) -> FrameMatch:
@@ -65,6 +67,7 @@ def match_frame(dets: list[Detection], positives: np.ndarray, frac: np.ndarray, 
     du = np.array([[d.u, d.v, d.radius] for d in dets]).reshape(-1, 3)
     det_true = np.zeros(len(dets), dtype=int)
     det_range = FX_848 * BALL_RADIUS_M / np.maximum(du[:, 2], 0.3)
+    centre_error = np.full((len(pos), 2), np.nan)
     if len(dets) and len(pos):
         dist = np.hypot(pos[:, None, 0] - du[None, :, 0], pos[:, None, 1] - du[None, :, 1])
         gate = np.maximum(3.0, pos[:, 2])[:, None]
@@ -77,6 +80,7 @@ def match_frame(dets: list[Detection], positives: np.ndarray, frac: np.ndarray, 
             used_d.add(j)
             if counted[i]:
                 hit[i] = 1
+                centre_error[i] = du[j, :2] - pos[i, :2]
             det_true[j] = 1
             det_range[j] = pos[i, 3]
     balls = np.vstack([pos[:, :3], oth])
@@ -84,7 +88,7 @@ def match_frame(dets: list[Detection], positives: np.ndarray, frac: np.ndarray, 
         dist = np.hypot(balls[:, None, 0] - du[None, :, 0], balls[:, None, 1] - du[None, :, 1])
         near = (dist <= np.maximum(3.0, 1.5 * balls[:, 2])[:, None]).any(axis=0)
         det_true = np.maximum(det_true, near.astype(int))
-    return FrameMatch(int(counted.sum()), hit, det_true, det_range)
+    return FrameMatch(int(counted.sum()), hit, det_true, det_range, centre_error)
 
 
 @dataclass
@@ -118,6 +122,7 @@ def evaluate(detect, samples: list[Sample], stream: str = "color") -> dict:
     by_lux: dict[str, dict[str, _Tally]] = {}
     total = _Tally()
     times = []
+    centre: dict[str, list[np.ndarray]] = {k: [] for k in by_dist}
     for s in samples:
         img = s.grey if stream == "color" else s.infra
         if img is None:
@@ -127,9 +132,11 @@ def evaluate(detect, samples: list[Sample], stream: str = "color") -> dict:
         times.append(time.perf_counter() - t0)
         m = match_frame(dets, s.positives, s.visible_fraction, s.others)
         lux = by_lux.setdefault(f"{s.lux:g}", {"0-5": _Tally(), "5-10": _Tally(), "all": _Tally()})
-        for h, r in zip(m.truth_hit, s.positives[:, 3], strict=True):
+        for h, r, ce in zip(m.truth_hit, s.positives[:, 3], m.centre_error, strict=True):
             if h < 0:
                 continue
+            if h:
+                centre[_bin(r)].append(ce)
             b = by_dist[_bin(r)]
             near = lux["0-5" if r < 5.0 else "5-10"]
             for t in (b, near, lux["all"], total):
@@ -142,6 +149,7 @@ def evaluate(detect, samples: list[Sample], stream: str = "color") -> dict:
                 t.true_det += int(ok)
                 t.false_det += int(not ok)
     ms = 1e3 * np.array(times)
+    pooled = [e for v in centre.values() for e in v]
     return {
         "stream": stream,
         "frames": len(times),
@@ -151,7 +159,13 @@ def evaluate(detect, samples: list[Sample], stream: str = "color") -> dict:
             k: {b: t.as_dict() for b, t in v.items()} for k, v in sorted(by_lux.items(), key=lambda x: float(x[0]))
         },
         "latency_ms": {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))} if len(ms) else {},
+        "centre_rms_px": {k: _axis_rms(v) for k, v in [*centre.items(), ("all", pooled)]},
     }
+
+
+def _axis_rms(errors: list[np.ndarray]) -> float:
+    """RMS per image axis of found balls' centre errors (px): the ranging's ``centre_sigma_px``."""
+    return float(np.sqrt(np.mean(np.square(errors)))) if errors else float("nan")
 
 
 def heldout_samples(scenes: int = 70, frames: int = 2) -> list[Sample]:
@@ -270,6 +284,16 @@ def markdown(res: dict) -> list[str]:
             f"| {lux} | {_f(o['0-5']['recall'])} | {_f(o['5-10']['recall'])} | {_f(o['all']['precision'])} | "
             f"{_f(c['0-5']['recall'])} | {_f(c['5-10']['recall'])} | {_f(c['all']['precision'])} |"
         )
+    md += [
+        "",
+        "Centre error of found balls, RMS per image axis (px; the ranging's `centre_sigma_px`, 0.12 by default,"
+        " is the classical detector's pooled figure rounded up):",
+        "",
+        "| detector | " + " | ".join(f"{k} m" if k != "all" else "all" for k in cls["centre_rms_px"]) + " |",
+        "|---|" + "---|" * len(cls["centre_rms_px"]),
+    ]
+    for name, d in (("onnx", onnx), ("classical", cls)):
+        md.append(f"| {name} | " + " | ".join(f"{v:.3f}" for v in d["centre_rms_px"].values()) + " |")
     md += [
         "",
         f"Targets (worst light level; issue: recall >= {_f(TARGETS['recall_0_5'])} % within 5 m, >= "

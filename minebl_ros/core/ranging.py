@@ -49,7 +49,9 @@ class RangingParams:
 
     ``disparity_sigma_px``, ``disparity_corr_px`` and ``disparity_subpixel`` describe the stereo
     matcher (D455: about 0.08 px, correlated over about 1 px, 1/32 px steps); ``centre_sigma_px``
-    is the detector's centre error; ``radius_sigma`` the error of the sphere model of a node's depth pixels (m);
+    is the detector's centre error per image axis, growing by ``centre_sigma_growth`` px per px of
+    radius beyond ``centre_sigma_knee_px`` (large, close balls: uneven lighting and blooming across
+    the disc pull the centroid); ``radius_sigma`` the error of the sphere model of a node's depth pixels (m);
     ``node_disparity_sigma_px`` a per-node disparity error that neither pixels nor frames average
     out (the matcher's bias on a small, curved, saturated target).
     """
@@ -59,7 +61,9 @@ class RangingParams:
     disparity_sigma_px: float = 0.08
     disparity_corr_px: float = 1.0
     disparity_subpixel: int = 32
-    centre_sigma_px: float = 0.15
+    centre_sigma_px: float = 0.12
+    centre_sigma_growth: float = 0.065
+    centre_sigma_knee_px: float = 6.0
     radius_sigma: float = 0.005
     node_disparity_sigma_px: float = 0.0
     min_depth: float = 0.3
@@ -77,6 +81,11 @@ class RangingParams:
         for name in ("ball_radius", "baseline", "disparity_sigma_px"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise RangingError(f"{name} must be positive, got {getattr(self, name)}")
+
+    def centre_variance_px(self, radius_px: float) -> float:
+        """The detector's centre error variance (px^2, per image axis) for a ball of this image radius."""
+        grow = self.centre_sigma_growth * max(radius_px - self.centre_sigma_knee_px, 0.0)
+        return self.centre_sigma_px**2 + grow * grow
 
     def pixel_disparity_variance(self) -> float:
         """One pixel's disparity variance (px^2): matcher noise plus quantisation."""
@@ -153,7 +162,7 @@ def measure_window(
     cut = radius_px - min(u + 0.5, v + 0.5, intr.width - 0.5 - u, intr.height - 0.5 - v)
     if cut > BORDER_CUT_MAX * radius_px:
         return None
-    centre_var_px = params.centre_sigma_px**2 + (0.5 * max(cut, 0.0)) ** 2
+    centre_var_px = params.centre_variance_px(radius_px) + (0.5 * max(cut, 0.0)) ** 2
     fb = intr.fx * params.baseline
     hh, ww = disparity.shape
     rwin = max(1.0, radius_px * params.window_scale)
