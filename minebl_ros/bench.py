@@ -205,6 +205,42 @@ def bench_pipeline(scene: str = "tunnel", frames: range = range(0, 600, 3)) -> t
     return poses, stages, pnp
 
 
+POSE_NEES_SCENES = ("default", "tunnel", "corridor", "far", "dark", "clutter")
+
+
+def bench_pose_nees(frames: range = range(0, 300)) -> dict[str, dict[str, float]]:
+    """Calibration of the published robot-position covariance on every scenario, in process at 30 Hz
+    (as the nodes run: the temporal filter and the offset estimate see every frame): normalised
+    squared errors per map axis (e_i^2 / P_ii) and over the three axes (e^T P^-1 e / 3)."""
+    out = {}
+    for scene in POSE_NEES_SCENES:
+        sim, amap = _load_scene(scene)
+        start = sim.base_pose(0.0)
+        res = run_offline(sim, amap, Transform(start.rotation, start.translation), OfflineConfig(), frames)
+        axis, full, err = [], [], []
+        for r in res:
+            if r.pose is None:
+                continue
+            e = r.pose.base_in_map.translation - r.frame.base_in_map.translation
+            P = r.pose.covariance[:3, :3]
+            axis.append(e * e / np.diag(P))
+            full.append(float(e @ np.linalg.solve(P, e)) / 3.0)
+            err.append(float(np.linalg.norm(e)))
+        a = np.array(axis).reshape(-1, 3)
+        nees = float(np.mean(full)) if full else float("nan")
+        out[scene] = {
+            "frames": len(res),
+            "poses": len(full),
+            "median_error_m": float(np.median(err)) if err else float("nan"),
+            "nees_x": float(a[:, 0].mean()) if len(a) else float("nan"),
+            "nees_y": float(a[:, 1].mean()) if len(a) else float("nan"),
+            "nees_z": float(a[:, 2].mean()) if len(a) else float("nan"),
+            "nees_per_dof": nees,
+            "calibrated_0.5_to_2": bool(0.5 <= nees <= 2.0),
+        }
+    return out
+
+
 def bench_live(duration: float = 20.0) -> dict[str, float]:
     """The four nodes as processes over DDS on the default scenario, as `make demo` runs them."""
     from minebl_ros.pipeline import Pipeline  # noqa: PLC0415 - rclpy only for this benchmark
@@ -253,6 +289,23 @@ def _paper_tables(paper: dict) -> str:
     return "\n".join(out)
 
 
+def _pose_nees_section(nees: dict | None) -> list[str]:
+    if not nees:
+        return []
+    cols = ["poses", "median_error_m", "nees_x", "nees_y", "nees_z", "nees_per_dof"]
+    rows = {k: {c: float(v[c]) for c in cols} for k, v in nees.items()}
+    met = [k for k, v in nees.items() if v["calibrated_0.5_to_2"]]
+    return [
+        "## Robot-position covariance calibration (in process, 30 Hz, first 300 frames of each scenario)",
+        "",
+        "NEES: mean normalised squared error of the published base_link position, per map axis",
+        "(e_i^2 / P_ii) and over the three axes (e^T P^-1 e / 3); calibrated: 0.5 to 2 (issue 6).",
+        f"Within 0.5 to 2: {', '.join(met) or 'none'} of {len(nees)}.",
+        "",
+        _table(rows, cols),
+    ]
+
+
 def _ms(seconds: np.ndarray) -> dict[str, float]:
     return {"median_ms": float(np.median(seconds) * 1e3), "p99_ms": float(np.percentile(seconds, 99) * 1e3)}
 
@@ -270,6 +323,7 @@ def run(out_root: Path) -> int:
     started = datetime.now(UTC)
     solvers = bench_solvers()
     poses, stages, pnp = bench_pipeline()
+    pose_nees = bench_pose_nees()
     paper = solver_benchmarks.run(out_root / "bench")
     live = bench_live()
     simulator = bench_simulator()
@@ -293,6 +347,7 @@ def run(out_root: Path) -> int:
         "solver_multilateration": solvers,
         "pose_method_tunnel": poses,
         "pose_vs_solvepnp_tunnel": pnp,
+        "pose_covariance_calibration": pose_nees,
         "paper_simulations": paper,
         "stage_latency_848x480": stages,
         "live_pipeline_dds": live,
@@ -358,6 +413,7 @@ def write_markdown(results: dict, out_root: Path) -> None:
             poses,
             ["availability", "median_error_m", "p90_error_m", "p95_error_m", "error_ratio_vs_ls"],
         ),
+        *_pose_nees_section(results.get("pose_covariance_calibration")),
         "## Per-frame latency, 848x480, one process",
         "",
         f"Peer: the paper's {PAPER_LOCALIZATION_MS:.0f} ms per localization (Intel Core i5, 2.3 GHz).",
