@@ -632,3 +632,34 @@ def test_cached_anchor_geometry_follows_the_anchors() -> None:
     second = locate(anchors, ranges_to(point, anchors))
     np.testing.assert_allclose(first.position, point, atol=1e-6)
     np.testing.assert_allclose(second.position, point, atol=1e-6)
+
+
+def test_range_sensitivity_matches_finite_differences_at_the_optimum(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Implicit differentiation of "robust" against central differences of a fully converged solve
+    (tolerance and iteration cap opened up), with and without Huber-capped ranges."""
+    monkeypatch.setattr(solver, "GN_TOLERANCE", 1e-13)
+    monkeypatch.setattr(solver, "GN_RELATIVE_TOLERANCE", 0.0)
+    refine = solver._refine
+
+    def to_convergence(x, a, rho, inv_var, huber, iterations=solver.GN_ITERATIONS):  # the mirror probe keeps its 3
+        return refine(x, a, rho, inv_var, huber, 200 if iterations == solver.GN_ITERATIONS else iterations)
+
+    monkeypatch.setattr(solver, "_refine", to_convergence)
+    rng = np.random.default_rng(8)
+    capped = 0
+    for _ in range(60):
+        anchors = spread_anchors(rng, 7)
+        point = rng.uniform(-4.0, 4.0, 3)
+        sigma = rng.uniform(0.01, 0.1, 7)
+        rho = ranges_to(point, anchors) + rng.normal(0.0, 1.0, 7) * sigma * 1.8
+        res = locate(anchors, rho, sigma**2)
+        z = (ranges_to(res.position, anchors) - rho) / sigma
+        capped += int(np.any(np.abs(z) > solver.HUBER_K))
+        L = solver.range_sensitivity(anchors, rho, sigma**2, res)
+        h = 1e-6
+        up = solver.locate_batch(anchors, rho + h * np.eye(7), sigma**2)
+        down = solver.locate_batch(anchors, rho - h * np.eye(7), sigma**2)
+        fd = (np.array([u.position for u in up]) - np.array([d.position for d in down])).T / (2 * h)
+        np.testing.assert_allclose(L, fd, atol=1e-4)
+    assert capped > 0
+    assert solver.range_sensitivity(anchors, rho, sigma**2, locate(anchors, rho, sigma**2, method="ls")) is None

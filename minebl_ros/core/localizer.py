@@ -23,7 +23,7 @@ from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.association import Identification, chi2_isf, points_to_map
 from minebl_ros.core.pose import PoseError, PoseEstimate, compose_base_pose, estimate_camera_pose
 from minebl_ros.core.ranging import NodeMeasurement, point_range
-from minebl_ros.core.solver import locate, locate_batch
+from minebl_ros.core.solver import locate, locate_batch, range_sensitivity
 from minebl_ros.core.transforms import Transform
 
 if TYPE_CHECKING:  # the pose solver does not track, so it does not import the tracker (nor scipy.optimize)
@@ -400,12 +400,25 @@ def _range_jacobian(
     method: str,
     workspace: tuple[np.ndarray, np.ndarray] | None,
 ) -> np.ndarray | None:
-    """d position / d range (3, len(usable)) of ``locate`` at the target's ranges ``rs``; None if unstable."""
+    """d position / d range (3, len(usable)) of ``locate`` at the target's ranges ``rs``; None if unstable.
+
+    Analytic for "robust" (:func:`~minebl_ros.core.solver.range_sensitivity`: exact at its optimum,
+    which its stopping tolerance leaves too loose for finite differences), finite differences
+    through the same ``locate`` call for the other methods.
+    """
     pos = np.array([anchors.position(r.anchor_id) for r in rs])
     rho = np.array([r.range for r in rs])
     var = np.array([r.variance for r in rs])
     x0 = np.asarray(fix.position, dtype=float)
     col = {id(r): i for i, r in enumerate(rs)}
+    if fix.method == "robust":
+        try:
+            full = range_sensitivity(pos, rho, var, fix)
+        except ValueError:
+            return None
+        if full is None or not np.all(np.isfinite(full)):
+            return None
+        return full[:, [col[id(r)] for r in usable]]
     # One row of ranges per usable range, that one stepped; re-solved with the anchors' geometry shared.
     bumped = np.tile(rho, (len(usable), 1))
     for j, r in enumerate(usable):

@@ -347,6 +347,40 @@ def _result(
     )
 
 
+def range_sensitivity(
+    anchors: np.ndarray, ranges: np.ndarray, variances: np.ndarray, result: LocateResult
+) -> np.ndarray | None:
+    """d position / d range (3, N) of a "robust" ``result`` of these inputs, by implicit differentiation.
+
+    At the solution the Huber-weighted normal equations sum_i psi(z_i) / sigma_i u_i = 0 hold over the
+    inliers (z_i = (|x - a_i| - rho_i) / sigma_i, u_i the unit vector from a_i to x); differentiating
+    them gives dx / d rho_i = H^-1 psi'(z_i) u_i / sigma_i^2 with H = sum_i [psi'(z_i) / sigma_i^2 u_i u_i^T
+    + psi(z_i) / sigma_i (I - u_i u_i^T) / d_i]. psi' is 1 inside HUBER_K and 0 beyond it (a range
+    the Huber loss already caps moves nothing), and rejected ranges have no influence. Equal to
+    finite differences through :func:`locate` wherever its discrete choices (mirror side, rejected
+    ranges) stay put. None for other methods or when H is singular.
+    """
+    if result.method != "robust":
+        return None
+    a, rho, var = _validate(anchors, ranges, variances, "robust")
+    if var is None:
+        return None
+    d = np.asarray(result.position, dtype=float) - a
+    dist = np.maximum(np.sqrt((d * d) @ _ONES3), 1e-12)
+    u = d / dist[:, None]
+    inv_sig = 1.0 / np.sqrt(var)
+    z = (dist - rho) * inv_sig
+    inside = (np.abs(z) <= HUBER_K) & np.asarray(result.inliers, dtype=bool)
+    psi = np.where(inside, z, np.sign(z) * HUBER_K) * np.asarray(result.inliers, dtype=float)
+    gain = inside * inv_sig * inv_sig
+    curv = psi * inv_sig / dist
+    H = (u.T * (gain - curv)) @ u + float(curv.sum()) * np.eye(3)
+    try:
+        return np.linalg.solve(H, u.T * gain)
+    except np.linalg.LinAlgError:
+        return None
+
+
 def crb(anchors: np.ndarray, position: np.ndarray, variances: np.ndarray | float) -> np.ndarray:
     """Cramer-Rao bound (3, 3) on the position error from ranges with independent Gaussian noise.
 
