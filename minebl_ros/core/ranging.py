@@ -28,6 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from minebl_ros.core.arrays import mean
 from minebl_ros.core.camera_model import CameraIntrinsics, pixel_rays
 from minebl_ros.core.denoise import DenoiseChain, DenoisedFrame, DenoiseParams, NodeDenoiser, depth_to_disparity
 from minebl_ros.core.transforms import Transform
@@ -203,16 +204,16 @@ def measure_window(
     # wall the anchor is mounted on cannot pass for the ball.
     # (in angle from the centre ray, so the lens's distortion and the stretch of off-axis images
     # do not matter; at least the central pixel's worth)
-    sin_disc = min(0.9 * r / max(float(rc[keep].mean()), r), 1.0)
+    sin_disc = min(0.9 * r / max(mean(rc[keep]), r), 1.0)
     sin_a2 = 1.0 - cos_a * cos_a
     inner = keep & ((sin_a2 <= sin_disc * sin_disc) | (d_px <= 1.0))
     if np.count_nonzero(inner) >= params.min_pixels:
         keep = inner
         n = int(np.count_nonzero(keep))
-    range_hat = float(rc[keep].mean())
+    range_hat = mean(rc[keep])
     factor = 1.0
     if variance_factor is not None and params.temporal_variance:
-        factor = float(variance_factor[ys[keep], xs[keep]].mean())
+        factor = mean(variance_factor[ys[keep], xs[keep]])
     dr_dd = range_hat * range_hat * float(n_c[2]) / fb
     corr = _correlation_sum(xs[keep], ys[keep], params.disparity_corr_px)
     var_mean_d = params.pixel_disparity_variance() * factor * corr / n**2
@@ -242,7 +243,7 @@ def _centre_ray_variance(
     root = np.sqrt(np.maximum(r * r - (s * sin_a) ** 2, (0.05 * r) ** 2))
     slope = -s * sin_a * (1.0 + s * cos_a / root)
     inv = 1.0 / np.maximum(d_px, 1e-6)
-    gx, gy = float(np.mean(slope * du * inv)), float(np.mean(slope * dv * inv))
+    gx, gy = mean(slope * du * inv), mean(slope * dv * inv)
     return (gx * gx + gy * gy) * var_angle
 
 

@@ -15,6 +15,8 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from minebl_ros.core.arrays import mean
+
 
 class DetectionError(ValueError):
     """The image or the parameters given to the detector are unusable."""
@@ -162,11 +164,11 @@ def _examine(
     own = lab_crop == lab
 
     ys, xs = np.nonzero(own)
-    mx, my = xs.mean(), ys.mean()
+    mx, my = mean(xs), mean(ys)
     elong = 1.0
     if area >= params.shape_min_area:
-        cxx, cyy = np.mean((xs - mx) ** 2), np.mean((ys - my) ** 2)
-        cxy = np.mean((xs - mx) * (ys - my))
+        dx, dy = xs - mx, ys - my
+        cxx, cyy, cxy = mean(dx * dx), mean(dy * dy), mean(dx * dy)
         tr, det = cxx + cyy, cxx * cyy - cxy * cxy
         disc = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
         l1, l2 = tr / 2.0 + disc, tr / 2.0 - disc
@@ -187,11 +189,11 @@ def _examine(
     if ring.sum() < 4:
         return None
     ring_vals = g[ring]
-    if np.mean(ring_vals > thr) > params.max_ring_bright_fraction:
+    if mean(ring_vals > thr) > params.max_ring_bright_fraction:
         return None
     bg = float(np.median(ring_vals))
     vals = g[own]
-    contrast = float(vals.mean()) - bg
+    contrast = mean(vals) - bg
     if contrast < params.min_contrast:
         return None
 
@@ -204,7 +206,7 @@ def _examine(
     u = x0 + float((weights * gx).sum()) / total
     v = y0 + float((weights * gy).sum()) / total
     k = max(1, area // 4)
-    peak = float(np.mean(np.partition(vals, len(vals) - k)[-k:])) - bg
+    peak = mean(np.partition(vals, len(vals) - k)[-k:]) - bg
     radius = math.sqrt(total / max(peak, 1.0) / math.pi)
 
     roundness = min(fill / (math.pi / 4.0), 1.0) / elong

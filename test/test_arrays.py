@@ -1,0 +1,19 @@
+"""The hot-path mean agrees with numpy's for the dtypes and shapes the detector and ranging pass."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from minebl_ros.core.arrays import mean
+
+
+def test_mean_matches_numpy() -> None:
+    rng = np.random.default_rng(0)
+    for x in (
+        rng.normal(size=17),
+        rng.normal(size=(4, 5)).astype(np.float32),
+        rng.integers(0, 848, size=31),
+        rng.random(23) > 0.3,
+    ):
+        assert mean(x) == np.float64(np.mean(x)).item() or abs(mean(x) - float(np.mean(x))) < 1e-6
+        assert isinstance(mean(x), float)
