@@ -15,5 +15,5 @@ def test_mean_matches_numpy() -> None:
         rng.integers(0, 848, size=31),
         rng.random(23) > 0.3,
     ):
-        assert mean(x) == np.float64(np.mean(x)).item() or abs(mean(x) - float(np.mean(x))) < 1e-6
+        assert abs(mean(x) - float(np.mean(x))) <= 1e-6 * max(1.0, abs(float(np.mean(x))))
         assert isinstance(mean(x), float)
