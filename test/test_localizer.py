@@ -11,6 +11,7 @@ from minebl_ros.core.localizer import (
     LabelledNode,
     label_frame,
     node_ranges,
+    solve_frame,
     solve_pose,
     solve_targets,
 )
@@ -144,3 +145,16 @@ def test_fused_targets_on_the_default_run() -> None:
     # target covariance inherits that and must not be overconfident.
     assert np.mean(point) < 1.0
     assert 0.1 < np.mean(fused) < 2.0, (np.mean(fused), np.mean(pose_route), np.mean(point))
+
+
+def test_solve_frame_hands_over_the_pose_before_the_targets(monkeypatch) -> None:
+    """on_pose gets the frame's pose before any target is solved (the node publishes it then)."""
+    import minebl_ros.core.localizer as loc
+
+    nodes, ranges = noisy_frame(np.random.default_rng(2))
+    events = []
+    solve = loc.solve_targets
+    monkeypatch.setattr(loc, "solve_targets", lambda *a, **k: events.append("targets") or solve(*a, **k))
+    pose, targets = solve_frame(nodes, ranges, ANCHORS, Transform.identity(), on_pose=lambda p: events.append(p))
+    assert events == [pose, "targets"]
+    assert [t.id for t in targets] == ["target_1"]

@@ -13,7 +13,7 @@ conversions, and what an offline (no DDS) run calls directly, so both compute th
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -460,15 +460,20 @@ def solve_frame(
     min_anchors: int = 4,
     fuse_targets: bool = True,
     workspace: tuple[np.ndarray, np.ndarray] | None = None,
+    on_pose: Callable[[PoseSolution], None] | None = None,
 ) -> tuple[PoseSolution, list[TargetSolution]]:
     """The pose solver's work on one frame: the robot pose, then the targets (fused through it).
 
     The targets' pose route reuses the robot pose's rigid alignment when it is of the same anchors
     (always, for nodes and ranges from :func:`node_ranges`), so the anchors are fitted once.
+    ``on_pose`` is called with the pose before the targets are solved (a node publishes it then,
+    so the targets' work does not delay it).
     """
     pose, rigid = _solve_pose(
         nodes, ranges, anchors, camera_in_base, method=method, pose_method=pose_method, min_anchors=min_anchors
     )
+    if on_pose is not None:
+        on_pose(pose)
     targets = solve_targets(
         ranges,
         anchors,

@@ -24,7 +24,7 @@ from visualization_msgs.msg import MarkerArray
 from minebl_msgs.msg import AnchorMap, RangeArray, TargetArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.anchors import degeneracy
-from minebl_ros.core.localizer import POSE_METHODS, LocalizerError, solve_frame
+from minebl_ros.core.localizer import POSE_METHODS, LocalizerError, PoseSolution, solve_frame
 from minebl_ros.core.solver import METHODS
 from minebl_ros.core.transforms import Transform
 from minebl_ros.ros import diagnostics as diag
@@ -144,6 +144,15 @@ class PoseSolverNode(Node):
         except (InputError, ConversionError) as exc:
             self.health.fault(getattr(exc, "fault", "bad_ranges"), f"no pose: {exc}")
             return
+        header = Header(frame_id=cfg.map_frame, stamp=msg.header.stamp)
+
+        published: list[PoseSolution] = []
+
+        def publish_pose(pose: PoseSolution) -> None:
+            self._pose_pub.publish(pose_with_covariance(pose.base_in_map, pose.covariance, header))
+            self.health.output("/minebl/pose")
+            published.append(pose)
+
         try:
             pose, targets = solve_frame(
                 nodes,
@@ -154,6 +163,7 @@ class PoseSolverNode(Node):
                 pose_method=cfg.pose_method,
                 min_anchors=cfg.min_anchors,
                 workspace=cfg.workspace,
+                on_pose=publish_pose,
             )
         except LocalizerError as exc:
             # An expected outcome (too few anchors in view, labels refused): a reason, not a fault.
@@ -163,10 +173,8 @@ class PoseSolverNode(Node):
             self.health.no_output(f"no pose: {exc}{deg}")
             return
         except ValueError as exc:  # the core refused the measurements (covariance, degenerate geometry)
-            self.health.fault("solver_input", f"no pose: {exc}")
+            self.health.fault("solver_input", f"{'no targets' if published else 'no pose'}: {exc}")
             return
-        header = Header(frame_id=cfg.map_frame, stamp=msg.header.stamp)
-        self._pose_pub.publish(pose_with_covariance(pose.base_in_map, pose.covariance, header))
         self._target_pub.publish(
             target_array(
                 [target_msg(t.id, t.position, t.covariance, t.residual, t.num_anchors) for t in targets],
@@ -174,7 +182,6 @@ class PoseSolverNode(Node):
             )
         )
         self._marker_pub.publish(pose_and_target_markers(pose.base_in_map, targets, header))
-        self.health.output("/minebl/pose")
         self.health.processing(time.perf_counter() - t0)
         self.health.values["anchors visible"] = pose.num_anchors
         self.health.values["solver residual (m)"] = float(pose.residual)
