@@ -15,10 +15,12 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from minebl_ros.pipeline import NODES, Pipeline, ros_env, scenario_setup
+from minebl_ros.ros.shm import SEGMENT
 from minebl_ros.ros.supervisor import RestartPolicy, Supervisor, SupervisorError
 
 RECOVERY_S = 2.0
@@ -137,6 +139,7 @@ def test_pipeline_publishes_poses_within_2s_of_each_node_being_killed(tmp_path) 
         return "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted(tmp_path.glob("*.log")))
 
     recoveries: dict[str, float] = {}
+    killed_segments: list[Path] = []
     try:
         sup.start()
         assert spin_until(lambda: len(poses) >= 10, 60.0), f"no poses before the kills\n{logs()}"
@@ -145,16 +148,24 @@ def test_pipeline_publishes_poses_within_2s_of_each_node_being_killed(tmp_path) 
             assert spin_until(pipe.spares_ready, 30.0), f"spares not ready\n{logs()}"
             assert spin_until(lambda: poses and time.monotonic() - poses[-1][0] < 0.2, 10.0), logs()
             pid = sup.pids()[node]
+            segments = _shm_segments(pid)
             kill_wall_ns, t_kill = time.time_ns(), time.monotonic()
             os.kill(pid, signal.SIGKILL)
             back = spin_until(lambda k=kill_wall_ns: any(s > k for _, s in poses[-5:]), 10.0)
             first = next((t for t, s in poses if s > kill_wall_ns), None)
             recoveries[node] = (first - t_kill) if back else float("inf")
             assert sup.restarts(node) == 1, lines
+            assert segments, node
+            killed_segments += segments
         print(f"recovery after SIGKILL (s): { {n: round(v, 2) for n, v in recoveries.items()} }")
         slow = {n: v for n, v in recoveries.items() if v > RECOVERY_S}
         assert not slow, f"poses came back later than {RECOVERY_S} s after the kill: {slow}\n{lines}\n{logs()}"
         assert [e.node for e in sup.events] == list(NODES)
+        # The killed participants' shared memory does not stay in tmpfs once their lease has run out.
+        assert spin_until(lambda: not any(s.exists() for s in killed_segments), 15.0), (
+            [s for s in killed_segments if s.exists()],
+            lines,
+        )
     finally:
         codes = sup.stop()
         executor.remove_node(probe)
@@ -162,6 +173,19 @@ def test_pipeline_publishes_poses_within_2s_of_each_node_being_killed(tmp_path) 
         executor.shutdown()
         rclpy.try_shutdown(context=ctx)
     assert all(c == 0 for c in codes.values()), f"exit codes {codes}\n{logs()}"
+
+
+def _shm_segments(pid: int) -> list[Path]:
+    """The Fast DDS segments a process holds open (their _el lock files and the segments)."""
+    out = []
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = Path(os.readlink(fd))
+        except OSError:
+            continue
+        if SEGMENT.fullmatch(target.name):
+            out += [target, target.with_name(target.name[: -len("_el")])]
+    return out
 
 
 def test_minebl_run_stops_its_nodes_on_sigterm(tmp_path) -> None:

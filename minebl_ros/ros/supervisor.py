@@ -4,7 +4,9 @@
 ``RestartPolicy.delay``: ``initial_s`` for the first restart, doubled for each further exit that
 follows a start by less than ``stable_s`` (a node that crashes at once does not spin the CPU), up to
 ``max_s``; a node that ran ``stable_s`` or longer counts as healthy again and is restarted after
-``initial_s``. Restarts are events (``Supervisor.events``) and logged one line each.
+``initial_s``. Restarts are events (``Supervisor.events``) and logged one line each. After a node
+exits abnormally, and at start, the shared-memory segments of dead DDS participants are removed
+(:mod:`minebl_ros.ros.shm`): a killed process leaves them, up to 32 MB each, in tmpfs.
 """
 
 from __future__ import annotations
@@ -12,8 +14,10 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 from minebl_ros.pipeline import Pipeline
+from minebl_ros.ros.shm import Cleanup, remove_stale_segments
 
 
 class SupervisorError(ValueError):
@@ -70,9 +74,22 @@ class Supervisor:
     log: Callable[[str], None] = print
     clock: Callable[[], float] = time.monotonic
     events: list[RestartEvent] = field(default_factory=list)
+    clean_shm: Callable[[], Cleanup] | None = partial(remove_stale_segments, min_age_s=2.0)
+    shm_retry_s: tuple[float, ...] = (0.0, 6.0, 30.0)
+    """When to look for stale segments after an abnormal exit: the other participants keep a dead
+    one's segments locked until its discovery lease (4 s in params/fastdds_localhost.xml) runs out."""
     _state: dict[str, _NodeState] = field(default_factory=dict)
+    _shm_due: list[float] = field(default_factory=list)
+
+    def _clean_shm(self) -> None:
+        if self.clean_shm is None:
+            return
+        got = self.clean_shm()
+        if got.segments:
+            self.log(f"minebl run: removed {got.segments} stale DDS shared-memory segments ({got.bytes / 1e6:.1f} MB)")
 
     def start(self) -> None:
+        self._clean_shm()
         self.pipeline.start()
         now = self.clock()
         self._state = {n: _NodeState(started=now) for n in self.pipeline.procs}
@@ -99,12 +116,17 @@ class Supervisor:
                 wait = self.policy.delay(st.quick_failures - 1 if st.quick_failures else 0)
                 st.restart_due, st.exit_code, st.exited = now + wait, code, now
                 self.log(f"minebl run: {node} exited with code {code} after {ran:.1f} s; restarting in {wait:.2f} s")
+                if code != 0 and self.clean_shm is not None:
+                    self._shm_due += [now + d for d in self.shm_retry_s]
             if now >= st.restart_due:
                 self.pipeline.restart(node)
                 ev = RestartEvent(node, int(st.exit_code or 0), st.exited, self.clock(), self.restarts(node) + 1)
                 self.events.append(ev)
                 new.append(ev)
                 st.started, st.restart_due = ev.restarted, None
+        if self._shm_due and min(self._shm_due) <= now:
+            self._shm_due = [t for t in self._shm_due if t > now]
+            self._clean_shm()
         self.pipeline.maintain()
         return new
 
