@@ -218,7 +218,12 @@ def bench_pose_nees(frames: range = range(0, 300)) -> dict[str, dict[str, float]
         start = sim.base_pose(0.0)
         res = run_offline(sim, amap, Transform(start.rotation, start.translation), OfflineConfig(), frames)
         axis, full, err = [], [], []
+        ident = {"frames_4plus": 0, "correct": 0, "wrong": 0, "none": 0}
         for r in res:
+            verdict = _labels_verdict(r, amap)
+            if verdict is not None:
+                ident["frames_4plus"] += 1
+                ident[verdict] += 1
             if r.pose is None:
                 continue
             e = r.pose.base_in_map.translation - r.frame.base_in_map.translation
@@ -237,8 +242,36 @@ def bench_pose_nees(frames: range = range(0, 300)) -> dict[str, dict[str, float]
             "nees_z": float(a[:, 2].mean()) if len(a) else float("nan"),
             "nees_per_dof": nees,
             "calibrated_0.5_to_2": bool(0.5 <= nees <= 2.0),
+            "identification_correct": ident["correct"] / max(ident["frames_4plus"], 1),
+            "identification_wrong_frames": ident["wrong"],
         }
     return out
+
+
+MEASURED_WITHIN_M = 0.15
+
+
+def _labels_verdict(r, amap: AnchorMap) -> str | None:
+    """For a frame in which four or more anchors were measured (a measured centre within
+    MEASURED_WITHIN_M of the true one): "correct" when at least four anchors are labelled and each
+    is the true anchor nearest its measured centre, "wrong" when any is another, "none" when fewer
+    than four were labelled; None for frames with fewer measured."""
+    truth = [t for t in r.frame.visible if t.kind == "anchor"]
+    meas = np.array([m.position for m in r.measurements]).reshape(-1, 3)
+    measured = [
+        t for t in truth if len(meas) and np.min(np.linalg.norm(meas - t.position_cam, axis=1)) < MEASURED_WITHIN_M
+    ]
+    if len(measured) < 4:
+        return None
+    anchors = [n for n in (r.labels.nodes if r.labels is not None else ()) if n.id in amap.ids]
+    if len(anchors) < 4:
+        return "none"
+    # every map anchor in the camera frame (one whose centre ray is hidden is still a candidate)
+    pts = r.frame.camera_in_map.inverse().apply(amap.positions)
+    for n in anchors:
+        if amap.ids[int(np.argmin(np.linalg.norm(pts - n.measurement.position, axis=1)))] != n.id:
+            return "wrong"
+    return "correct"
 
 
 def bench_live(duration: float = 20.0) -> dict[str, float]:
@@ -292,7 +325,16 @@ def _paper_tables(paper: dict) -> str:
 def _pose_nees_section(nees: dict | None) -> list[str]:
     if not nees:
         return []
-    cols = ["poses", "median_error_m", "nees_x", "nees_y", "nees_z", "nees_per_dof"]
+    cols = [
+        "poses",
+        "median_error_m",
+        "nees_x",
+        "nees_y",
+        "nees_z",
+        "nees_per_dof",
+        "identification_correct",
+        "identification_wrong_frames",
+    ]
     rows = {k: {c: float(v[c]) for c in cols} for k, v in nees.items()}
     met = [k for k, v in nees.items() if v["calibrated_0.5_to_2"]]
     return [
@@ -300,6 +342,9 @@ def _pose_nees_section(nees: dict | None) -> list[str]:
         "",
         "NEES: mean normalised squared error of the published base_link position, per map axis",
         "(e_i^2 / P_ii) and over the three axes (e^T P^-1 e / 3); calibrated: 0.5 to 2 (issue 6).",
+        "Identification: share of the frames with four or more anchors measured (a centre within 15 cm)",
+        "whose anchor labels are all the true anchors nearest the measured centres (target: 99.9 %);",
+        "wrong frames: any anchor mislabelled.",
         f"Within 0.5 to 2: {', '.join(met) or 'none'} of {len(nees)}.",
         "",
         _table(rows, cols),
