@@ -40,6 +40,10 @@ BORDER_CUT_MAX = 0.0
 ranged: the centroid of a truncated disc is not the ball's centre (0: any cut)."""
 
 
+TRUNCATION_SIGMAS = 4.0
+"""Pixels are kept up to this many disparity sigmas beyond ``max_depth`` (see :func:`measure_window`)."""
+
+
 class RangingError(ValueError):
     """Depth or detection input that cannot be ranged."""
 
@@ -169,8 +173,11 @@ def measure_window(
     rwin = max(1.0, radius_px * params.window_scale)
     d = disparity - np.float32(offset_px)
     zmin, zmax = params.min_depth, params.max_depth
-    # disparity in (fb / zmax, fb / zmin) <=> depth in range; also excludes holes (0)
-    ok = (d >= fb / zmax) & (d <= fb / zmin) & (disparity > 0)
+    # Depth in range, in disparity; also excludes holes (0). The far limit gives way by
+    # TRUNCATION_SIGMAS of the matcher's noise: cutting a ball near max_depth at its noisy pixels'
+    # readings would keep those read too near (a D455 pixel at 9.8 m reads beyond 10 m 15 % of the
+    # time) and bias its centre near.
+    ok = (d >= fb / zmax - TRUNCATION_SIGMAS * params.disparity_sigma_px) & (d <= fb / zmin) & (disparity > 0)
     if usable is not None:
         ok &= usable
     ys, xs = np.nonzero(ok)
