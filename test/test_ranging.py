@@ -161,3 +161,26 @@ def test_variances_are_calibrated_on_simulated_scenes() -> None:
     assert row["cam_n_2-5m"] + row["cam_n_5-8m"] + row["cam_n_8-10m"] > 50
     for key in ("cam_nees", "tgt_nees", "point_nees_per_dof"):
         assert 0.5 <= row[key] <= 2.0, (key, row[key])
+
+
+def test_ball_near_max_depth_is_not_biased_near_by_the_cut(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A ball 9.9 m away (max_depth 10 m): its pixels that read beyond 10 m are kept, so the
+    centre is not pulled near; a hard cut at 10 m is (the same draws, checked against it)."""
+    params = RangingParams(ball_radius=R)
+
+    def mean_error(seed: int) -> float:
+        rng = np.random.default_rng(seed)
+        errs = []
+        for _ in range(40):
+            centre = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3), 9.9])
+            depth, uv, r_px = sphere_depth(centre, 30.0, rng, params, hole=0.0)
+            depth[depth > 12.0] = np.nan  # the wall is out of range
+            m = measure_node(uv[0], uv[1], r_px, depth, INTR, params)
+            if m is not None:
+                errs.append(np.linalg.norm(m.position) - np.linalg.norm(centre))
+        return float(np.mean(errs))
+
+    kept = mean_error(3)
+    monkeypatch.setattr("minebl_ros.core.ranging.TRUNCATION_SIGMAS", 0.0)
+    cut = mean_error(3)
+    assert abs(kept) < 0.02 and cut < kept - 0.02, (kept, cut)
