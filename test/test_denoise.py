@@ -130,6 +130,27 @@ def test_node_windows_keep_state_per_node_while_they_move() -> None:
     assert nd.process([(500.0, 5.0, 2.0)], np.full((60, 80), 5.0, np.float32)) == [None]
 
 
+def test_a_node_without_readings_keeps_its_state_for_the_next_reading() -> None:
+    """A frame with no depth at all in a node's window (saturated, out of range) passes unfiltered,
+    and the node's temporal average resumes afterwards instead of starting again."""
+    rng = np.random.default_rng(4)
+    nd = NodeDenoiser(FB)
+
+    def frame(empty: bool = False) -> np.ndarray:
+        z = np.full((60, 80), 5.0, np.float32) + rng.normal(0, 0.05, (60, 80)).astype(np.float32)
+        if empty:
+            z[20:40, 10:30] = np.nan
+        return z
+
+    for _ in range(3):
+        (first,) = nd.process([(20.0, 30.0, 3.0)], frame())
+    (gap,) = nd.process([(20.3, 30.0, 3.0)], frame(empty=True))
+    assert not gap.valid_raw.any() and (gap.variance_factor == 1.0).all()
+    (after,) = nd.process([(20.0, 30.0, 3.0)], frame())
+    assert after.track == first.track
+    assert after.variance_factor.mean() < first.variance_factor.mean()  # four frames averaged now, not one
+
+
 @pytest.mark.parametrize(
     "kwargs",
     [{"spatial_alpha": 0.0}, {"temporal_delta_px": -1.0}, {"spatial_passes": 11}, {"spatial_method": "median"}],

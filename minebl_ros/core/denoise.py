@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import cv2
@@ -406,6 +406,19 @@ class NodeDenoiser:
             u0, v0 = max(0, uc - half), max(0, vc - half)
             u1, v1 = min(w, uc + half + 1), min(h, vc + half + 1)
             raw = depth_to_disparity(depth_m[v0:v1, u0:u1], self.focal_baseline)
+            valid = raw > 0
+            if not valid.any():
+                # No reading at all (a saturated or out-of-range ball): nothing to filter, and the
+                # node's temporal state waits for its next reading instead of ageing on nothing.
+                prev = self._tracks.get(tid) if tid is not None else None
+                if tid is None or tid in tracks:
+                    tid = self._next
+                    self._next += 1
+                if prev is not None:
+                    tracks[tid] = replace(prev, u=u, v=v)
+                ones = np.ones(raw.shape, np.float32)
+                out.append(NodeWindow(u0, v0, raw, valid, np.zeros(raw.shape, bool), ones, tid))
+                continue
             d = spatial_filter(raw, p) if p.spatial else raw
             filled = np.zeros(d.shape, bool)
             if p.fill:
@@ -430,7 +443,7 @@ class NodeDenoiser:
                 tid = self._next
                 self._next += 1
             tracks[tid] = _Track(u, v, u0, v0, d.shape, temporal, (prev.seen + 1) if prev else 1)
-            out.append(NodeWindow(u0, v0, d, raw > 0, filled, factor, tid))
+            out.append(NodeWindow(u0, v0, d, valid, filled, factor, tid))
         self._tracks = tracks
         return out
 
