@@ -24,6 +24,9 @@ MIN_POINT_VARIANCE = 1e-3**2
 
 GN_MAX_ITERATIONS = 10
 GN_TOLERANCE = 1e-10
+GN_STEP_CHI2 = 1e-6
+"""The refinement stops when a step is shorter than GN_TOLERANCE or its length in the estimate's own
+uncertainty (delta^T H delta) falls below this: a thousandth of a sigma, far below what it can matter."""
 
 
 class PoseError(ValueError):
@@ -95,7 +98,7 @@ def estimate_camera_pose(
             delta = -np.linalg.solve(H, g)
             R = rotvec_to_matrix(delta[3:]) @ R
             t = t + delta[:3]
-            if np.linalg.norm(delta) < GN_TOLERANCE:
+            if float(delta @ H @ delta) < GN_STEP_CHI2 or float(delta @ delta) < GN_TOLERANCE**2:
                 break
     J, e = _linearise(R, t, p, a)
     H, _ = _normal_equations(J, e, R @ C_inv @ R.T)
