@@ -184,3 +184,26 @@ def test_ball_near_max_depth_is_not_biased_near_by_the_cut(monkeypatch: pytest.M
     monkeypatch.setattr("minebl_ros.core.ranging.TRUNCATION_SIGMAS", 0.0)
     cut = mean_error(3)
     assert abs(kept) < 0.02 and cut < kept - 0.02, (kept, cut)
+
+
+def test_a_moving_nodes_velocity_keeps_its_temporal_average_from_lagging() -> None:
+    """A ball walking towards a still camera at 1 m/s: told its velocity (as the ranging node tells
+    it from the target's track), the per-node average follows it; without, it lags behind."""
+    from minebl_ros.core.ranging import NodeRanger
+
+    params = RangingParams(ball_radius=R, estimate_offset=False)
+
+    def last_error(tell: bool) -> float:
+        rng = np.random.default_rng(5)
+        ranger = NodeRanger(params)
+        velocity = np.array([0.0, 0.0, -1.0])
+        for k in range(10):
+            centre = np.array([0.2, -0.1, 4.5]) + velocity * k / 30.0  # radius 3.3 to 3.5 px: one window size
+            depth, uv, r_px = sphere_depth(centre, 9.0, rng, params, hole=0.3)
+            (m,) = ranger.measure([(uv[0], uv[1], r_px)], depth, INTR, stamp=k / 30.0)
+            if tell:
+                ranger.set_velocities([(m, velocity)])
+        return float(np.linalg.norm(m.position) - np.linalg.norm(centre))
+
+    lagging, following = last_error(False), last_error(True)
+    assert lagging > 0.03 and abs(following) < 0.015, (lagging, following)

@@ -106,6 +106,19 @@ class FrameLabels(NamedTuple):
     target_indices: list[int]
 
 
+def target_velocities(
+    labels: FrameLabels, measurements: Sequence[NodeMeasurement]
+) -> list[tuple[NodeMeasurement, np.ndarray]]:
+    """Each tracked target measurement with its track's velocity in the camera frame (m/s), for
+    :meth:`~minebl_ros.core.ranging.NodeRanger.set_velocities`; empty without an identified pose."""
+    cam = labels.identification.camera_in_map
+    if not labels.identification.ok or cam is None:
+        return []
+    Rt = cam.rotation.T
+    pairs = zip(labels.tracks, labels.target_indices, strict=True)
+    return [(measurements[i], Rt @ t.velocity) for t, i in pairs if t.confirmed]
+
+
 def label_frame(
     measurements: Sequence[NodeMeasurement],
     identification: Identification,

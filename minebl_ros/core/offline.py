@@ -36,6 +36,7 @@ from minebl_ros.core.localizer import (
     labelled_anchors,
     node_ranges,
     solve_frame,
+    target_velocities,
 )
 from minebl_ros.core.ranging import NodeMeasurement, NodeRanger, RangingParams
 from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
@@ -152,6 +153,7 @@ class OfflinePipeline:
         ident = self.identifier.identify(measurements, stamp, view=self.view)
         t1 = time.perf_counter()
         labels = label_frame(measurements, ident, self.tracker, stamp)
+        self.ranger.set_velocities(target_velocities(labels, measurements))
         ranges = node_ranges(labels.nodes, set(self.anchors.ids))
         if labels.nodes:
             self.ranger.update_offset(*labelled_anchors(labels.nodes, self.anchors), stamp)

@@ -22,7 +22,7 @@ offset and measures every detection.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -474,12 +474,23 @@ class NodeRanger:
         self._nodes: NodeDenoiser | None = None
         self._chain: DenoiseChain | None = None
         self._last_points: dict[int, np.ndarray] = {}
+        self._track_of: dict[int, int] = {}  # id(measurement) -> denoiser track, last frame
+        self._velocity: dict[int, np.ndarray] = {}  # denoiser track -> velocity (m/s), last camera frame
 
     def reset(self) -> None:
         """Forget temporal state (not the offset estimate: the camera is the same)."""
         self._nodes = self._chain = self._fb = None
         self.last_frame = None
-        self._last_points = {}
+        self._last_points, self._track_of, self._velocity = {}, {}, {}
+
+    def set_velocities(self, velocities: Iterable[tuple[NodeMeasurement, np.ndarray]]) -> None:
+        """Velocities (m/s, in the camera frame of the last :meth:`measure`) of nodes it measured that
+        move on their own (targets, from their tracks): their temporal state then follows that
+        motion as well as the camera's, so a walking person's average does not lag either."""
+        for m, v in velocities:
+            track = self._track_of.get(id(m))
+            if track is not None and np.all(np.isfinite(v)):
+                self._velocity[track] = np.asarray(v, dtype=float).reshape(3)
 
     def measure(
         self,
@@ -501,9 +512,12 @@ class NodeRanger:
         h, w = depth_m.shape
         for u, v, r in dets:
             _check_detection(u, v, r, w, h)
+        dt = 0.0
         if stamp is not None and self._stamp is not None:
             if stamp < self._stamp or stamp - self._stamp > self.max_gap_s:
                 self.reset()
+            else:
+                dt = stamp - self._stamp
         if stamp is not None:
             self._stamp = stamp
         fb = intr.fx * p.baseline
@@ -530,17 +544,20 @@ class NodeRanger:
                     )
                 )  # fmt: skip
             return out
-        last = self._last_points
+        last, velocity = self._last_points, self._velocity
 
         def shift(track: int) -> float:
             q = last.get(track)
-            if q is None or camera_motion is None:
+            if q is None:
                 return 0.0
-            moved = camera_motion.apply(q)
+            v = velocity.get(track)
+            moved = q if v is None else q + v * dt
+            if camera_motion is not None:
+                moved = camera_motion.apply(moved)
             return fb / moved[2] - fb / q[2] if moved[2] > 0 and q[2] > 0 else 0.0
 
         out = []
-        self._last_points = {}
+        self._last_points, self._track_of, self._velocity = {}, {}, {}
         for (u, v, r), win in zip(dets, self._nodes.process(dets, depth_m, shift), strict=True):
             if win is None:
                 out.append(None)
@@ -551,6 +568,7 @@ class NodeRanger:
             )  # fmt: skip
             if m is not None:
                 self._last_points[win.track] = m.position
+                self._track_of[id(m)] = win.track
             out.append(m)
         return out
 

@@ -26,7 +26,7 @@ from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.association import AnchorIdentifier, IdentifierConfig, ViewModel, camera_motion
 from minebl_ros.core.camera_model import CameraIntrinsics
 from minebl_ros.core.denoise import DenoiseChain, DenoiseParams
-from minebl_ros.core.localizer import label_frame, labelled_anchors, node_ranges
+from minebl_ros.core.localizer import label_frame, labelled_anchors, node_ranges, target_velocities
 from minebl_ros.core.ranging import DENOISE_MODES, NodeRanger, RangingParams
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
@@ -268,6 +268,7 @@ class RangingNode(Node):
         if not ident.ok:
             self.get_logger().info(f"anchors not identified: {ident.reason}", throttle_duration_sec=5.0)
         labels = label_frame(measured, ident, self._tracker, stamp)
+        self._ranger.set_velocities(target_velocities(labels, measured))
         ranges = node_ranges(labels.nodes, set(self._anchors.ids))
         self._pub.publish(range_array_msg(labels.nodes, ranges, det.header))
         self.health.output("/minebl/ranges")
