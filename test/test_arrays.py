@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from minebl_ros.core.arrays import mean
+from minebl_ros.core.arrays import mean, median
 
 
 def test_mean_matches_numpy() -> None:
@@ -17,3 +17,10 @@ def test_mean_matches_numpy() -> None:
     ):
         assert abs(mean(x) - float(np.mean(x))) <= 1e-6 * max(1.0, abs(float(np.mean(x))))
         assert isinstance(mean(x), float)
+
+
+def test_median_matches_numpy_for_odd_and_even_counts() -> None:
+    rng = np.random.default_rng(1)
+    for n in (1, 2, 3, 8, 31):
+        for x in (rng.normal(size=n), rng.integers(0, 255, size=n).astype(np.float32)):
+            assert median(x) == float(np.median(x))

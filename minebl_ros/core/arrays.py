@@ -15,3 +15,14 @@ _ADD = np.add.reduce
 def mean(x: np.ndarray) -> float:
     """Arithmetic mean of all elements of a non-empty array (booleans count as 0 and 1)."""
     return float(_ADD(x, axis=None)) / x.size
+
+
+def median(x: np.ndarray) -> float:
+    """Median of a non-empty 1-D array without NaNs, as np.median (the mean of the two middle values
+    of an even count), by one partial sort."""
+    n = x.size
+    h = n // 2
+    if n % 2:
+        return float(np.partition(x, h)[h])
+    lo, hi = np.partition(x, (h - 1, h))[h - 1 : h + 1]
+    return 0.5 * (float(lo) + float(hi))

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from minebl_ros.core.arrays import mean
+from minebl_ros.core.arrays import mean, median
 
 
 class DetectionError(ValueError):
@@ -186,12 +186,12 @@ def _examine(
     dist = np.hypot(gx - mx, gy - my)
     r_in = r_est + params.ring_gap_px
     ring = (dist >= r_in) & (dist < r_in + params.ring_width_px) & ~own
-    if ring.sum() < 4:
+    if np.count_nonzero(ring) < 4:
         return None
     ring_vals = g[ring]
     if mean(ring_vals > thr) > params.max_ring_bright_fraction:
         return None
-    bg = float(np.median(ring_vals))
+    bg = median(ring_vals)
     vals = g[own]
     contrast = mean(vals) - bg
     if contrast < params.min_contrast:
