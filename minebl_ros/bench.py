@@ -208,7 +208,7 @@ def bench_pipeline(scene: str = "tunnel", frames: range = range(0, 600, 3)) -> t
 POSE_NEES_SCENES = ("default", "tunnel", "corridor", "far", "dark", "clutter")
 
 
-def bench_pose_nees(frames: range = range(0, 300)) -> dict[str, dict[str, float]]:
+def bench_pose_nees(frames: range | None = None) -> dict[str, dict[str, float]]:
     """Calibration of the published robot-position covariance on every scenario, in process at 30 Hz
     (as the nodes run: the temporal filter and the offset estimate see every frame): normalised
     squared errors per map axis (e_i^2 / P_ii) and over the three axes (e^T P^-1 e / 3)."""
@@ -217,7 +217,7 @@ def bench_pose_nees(frames: range = range(0, 300)) -> dict[str, dict[str, float]
         sim, amap = _load_scene(scene)
         start = sim.base_pose(0.0)
         res = run_offline(sim, amap, Transform(start.rotation, start.translation), OfflineConfig(), frames)
-        axis, full, err = [], [], []
+        axis, full, err = [], [], []  # every frame of the run unless frames says otherwise
         ident = {"frames_4plus": 0, "correct": 0, "wrong": 0, "none": 0}
         for r in res:
             verdict = _labels_verdict(r, amap)
@@ -338,7 +338,7 @@ def _pose_nees_section(nees: dict | None) -> list[str]:
     rows = {k: {c: float(v[c]) for c in cols} for k, v in nees.items()}
     met = [k for k, v in nees.items() if v["calibrated_0.5_to_2"]]
     return [
-        "## Robot-position covariance calibration (in process, 30 Hz, first 300 frames of each scenario)",
+        "## Robot-position covariance calibration and identification (in process, every frame of each scenario, 30 Hz)",
         "",
         "NEES: mean normalised squared error of the published base_link position, per map axis",
         "(e_i^2 / P_ii) and over the three axes (e^T P^-1 e / 3); calibrated: 0.5 to 2 (issue 6).",
