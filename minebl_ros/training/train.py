@@ -44,7 +44,8 @@ class TrainConfig:
     iterations: int = 8000
     batch: int = 16
     lr: float = 3e-3
-    width: int = 16
+    width: int = 24
+    negative_weight: float = 2.0  # background loss weight at bright non-ball spots of a crop (hard negatives)
     seed: int = 7
     reorganize: bool = True
     histogram_matching: bool = True
@@ -126,8 +127,19 @@ def build_items(scenes: list[list[Sample]], cfg: TrainConfig, rng: np.random.Gen
     return items
 
 
-def make_targets(pos: np.ndarray, ign: np.ndarray, hc: int, wc: int) -> tuple[np.ndarray, ...]:
-    """Heatmap (hc, wc), regression (3, hc, wc), regression mask and loss weight (hc, wc)."""
+def make_targets(
+    pos: np.ndarray,
+    ign: np.ndarray,
+    hc: int,
+    wc: int,
+    negatives: np.ndarray | None = None,
+    negative_weight: float = 1.0,
+) -> tuple[np.ndarray, ...]:
+    """Heatmap (hc, wc), regression (3, hc, wc), regression mask and loss weight (hc, wc).
+
+    negatives (K, 2): bright non-ball spots (u, v); the background cells round each (3 x 3, unless
+    ignored) weigh negative_weight in the loss instead of 1.
+    """
     heat = np.zeros((hc, wc), np.float32)
     reg = np.zeros((3, hc, wc), np.float32)
     mask = np.zeros((hc, wc), np.float32)
@@ -136,6 +148,12 @@ def make_targets(pos: np.ndarray, ign: np.ndarray, hc: int, wc: int) -> tuple[np
     for u, v, r in ign:
         cx, cy = (u - 1.5) / STRIDE, (v - 1.5) / STRIDE
         weight[np.hypot(gx - cx, gy - cy) <= r / STRIDE + 1.0] = 0.0
+    if negatives is not None and negative_weight != 1.0:
+        for u, v in np.asarray(negatives, dtype=float).reshape(-1, 2):
+            ix, iy = int(round((u - 1.5) / STRIDE)), int(round((v - 1.5) / STRIDE))
+            if 0 <= ix < wc and 0 <= iy < hc:
+                cell = weight[max(iy - 1, 0) : iy + 2, max(ix - 1, 0) : ix + 2]
+                cell[cell > 0.0] = negative_weight
     for u, v, r in pos:
         cx, cy = (u - 1.5) / STRIDE, (v - 1.5) / STRIDE
         ix, iy = int(round(cx)), int(round(cy))
@@ -157,7 +175,9 @@ def batch_of(items: list[Item], cfg: TrainConfig, rng: np.random.Generator) -> t
         it = items[int(j)]
         crop, pos, ign = augment.random_crop(it.img, it.pos, it.ign, CROP_HW, rng, hard_negatives=it.negatives)
         xs.append(augment.photometric(crop, rng))
-        h, r, m, w = make_targets(pos, ign, hc, wc)
+        # The crop's own bright non-ball spots (lamps, strips, dust motes, highlights) after scaling and flips.
+        negs = augment.hard_negatives(crop, np.vstack([pos, ign])) if cfg.negative_weight != 1.0 else None
+        h, r, m, w = make_targets(pos, ign, hc, wc, negs, cfg.negative_weight)
         hs.append(h)
         rs.append(r)
         ms.append(m)
@@ -323,6 +343,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--iterations", type=int, default=d.iterations)
     ap.add_argument("--batch", type=int, default=d.batch)
     ap.add_argument("--lr", type=float, default=d.lr)
+    ap.add_argument("--width", type=int, default=d.width, help="trunk channels at stride 4")
+    ap.add_argument(
+        "--negative-weight", type=float, default=d.negative_weight, help="loss weight at hard-negative cells"
+    )
     ap.add_argument("--seed", type=int, default=d.seed)
     ap.add_argument("--no-reorganize", action="store_true", help="ablation: no copy-paste + histogram matching")
     ap.add_argument("--threads", type=int, default=d.threads, help="torch threads (1 keeps a core free)")
@@ -330,9 +354,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--render-only", action="store_true", help="render the training frames into --cache and stop")
     ap.add_argument("--calibrate-only", action="store_true", help="choose the score threshold of --out again")
     a = ap.parse_args(argv)
-    if a.scenes <= a.val_scenes or a.iterations < 1:
+    if a.scenes <= a.val_scenes or a.iterations < 1 or a.width < 1 or a.negative_weight < 0.0:
         raise TrainError(
-            f"need scenes > val_scenes and iterations >= 1, got {a.scenes}, {a.val_scenes}, {a.iterations}"
+            "need scenes > val_scenes, iterations >= 1, width >= 1 and negative_weight >= 0, got "
+            f"{a.scenes}, {a.val_scenes}, {a.iterations}, {a.width}, {a.negative_weight}"
         )
     cfg = TrainConfig(
         scenes=a.scenes,
@@ -340,6 +365,8 @@ def main(argv: list[str] | None = None) -> int:
         iterations=a.iterations,
         batch=a.batch,
         lr=a.lr,
+        width=a.width,
+        negative_weight=a.negative_weight,
         seed=a.seed,
         reorganize=not a.no_reorganize,
         threads=a.threads,
