@@ -47,14 +47,15 @@ def test_shipped_model_on_heldout_frames(detector: OnnxDetector, heldout) -> Non
     assert near >= 80 and far >= 80, (near, far)
     found_near = sum(v["0-5"]["recall"] * v["0-5"]["truth"] for v in res["by_lux"].values() if v["0-5"]["truth"])
     found_far = sum(v["5-10"]["recall"] * v["5-10"]["truth"] for v in res["by_lux"].values() if v["5-10"]["truth"])
-    # Shipped model on these frames: 99.0 % / 85.7 % recall, 94.7 % precision (classical: 96.2 / 81.3 / 87.6).
-    assert found_near / near >= 0.96, res["by_lux"]
-    assert found_far / far >= 0.80, res["by_lux"]
-    assert res["overall"]["precision"] >= 0.92, res["overall"]
+    # Shipped model (width 24) on these frames: 100.0 % / 89.3 % recall, 95.3 % precision (the width-16 model
+    # before it: 99.0 / 85.7 / 94.7; classical: 96.2 / 81.3 / 87.6).
+    assert found_near / near >= 0.98, res["by_lux"]
+    assert found_far / far >= 0.85, res["by_lux"]
+    assert res["overall"]["precision"] >= 0.93, res["overall"]
     # The infrared stream goes through the same model.
     ir = evaluate(detector.detect, heldout, "infra1")
     assert ir["frames"] >= 5
-    assert ir["overall"]["recall"] >= 0.88 and ir["overall"]["precision"] >= 0.88, ir["overall"]  # 94.1, 91.4
+    assert ir["overall"]["recall"] >= 0.94 and ir["overall"]["precision"] >= 0.89, ir["overall"]  # 98.2, 91.9
 
 
 def test_centres_and_radii_are_subpixel_on_simulated_frames(detector: OnnxDetector, heldout) -> None:
@@ -83,13 +84,26 @@ def test_rgb_grey_and_padding_agree(detector: OnnxDetector, heldout) -> None:
     a, b = detector.detect(s.grey), detector.detect(rgb)
     assert a == b and a
     assert all(isinstance(d, Detection) for d in a)
-    # A crop whose size is no multiple of 16 is padded, not resized: the same balls at the same place.
-    crop = s.grey[5:467, 9:839]
-    c = detector.detect(crop)
-    inner = [d for d in a if 30 < d.u - 9 < 800 and 30 < d.v - 5 < 430]
-    for d in inner:
-        # (the stride-4 grid shifts against the balls by the crop offset: sub-pixel changes only)
-        assert min(np.hypot(e.u + 9 - d.u, e.v + 5 - d.v) for e in c) < 1.0
+    # A crop whose size is no multiple of 16 is padded, not resized: the same balls at the same place. The
+    # stride-4 grid shifts against the balls by the crop offset, so a ball's centre moves by a fraction of a pixel
+    # (a resize to 848 x 480 would move them by 2 % of their distance from the centre, several px), and a
+    # detection near the score threshold may come and go: counted over the balls of all frames, not one frame's.
+    shifts = []
+    for f in heldout:
+        full, part = detector.detect(f.grey), detector.detect(f.grey[5:467, 9:839])
+        for d in full:
+            if not (30 < d.u - 9 < 800 and 30 < d.v - 5 < 430) or not len(f.positives):
+                continue
+            gap = np.hypot(f.positives[:, 0] - d.u, f.positives[:, 1] - d.v)
+            if gap.min() > max(3.0, f.positives[int(np.argmin(gap)), 2]):
+                continue  # on no ball
+            shifts.append(min((np.hypot(e.u + 9 - d.u, e.v + 5 - d.v) for e in part), default=np.inf))
+    shifts = np.array(shifts)
+    # Shipped model: 199 balls, median 0.25 px, 94.0 % within 1 px, 2 not found within 3 px.
+    assert len(shifts) >= 150, len(shifts)
+    assert np.median(shifts) < 0.35, np.median(shifts)
+    assert np.mean(shifts <= 1.0) >= 0.9, np.sort(shifts)[-20:]
+    assert np.mean(shifts <= 3.0) >= 0.98, np.sort(shifts)[-20:]
 
 
 def test_decode_peaks_offsets_and_nms() -> None:
