@@ -44,18 +44,21 @@ def test_detector_node_finds_the_visible_balls(ros) -> None:
         assert np.min(np.hypot(dets[:, 0] - n.u, dets[:, 1] - n.v)) < 1.5
 
 
-def test_ranging_node_labels_anchors_and_ranges_them(ros) -> None:
+def ranging_rig(ros, name: str, extra: list[Parameter], topic: str, msg_type, qos_profile):
+    """A ranging node started at frame 45's pose with the bundled anchor map, and a probe node with
+    publishers of detections, depth and camera_info and a subscription collecting ``topic``;
+    returns (node, probe, got, (det_pub, depth_pub, info_pub)) once all are connected."""
     sim = default_simulator()
-    f, _, depth, info = frame_messages(45)
-    start = f.base_in_map.to_xyzquat().tolist()
+    f, _, _, _ = frame_messages(45)
     overrides = [
-        Parameter("initial_pose", value=start),
+        *extra,
+        Parameter("initial_pose", value=f.base_in_map.to_xyzquat().tolist()),
         Parameter("camera_in_base", value=list(sim.scenario.camera_in_base)),
     ]
     node = ros.add(RangingNode(context=ros.context, parameter_overrides=overrides))
-    probe = ros.add(Node("probe_rng", context=ros.context))
-    got: list[RangeArray] = []
-    probe.create_subscription(RangeArray, "/minebl/ranges", got.append, qos.RELIABLE)
+    probe = ros.add(Node(name, context=ros.context))
+    got: list = []
+    probe.create_subscription(msg_type, topic, got.append, qos_profile)
     anchors_pub = probe.create_publisher(AnchorMap, "/minebl/anchors", qos.LATCHED)
     det_pub = probe.create_publisher(NodeDetectionArray, "/minebl/detections", qos.RELIABLE)
     depth_pub = probe.create_publisher(Image, f"{DEPTH}/image_raw", qos.SENSOR)
@@ -63,7 +66,15 @@ def test_ranging_node_labels_anchors_and_ranges_them(ros) -> None:
     anchors_pub.publish(anchor_map_msg(bundled_anchors(), Header(frame_id="map")))
     pubs = (det_pub, depth_pub, info_pub)
     assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs))
+    assert ros.spin_until(lambda: probe.count_publishers(topic) > 0)
     assert ros.spin_until(lambda: node._anchors is not None)
+    return node, probe, got, pubs
+
+
+def test_ranging_node_labels_anchors_and_ranges_them(ros) -> None:
+    _, _, got, (det_pub, depth_pub, info_pub) = ranging_rig(
+        ros, "probe_rng", [], "/minebl/ranges", RangeArray, qos.RELIABLE
+    )
     # Detections straight from the simulator's truth: this test is about ranging and labelling.
     # Three consecutive frames: a target is published once its track is confirmed (3 hits of 5).
     for k in (45, 46, 47):
@@ -94,26 +105,10 @@ def test_ranging_node_labels_anchors_and_ranges_them(ros) -> None:
 def test_ranging_node_publishes_the_denoised_depth_when_asked(ros) -> None:
     """publish_denoised: the full-frame chain's depth (16UC1 mm) on the depth image's header,
     holes no wider than the fill reach filled, and no depth where the frame had none at all."""
-    sim = default_simulator()
     f, _, depth, info = frame_messages(45)
-    overrides = [
-        Parameter("publish_denoised", value=True),
-        Parameter("initial_pose", value=f.base_in_map.to_xyzquat().tolist()),
-        Parameter("camera_in_base", value=list(sim.scenario.camera_in_base)),
-    ]
-    node = ros.add(RangingNode(context=ros.context, parameter_overrides=overrides))
-    probe = ros.add(Node("probe_denoised", context=ros.context))
-    got: list[Image] = []
-    probe.create_subscription(Image, "/minebl/depth/denoised", got.append, qos.SENSOR)
-    anchors_pub = probe.create_publisher(AnchorMap, "/minebl/anchors", qos.LATCHED)
-    det_pub = probe.create_publisher(NodeDetectionArray, "/minebl/detections", qos.RELIABLE)
-    depth_pub = probe.create_publisher(Image, f"{DEPTH}/image_raw", qos.SENSOR)
-    info_pub = probe.create_publisher(CameraInfo, f"{DEPTH}/camera_info", qos.SENSOR)
-    anchors_pub.publish(anchor_map_msg(bundled_anchors(), Header(frame_id="map")))
-    pubs = (det_pub, depth_pub, info_pub)
-    assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs))
-    assert ros.spin_until(lambda: probe.count_publishers("/minebl/depth/denoised") > 0)
-    assert ros.spin_until(lambda: node._anchors is not None)
+    _, _, got, (det_pub, depth_pub, info_pub) = ranging_rig(
+        ros, "probe_denoised", [Parameter("publish_denoised", value=True)], "/minebl/depth/denoised", Image, qos.SENSOR
+    )
     dets = NodeDetectionArray(header=depth.header)
     dets.detections = [NodeDetection(u=n.u, v=n.v, radius=n.radius_px, score=1.0, label="node") for n in f.visible]
     depth_pub.publish(depth)

@@ -26,3 +26,10 @@ def median(x: np.ndarray) -> float:
         return float(np.partition(x, h)[h])
     lo, hi = np.partition(x, (h - 1, h))[h - 1 : h + 1]
     return 0.5 * (float(lo) + float(hi))
+
+
+def upper_median(x: np.ndarray) -> float:
+    """The upper of the two middle values for an even count (the middle one for odd), by one partial
+    sort: a robust centre where averaging the middle pair does not matter."""
+    k = x.size // 2
+    return float(np.partition(x, k)[k])

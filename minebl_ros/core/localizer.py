@@ -422,7 +422,6 @@ def _range_jacobian(
     pos = np.array([anchors.position(r.anchor_id) for r in rs])
     rho = np.array([r.range for r in rs])
     var = np.array([r.variance for r in rs])
-    x0 = np.asarray(fix.position, dtype=float)
     col = {id(r): i for i, r in enumerate(rs)}
     if fix.method == "robust":
         try:
@@ -440,7 +439,7 @@ def _range_jacobian(
         x1 = np.array([f.position for f in locate_batch(pos, bumped, var, method=method, workspace=workspace)])
     except ValueError:
         return None
-    L = ((x1 - x0) / FD_STEP).T
+    L = ((x1 - np.asarray(fix.position, dtype=float)) / FD_STEP).T
     if not np.all(np.isfinite(L)) or np.max(np.abs(L)) > 1e3:
         return None
     return L

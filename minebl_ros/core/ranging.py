@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from minebl_ros.core.arrays import mean
+from minebl_ros.core.arrays import mean, upper_median
 from minebl_ros.core.camera_model import CameraIntrinsics, pixel_rays
 from minebl_ros.core.denoise import DenoiseChain, DenoisedFrame, DenoiseParams, NodeDenoiser, depth_to_disparity
 from minebl_ros.core.transforms import Transform
@@ -199,9 +199,9 @@ def measure_window(
     front = _front_cluster(rc, r, params, intr.fx)
     if np.count_nonzero(front) < params.min_pixels:
         return None
-    med = _median(rc[front])
+    med = upper_median(rc[front])
     sigma_pix = float(stereo_depth_sigma(med, intr.fx, params))
-    mad = 1.4826 * _median(np.abs(rc[front] - med))
+    mad = 1.4826 * upper_median(np.abs(rc[front] - med))
     keep = front & (np.abs(rc - med) <= 3.0 * max(mad, sigma_pix) + 0.5 * r)
     n = int(np.count_nonzero(keep))
     if n < params.min_pixels:
@@ -252,12 +252,6 @@ def _centre_ray_variance(
     inv = 1.0 / np.maximum(d_px, 1e-6)
     gx, gy = mean(slope * du * inv), mean(slope * dv * inv)
     return (gx * gx + gy * gy) * var_angle
-
-
-def _median(x: np.ndarray) -> float:
-    """Median by partial sort (upper median for an even count): a fraction of np.median's overhead."""
-    k = x.size // 2
-    return float(np.partition(x, k)[k])
 
 
 _RAYS: dict[CameraIntrinsics, np.ndarray] = {}
