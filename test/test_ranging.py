@@ -207,3 +207,61 @@ def test_a_moving_nodes_velocity_keeps_its_temporal_average_from_lagging() -> No
 
     lagging, following = last_error(False), last_error(True)
     assert lagging > 0.03 and abs(following) < 0.015, (lagging, following)
+
+
+def _half_hidden(dist: float, hidden_rows_from: float):
+    """A ball at dist in front of a wall 2 m behind it, hidden below image row v_c + hidden_rows_from
+    by a surface 2 m nearer; the detection is the centroid of the visible part of its disc."""
+    params = RangingParams(ball_radius=R)
+    centre = np.array([0.2, -0.1, dist])
+    depth, uv, r_px = sphere_depth(centre, dist + 2.0, None, params, hole=0.0)
+    vv, uu = np.mgrid[0 : INTR.height, 0 : INTR.width]
+    hidden = vv + 0.5 > uv[1] + hidden_rows_from
+    disc = np.hypot(uu - uv[0], vv - uv[1]) < r_px
+    visible = disc & ~hidden
+    depth[hidden] = dist - 2.0
+    u_det, v_det = float(uu[visible].mean()), float(vv[visible].mean())
+    return params, centre, depth, uv, r_px, (u_det, v_det, float(np.sqrt(visible.sum() / np.pi)))
+
+
+def test_occluder_found_below_a_half_hidden_ball() -> None:
+    from minebl_ros.core.ranging import occluder_direction
+
+    params, centre, depth, uv, r_px, (u, v, rd) = _half_hidden(4.0, 0.0)
+    assert v < uv[1] - 0.2 * r_px  # the visible half's centroid sits above the centre
+    found = occluder_direction(u, v, rd, depth, float(np.linalg.norm(centre)), 1.0, INTR.fx, params)
+    assert found is not None
+    ou, ov, radius = found
+    assert ov > 0.9 and abs(ou) < 0.3
+    assert radius == pytest.approx(max(rd, INTR.fx * R / np.linalg.norm(centre)))
+
+
+def test_no_occluder_for_a_free_ball_or_the_wall_behind_it() -> None:
+    from minebl_ros.core.ranging import occluder_direction
+
+    params = RangingParams(ball_radius=R)
+    centre = np.array([0.2, -0.1, 5.0])
+    depth, uv, r_px = sphere_depth(centre, 5.0 + R, None, params, hole=0.0)  # mounted on the wall
+    assert occluder_direction(uv[0], uv[1], r_px, depth, 5.0, 1.0, INTR.fx, params) is None
+    # a nearer surface that starts well clear of the disc does not count
+    far_off = depth.copy()
+    far_off[int(uv[1] + 3 * r_px + 2) :] = 3.0
+    assert occluder_direction(uv[0], uv[1], r_px, far_off, 5.0, 1.0, INTR.fx, params) is None
+
+
+@pytest.mark.parametrize("dist", [3.0, 6.0, 9.0])
+def test_half_hidden_ball_centre_is_within_its_covariance(dist: float) -> None:
+    """The centroid of a half-hidden ball is off its centre by about half its image radius; the
+    covariance grows along the occluder's direction so the error stays inside the 3-sigma gate,
+    and only along it (a free ball's covariance is as before)."""
+    params, centre, depth, uv, r_px, (u, v, rd) = _half_hidden(dist, 0.0)
+    m = measure_node(u, v, rd, depth, INTR, params)
+    assert m is not None
+    e = m.position - centre
+    assert np.linalg.norm(e) > 0.1 * R  # the centroid's shift is real
+    assert e @ np.linalg.solve(m.covariance, e) < 9.0
+    free_depth, uv_f, r_f = sphere_depth(centre, dist + 2.0, None, params, hole=0.0)
+    free = measure_node(uv_f[0], uv_f[1], r_f, free_depth, INTR, params)
+    w_occ, w_free = np.linalg.eigvalsh(m.covariance), np.linalg.eigvalsh(free.covariance)
+    assert w_occ[-1] > 4.0 * w_free[-1] or w_occ[1] > 4.0 * w_free[1]  # one direction grew
+    assert w_occ[0] == pytest.approx(w_free[0], rel=0.3)  # the other lateral one did not

@@ -12,7 +12,8 @@ pixel's depth sigma is z^2 sigma_d / (f B); neighbouring pixels share matching w
 errors are correlated (a Gaussian of ``disparity_corr_px``), and the variance of the mean over N
 pixels is sigma^2 / N^2 * sum_ij rho_ij rather than sigma^2 / N. The temporal filter scales it by
 its variance factor; a calibration offset of the disparity (:class:`DisparityOffsetEstimator`)
-adds its own uncertainty, common to all nodes; the detector's centre error gives the lateral part.
+adds its own uncertainty, common to all nodes; the detector's centre error gives the lateral part,
+grown along the direction of a nearer surface that hides part of the ball (:func:`occluder_direction`).
 
 :class:`NodeRanger` is the stateful front end the ranging node and the offline pipeline use: it
 denoises (per node by default, or full frame, or not at all), corrects the estimated disparity
@@ -155,12 +156,14 @@ def measure_window(
     variance_factor: np.ndarray | None = None,
     offset_px: float = 0.0,
     offset_var: float = 0.0,
+    depth_m: np.ndarray | None = None,
 ) -> NodeMeasurement | None:
     """Centre of the ball at (u, v) from a disparity window whose top-left pixel is (u0, v0).
 
     usable: pixels that had a reading (filled ones excluded); variance_factor: the temporal
     filter's per-pixel factor; offset_px / offset_var: the disparity offset to remove and its
-    variance.
+    variance; depth_m: the frame's raw depth (m), searched round the ball for a nearer surface
+    that hides part of it (see :func:`occluder_direction`).
     """
     # A ball cut by the image border has no reliable centre (the detector sees part of the disc):
     # refused beyond BORDER_CUT_MAX of its radius, its centre error grown by half the cut below.
@@ -196,7 +199,7 @@ def measure_window(
     cos_a = np.minimum(n_i @ n_c, 1.0)
     r = params.ball_radius
     rc = s_i * cos_a + np.sqrt(np.maximum(r * r - s_i * s_i * (1.0 - cos_a * cos_a), 0.0))
-    front = _front_cluster(rc, r, params, intr.fx)
+    front = _front_cluster(rc, r, params, intr.fx, MIN_VISIBLE_RADIUS * intr.fx * r / radius_px)
     if np.count_nonzero(front) < params.min_pixels:
         return None
     med = upper_median(rc[front])
@@ -218,6 +221,9 @@ def measure_window(
         keep = inner
         n = int(np.count_nonzero(keep))
     range_hat = mean(rc[keep])
+    occluder = None
+    if depth_m is not None:
+        occluder = occluder_direction(u, v, radius_px, depth_m, range_hat, float(n_c[2]), intr.fx, params)
     factor = 1.0
     if variance_factor is not None and params.temporal_variance:
         factor = mean(variance_factor[ys[keep], xs[keep]])
@@ -225,33 +231,96 @@ def measure_window(
     corr = _correlation_sum(xs[keep], ys[keep], params.disparity_corr_px)
     var_mean_d = params.pixel_disparity_variance() * factor * corr / n**2
     var_d = var_mean_d + params.node_disparity_sigma_px**2 + offset_var
-    var_r = (
-        dr_dd**2 * var_d
-        + params.radius_sigma**2
-        + _centre_ray_variance(
-            s_i[keep], cos_a[keep], du[keep], dv[keep], d_px[keep], r, centre_var_px / (intr.fx * intr.fx)
-        )
-    )
+    gx, gy = _centre_ray_gradient(s_i[keep], cos_a[keep], du[keep], dv[keep], d_px[keep], r)
+    f2 = intr.fx * intr.fx
+    var_r = dr_dd**2 * var_d + params.radius_sigma**2 + (gx * gx + gy * gy) * centre_var_px / f2
     position = n_c * range_hat
-    var_lat = range_hat * range_hat * centre_var_px / (intr.fx * intr.fx)
+    var_lat = range_hat * range_hat * centre_var_px / f2
     nn = np.outer(n_c, n_c)
     cov = var_r * nn + var_lat * (np.eye(3) - nn)
+    if occluder is not None:
+        # The visible part's centroid lies off the ball's centre, away from the occluder, by up to
+        # about the disc's radius (a sliver left): half the radius as the sigma along that direction.
+        ou, ov, radius_exp = occluder
+        var_o = (0.5 * radius_exp) ** 2 / f2
+        if ou == 0.0 and ov == 0.0:
+            cov = cov + ((gx * gx + gy * gy) * var_o) * nn + (range_hat * range_hat * var_o) * (np.eye(3) - nn)
+        else:
+            g = gx * ou + gy * ov
+            lateral = np.array([ou, ov, 0.0]) - n_c * (n_c[0] * ou + n_c[1] * ov)
+            lateral /= np.linalg.norm(lateral)
+            cov = cov + (g * g * var_o) * nn + (range_hat * range_hat * var_o) * np.outer(lateral, lateral)
     return NodeMeasurement(float(u), float(v), position, cov, n)
 
 
-def _centre_ray_variance(
-    s: np.ndarray, cos_a: np.ndarray, du: np.ndarray, dv: np.ndarray, d_px: np.ndarray, r: float, var_angle: float
-) -> float:
-    """Range variance from the error of the centre ray: each pixel's centre estimate moves with the
-    angle a between its ray and the centre's, d rc / d a = -s sin a (1 + s cos a / sqrt(r^2 - s^2 sin^2 a));
-    a centre error shifts every pixel's angle along its direction from the centre, so pixels all
-    round the disc cancel and pixels on one side (a limb, a half-hidden ball) add up."""
+def _centre_ray_gradient(
+    s: np.ndarray, cos_a: np.ndarray, du: np.ndarray, dv: np.ndarray, d_px: np.ndarray, r: float
+) -> tuple[float, float]:
+    """Derivative of the range estimate by the centre ray's angle along the image axes (m/rad).
+
+    Each pixel's centre estimate moves with the angle a between its ray and the centre's,
+    d rc / d a = -s sin a (1 + s cos a / sqrt(r^2 - s^2 sin^2 a)); a centre error shifts every
+    pixel's angle along its direction from the centre, so pixels all round the disc cancel and
+    pixels on one side (a limb, a half-hidden ball) add up.
+    """
     sin_a = np.sqrt(np.maximum(1.0 - cos_a * cos_a, 0.0))
     root = np.sqrt(np.maximum(r * r - (s * sin_a) ** 2, (0.05 * r) ** 2))
     slope = -s * sin_a * (1.0 + s * cos_a / root)
     inv = 1.0 / np.maximum(d_px, 1e-6)
-    gx, gy = mean(slope * du * inv), mean(slope * dv * inv)
-    return (gx * gx + gy * gy) * var_angle
+    return mean(slope * du * inv), mean(slope * dv * inv)
+
+
+OCCLUDER_REACH_PX = 0.5
+"""How far beyond the disc (px) a nearer surface counts as hiding part of it, besides the centroid's
+own displacement (half the radius): the half pixel of the depth edge's position."""
+
+OCCLUDER_SIGMAS = 4.0
+"""How many disparity sigmas nearer than the ball's front a reading must be to be an occluder."""
+
+
+def occluder_direction(
+    u: float,
+    v: float,
+    radius_px: float,
+    depth_m: np.ndarray,
+    range_m: float,
+    ray_z: float,
+    fx: float,
+    params: RangingParams,
+) -> tuple[float, float, float] | None:
+    """Image direction (unit du, dv) from the detected centre toward a nearer surface that reaches
+    into the ball's disc, and that disc's radius (px); None when nothing nearer is there, (0, 0)
+    for the direction when the surface lies all round.
+
+    A ball half behind a pipe or a person is still detected, but the detector's centroid is that of
+    the visible part. The disc is the larger of the detected one and the one a ball of this size
+    subtends at the measured range. The detected centre sits off the true one, away from the
+    occluder, so the occluder's edge is looked for up to 1.5 radii (plus OCCLUDER_REACH_PX) from it;
+    nearer means a reading OCCLUDER_SIGMAS of the matcher's disparity noise in front of the ball's
+    front surface (a wall the ball is mounted on cannot hide it: a sphere is convex).
+    """
+    r = params.ball_radius
+    radius_exp = max(radius_px, fx * r / max(range_m, r))
+    reach = 1.5 * radius_exp + OCCLUDER_REACH_PX
+    rows, cols = ball_window(u, v, reach, depth_m.shape)
+    z = depth_m[rows, cols]
+    fb = fx * params.baseline
+    front = max((range_m - r) * ray_z, params.min_depth)
+    limit = fb / (fb / front + OCCLUDER_SIGMAS * params.disparity_sigma_px)
+    ys, xs = np.nonzero((z < limit) & (z > 0))
+    if ys.size == 0:
+        return None
+    du, dv = xs + (cols.start - u), ys + (rows.start - v)
+    d2 = du * du + dv * dv
+    near = d2 <= reach * reach
+    if not near.any():
+        return None
+    inv = 1.0 / np.sqrt(np.maximum(d2[near], 1e-12))
+    ou, ov = float((du[near] * inv).sum()), float((dv[near] * inv).sum())
+    norm = math.hypot(ou, ov)
+    if norm < 0.5 * np.count_nonzero(near):
+        return 0.0, 0.0, radius_exp
+    return ou / norm, ov / norm, radius_exp
 
 
 _RAYS: dict[CameraIntrinsics, np.ndarray] = {}
@@ -299,11 +368,18 @@ def _correlation_sum(xs: np.ndarray, ys: np.ndarray, corr_px: float) -> float:
     return float(n * min(n, max(1.0, 4.0 * math.pi * corr_px**2)))
 
 
-def _front_cluster(zc: np.ndarray, r: float, params: RangingParams, fx: float) -> np.ndarray:
+MIN_VISIBLE_RADIUS = 0.5
+"""The smallest share of a ball's image radius that its detection shows (a quarter of the disc):
+depth nearer than a ball of the detected size could be is something in front of it."""
+
+
+def _front_cluster(zc: np.ndarray, r: float, params: RangingParams, fx: float, min_range: float) -> np.ndarray:
     """Mask of the centre-depth samples of the nearest surface: split at gaps wider than the ball or the noise.
 
     A window around a ball also catches the wall behind it; those samples sit a depth
-    discontinuity further away, so the ball is the nearest cluster holding a fair share of pixels.
+    discontinuity further away, so the ball is the nearest cluster holding a fair share of pixels
+    whose range fits the detection's size (beyond min_range: a pipe or a person in front of a
+    half-hidden ball is nearer than that).
     """
     order = np.argsort(zc, kind="stable")
     srt = zc[order]
@@ -312,7 +388,7 @@ def _front_cluster(zc: np.ndarray, r: float, params: RangingParams, fx: float) -
     need = max(params.min_pixels, int(0.15 * srt.size))
     mask = np.zeros(zc.size, bool)
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
-        if hi - lo >= need:
+        if hi - lo >= need and srt[hi - 1] >= min_range:
             mask[order[lo:hi]] = True
             break
     return mask
@@ -534,7 +610,7 @@ class NodeRanger:
                 out.append(
                     measure_window(
                         u, v, r, fr.disparity[win], u0, v0, intr, p,
-                        usable=usable[win], variance_factor=fr.variance_factor[win], **kw,
+                        usable=usable[win], variance_factor=fr.variance_factor[win], depth_m=depth_m, **kw,
                     )
                 )  # fmt: skip
             return out
@@ -558,7 +634,7 @@ class NodeRanger:
                 continue
             m = measure_window(
                 u, v, r, win.disparity, win.u0, win.v0, intr, p,
-                usable=win.valid_raw, variance_factor=win.variance_factor, **kw,
+                usable=win.valid_raw, variance_factor=win.variance_factor, depth_m=depth_m, **kw,
             )  # fmt: skip
             if m is not None:
                 self._last_points[win.track] = m.position
@@ -591,8 +667,9 @@ def measure_node_offset(
     win = ball_window(u, v, radius_px, depth_m.shape, params.window_scale)
     disp = depth_to_disparity(depth_m[win], intr.fx * params.baseline)
     return measure_window(
-        u, v, radius_px, disp, win[1].start, win[0].start, intr, params, offset_px=offset_px, offset_var=offset_var
-    )
+        u, v, radius_px, disp, win[1].start, win[0].start, intr, params,
+        offset_px=offset_px, offset_var=offset_var, depth_m=depth_m,
+    )  # fmt: skip
 
 
 def ball_window(u: float, v: float, radius_px: float, shape: tuple[int, ...], scale: float = 1.0) -> tuple[slice, ...]:
