@@ -172,3 +172,16 @@ def test_component_stats_match_opencv() -> None:
         np.testing.assert_array_equal(stats2[1:], stats[1:, :5])
     n, _, stats = classical._components(np.zeros((5, 5), np.uint8))
     assert n == 1 and stats.shape == (1, 5)
+
+
+def test_histogram_percentiles_are_numpys() -> None:
+    """The threshold's percentiles from the histogram are np.percentile's floats, edge ranks included."""
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        n = int(rng.integers(1, 300))
+        x = rng.integers(0, int(rng.integers(1, 257)), n).astype(np.uint8)
+        qs = (50.0, float(rng.choice([0.0, 12.345, 90.0, 99.9, 100.0])))
+        assert classical._percentiles_u8(x, qs) == [float(v) for v in np.percentile(x, qs)]
+    grey = rng.integers(0, 256, (480, 848)).astype(np.uint8)
+    sub = grey[::4, ::4]
+    assert classical._percentiles_u8(sub, (50.0, 90.0)) == [float(v) for v in np.percentile(sub, [50.0, 90.0])]

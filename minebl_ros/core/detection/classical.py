@@ -88,10 +88,32 @@ def to_grey(image: np.ndarray) -> np.ndarray:
 def adaptive_threshold(grey: np.ndarray, params: ClassicalParams) -> float:
     """Global brightness threshold between the background percentile and the image maximum."""
     step = max(1, min(grey.shape) // 120)
-    p_med, p_hi = np.percentile(grey[::step, ::step], [50.0, params.background_percentile])
-    bg = min(float(p_hi), float(p_med) + params.background_cap)
+    p_med, p_hi = _percentiles_u8(grey[::step, ::step], (50.0, params.background_percentile))
+    bg = min(p_hi, p_med + params.background_cap)
     peak = float(grey.max())
     return max(params.min_threshold, bg + params.threshold_fraction * (peak - bg))
+
+
+def _percentiles_u8(values: np.ndarray, qs: tuple[float, ...]) -> list[float]:
+    """np.percentile(values, qs) (its default, linear method) of a uint8 array from its 256-bin histogram,
+    with numpy's own index and interpolation arithmetic, so the results are the same floats. The
+    histogram is one pass over the pixels; np.percentile's partition cost as much as examining a blob."""
+    hist = cv2.calcHist([np.ascontiguousarray(values)], [0], None, [256], [0, 256]).ravel()
+    upper = np.cumsum(hist)  # upper[k]: how many values are <= k
+    n = values.size
+    out = []
+    for q in qs:
+        f = q / 100.0
+        virtual = (n - 1) * f  # numpy's virtual index for "linear"
+        prev = max(math.floor(virtual), 0)
+        nxt = prev + 1
+        if virtual >= n - 1:
+            prev = nxt = n - 1
+        a, b = (float(v) for v in np.searchsorted(upper, [prev + 1, nxt + 1]))  # sorted values at those ranks
+        t = virtual - prev
+        d = b - a
+        out.append(b - d * (1.0 - t) if t >= 0.5 else a + d * t)  # numpy's _lerp
+    return out
 
 
 def detect_nodes(rgb: np.ndarray, params: ClassicalParams = ClassicalParams()) -> list[Detection]:
@@ -182,7 +204,8 @@ def _examine(
         if area >= params.max_fill_min_area and fill > params.max_fill:
             return None
 
-    gy, gx = np.mgrid[0 : y1 - y0, 0 : x1 - x0]
+    gy = np.arange(y1 - y0)[:, None]  # broadcast (an mgrid's two full arrays cost more than the arithmetic)
+    gx = np.arange(x1 - x0)[None, :]
     dist = np.hypot(gx - mx, gy - my)
     r_in = r_est + params.ring_gap_px
     ring = (dist >= r_in) & (dist < r_in + params.ring_width_px) & ~own
