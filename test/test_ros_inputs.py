@@ -67,6 +67,26 @@ def test_depth_units_nan_inf_and_no_reading() -> None:
         inputs.depth_to_m(img(np.zeros((H, W, 3), np.uint8), "rgb8"))
 
 
+@pytest.mark.parametrize("shape", [(480, 848), (1, 1), (1, 7), (7, 1), (5, 3)])
+def test_depth_mm_to_m_is_the_float32_product(shape) -> None:
+    """16UC1 (either byte order) converts to float32(mm) * float32(0.001), NaN exactly where mm is 0."""
+    rng = np.random.default_rng(shape[0] * 31 + shape[1])
+    mm = rng.integers(1, 65536, shape).astype(np.uint16)
+    mm[rng.random(shape) < 0.3] = 0
+    mm.flat[0] = 1234
+    ref = mm.astype(np.float32) * np.float32(0.001)
+    ref[mm == 0] = np.nan
+    for big in (False, True):
+        msg = img(mm, "16UC1")
+        if big:
+            msg.is_bigendian = 1
+            msg.data = mm.astype(">u2").tobytes()
+        d = inputs.depth_to_m(msg)
+        assert d.dtype == np.float32 and d.flags.writeable and np.array_equal(d, ref, equal_nan=True)
+        d[0, 0] = 0.0  # a fresh array each time: the next conversion is unaffected
+    assert np.array_equal(inputs.depth_to_m(img(mm, "16UC1")), ref, equal_nan=True)
+
+
 def test_camera_info_zero_or_nan_refused() -> None:
     with pytest.raises(inputs.InputError, match="empty") as e:
         inputs.camera_info(CameraInfo())

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -143,6 +143,26 @@ class RangingConfig:
         )
 
 
+class _Depth(NamedTuple):
+    """A depth message and its conversion to metres (or why it was refused, raised when it is paired)."""
+
+    msg: Image
+    depth_m: np.ndarray | None
+    error: ValueError | None
+
+    @classmethod
+    def convert(cls, msg: Image) -> _Depth:
+        try:
+            return cls(msg, inputs.depth_to_m(msg), None)
+        except ValueError as exc:  # InputError or ConversionError: reported with the frame it belongs to
+            return cls(msg, None, exc)
+
+    def metres(self) -> np.ndarray:
+        if self.error is not None:
+            raise self.error
+        return self.depth_m
+
+
 class RangingNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("ranging_node", **kwargs)
@@ -186,8 +206,10 @@ class RangingNode(Node):
         self._sync.add("det", stamp_to_ns(msg.header.stamp), msg)
 
     def _on_depth(self, msg: Image) -> None:
+        """Converted on arrival: the depth comes before the detections of its frame (the detector is
+        still at work on the colour image), so the conversion stays off the path from detections to ranges."""
         self.health.input("depth")
-        self._sync.add("depth", stamp_to_ns(msg.header.stamp), msg)
+        self._sync.add("depth", stamp_to_ns(msg.header.stamp), _Depth.convert(msg))
 
     def _on_info(self, msg: CameraInfo) -> None:
         self.health.input("info")
@@ -238,7 +260,7 @@ class RangingNode(Node):
             self._view = (intr, ViewModel(intr, r.min_depth, r.max_depth, 0.5, self._anchors.radius))
         return self._view[1]
 
-    def _on_frame(self, det: NodeDetectionArray, depth: Image, info: CameraInfo) -> None:
+    def _on_frame(self, det: NodeDetectionArray, depth: _Depth, info: CameraInfo) -> None:
         t0 = time.perf_counter()
         cfg = self._params.snapshot
         if self._identifier is None:
@@ -246,7 +268,7 @@ class RangingNode(Node):
             return
         try:
             intr = inputs.camera_info(info)
-            depth_m = inputs.depth_to_m(depth)
+            depth_m = depth.metres()
             inputs.check_sizes(depth_m, intr, self._color_size)
             kept = inputs.detections_in_image(detections_to_numpy(det), intr.width, intr.height)
             if kept.dropped:
@@ -263,7 +285,7 @@ class RangingNode(Node):
             return
         measured = [m for m in measured if m is not None]
         if cfg.publish_denoised:
-            self._publish_denoised(depth, depth_m, intr, cfg)
+            self._publish_denoised(depth.msg, depth_m, intr, cfg)
         ident = self._identifier.identify(measured, stamp, view=self._view_model(intr, cfg))
         if not ident.ok:
             self.get_logger().info(f"anchors not identified: {ident.reason}", throttle_duration_sec=5.0)

@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections import deque
 from typing import Any, NamedTuple
 
+import cv2
 import numpy as np
 
 from minebl_ros.bag.convert import IMAGE_ENCODINGS, BagConversionError, image_to_numpy, image_to_rgb
@@ -73,12 +74,32 @@ def depth_to_m(msg: Any, max_pixels: int = MAX_PIXELS) -> np.ndarray:
     if msg.encoding == "32FC1":
         depth = arr.astype(np.float32, copy=True)
         depth[~(np.isfinite(depth) & (depth > 0))] = np.nan
+        valid = bool(np.isfinite(depth).any())
     else:
-        depth = arr.astype(np.float32) * np.float32(0.001)
-        depth[arr == 0] = np.nan
-    if not np.isfinite(depth).any():
+        # millimetres * 0.001 in float32 as before; the holes set through OpenCV's masked copy from a
+        # NaN image (numpy's boolean assignment cost 1.2 ms of the 1.5 at 848x480, this 0.3 in all).
+        depth = arr.astype(np.float32)
+        depth *= np.float32(0.001)
+        cv2.copyTo(_nan_image(depth.shape), (arr == 0).view(np.uint8), depth)
+        valid = cv2.countNonZero(arr) > 0
+    if not valid:
         raise InputError("no_depth", f"depth image ({msg.encoding}) has no valid reading: all zero, NaN or inf")
     return depth
+
+
+_NAN_IMAGES: dict[tuple[int, ...], np.ndarray] = {}
+
+
+def _nan_image(shape: tuple[int, ...]) -> np.ndarray:
+    """A read-only float32 NaN image of this shape (one cached per shape; a camera has one or two)."""
+    img = _NAN_IMAGES.get(shape)
+    if img is None:
+        if len(_NAN_IMAGES) > 4:
+            _NAN_IMAGES.clear()
+        img = np.full(shape, np.nan, np.float32)
+        img.flags.writeable = False
+        _NAN_IMAGES[shape] = img
+    return img
 
 
 def camera_info(msg: Any) -> CameraIntrinsics:
