@@ -176,13 +176,24 @@ def test_tracked_identification_on_the_default_run() -> None:
 
 
 def test_global_identification_on_every_frame_of_the_default_run() -> None:
+    """Without a prior, every frame with five anchors or more is labelled correctly and frames with
+    four are refused, never guessed (``global_min_anchors``); with a start-up-sized prior (1 m,
+    0.35 rad) four suffice."""
     run = default_run()
     index = MapIndex(run.anchors)
     res = _score(run, lambda s: identify_global(s.measurements, run.anchors, index=index).labels)
     n = sum(len(v) for v in res.values())
     assert n >= 90
     assert not res["wrong"], res["wrong"]
-    assert len(res["correct"]) >= 0.999 * n, res
+    four = {s.index for s in run.shots if usable_anchors(s.truth) == 4}
+    assert set(res["refused"]) <= four and len(res["correct"]) >= 0.999 * (n - len(four)), res
+    cov = np.diag([1.0] * 3 + [0.35**2] * 3)
+
+    def prior(s: Shot) -> PosePrior:  # half a metre off, as a dock's position might be
+        return PosePrior(Transform(s.camera_in_map.rotation, s.camera_in_map.translation + [0.5, -0.3, 0.2]), cov)
+
+    with_prior = _score(run, lambda s: identify_global(s.measurements, run.anchors, prior=prior(s), index=index).labels)
+    assert not with_prior["wrong"] and len(with_prior["correct"]) >= 0.999 * n, with_prior
 
 
 @pytest.mark.parametrize("scenario", ["tunnel", "corridor", "clutter"])
@@ -196,8 +207,10 @@ def test_identification_on_other_scenarios(scenario: str) -> None:
     for res in (tracked, glob):
         assert sum(len(v) for v in res.values()) >= 10
         assert not res["wrong"], res["wrong"]
-    # Near-congruent anchor sets exist in real maps: the global path may refuse, never guess.
-    assert not tracked["refused"] and len(glob["refused"]) <= 1, (tracked, glob)
+    # Near-congruent anchor sets exist in real maps: the global path may refuse, never guess; and
+    # without a prior it refuses four anchors (global_min_anchors).
+    four = {s.index for s in run.shots if usable_anchors(s.truth) == 4}
+    assert not tracked["refused"] and len(set(glob["refused"]) - four) <= 1, (tracked, glob)
 
 
 def test_global_identification_runtime_on_the_41_anchor_map() -> None:
@@ -398,8 +411,11 @@ def test_a_wrong_measurement_is_left_out_not_matched() -> None:
     m = meas[2]
     meas[2] = m._replace(position=m.position + np.array([0.0, 0.0, 0.4]))  # depth from the wall behind
     truth[2] = None
-    r = identify_global(meas, ANCHORS)
+    r = identify_global(meas, ANCHORS, IdentifierConfig(global_min_anchors=4))
     assert r.ok and r.labels == truth
+    # Without a prior the four left are one short of global_min_anchors: refused, saying why.
+    r = identify_global(meas, ANCHORS)
+    assert not r.ok and r.labels == [None] * len(meas) and "no pose prior" in r.reason
 
 
 def test_too_few_balls_are_refused_with_a_reason() -> None:
@@ -411,7 +427,7 @@ def test_too_few_balls_are_refused_with_a_reason() -> None:
 
 def test_identifier_starts_globally_tracks_and_resets_when_time_goes_back() -> None:
     rng = np.random.default_rng(9)
-    ident = AnchorIdentifier(ANCHORS, Transform.identity())
+    ident = AnchorIdentifier(ANCHORS, Transform.identity(), initial_pose=camera(-0.5, 0.3, 1.2, 0.1))
     methods = []
     for k in range(5):
         cam = camera(-1.0 + 0.03 * k, 0.0, 1.0, 0.0)

@@ -14,9 +14,12 @@ def test_offline_pipeline_tracks_the_default_run() -> None:
     # No initial pose: the first frame is identified from the geometry alone, later ones tracked.
     results = run_offline(sim, bundled_anchors(), None, frames=range(0, 600, 12))
     posed = [r for r in results if r.pose is not None]
-    assert len(posed) >= 0.95 * len(results), [r.reason for r in results if r.pose is None][:5]
+    # Without a prior the global search waits for five anchors (the first second has four).
+    first = next(k for k, r in enumerate(results) if r.pose is not None)
+    assert all("no pose prior" in r.reason for r in results[:first]) and first <= 3, [r.reason for r in results]
+    assert len(posed) >= 0.95 * len(results[first:]), [r.reason for r in results if r.pose is None][:5]
     methods = [r.identification.method for r in results]
-    assert methods[0] == "global" and methods.count("tracked") >= 0.9 * len(methods)
+    assert methods[0] == "global" and methods[first:].count("tracked") >= 0.9 * len(methods[first:])
     err = np.array([np.linalg.norm(r.pose.base_in_map.translation - r.frame.base_in_map.translation) for r in posed])
     assert np.median(err) < 0.05 and np.percentile(err, 95) < 0.15
     nees = [
@@ -53,3 +56,35 @@ def test_pose_covariance_is_calibrated_at_camera_rate(scene: str) -> None:
         for r in posed
     ]
     assert 0.5 < np.mean(nees) < 2.0
+
+
+def test_clutter_half_hidden_anchor_is_still_identified() -> None:
+    """Clutter, 2.7-3.7 s: a worker hides about a third of an anchor 9.7 m away, whose centroid
+    then sits 0.8-1 px off its centre. Every frame with four or more anchors measured is still
+    labelled correctly (frames 88, 92, 93 and 101 were refused before the occluder model)."""
+    from minebl_ros.bench import _labels_verdict
+
+    sim, amap = scenario_simulator("clutter")
+    results = run_offline(sim, amap, sim.base_pose(0.0), frames=range(0, 112))[80:]
+    verdicts = {r.frame.index: _labels_verdict(r, amap) for r in results}
+    counted = {k: v for k, v in verdicts.items() if v is not None}
+    assert {88, 92, 93, 101} <= set(counted) and len(counted) >= 12, counted
+    assert all(v == "correct" for v in counted.values()), counted
+
+
+def test_global_identification_without_a_prior_never_mislabels_clutter() -> None:
+    """Clutter, 1.0-1.3 s: three anchors measured plus lamps every 4 m, which with four-point
+    hypotheses matched anchors 11 and 28 m away. Without a prior the global search needs five
+    anchors (global_min_anchors) and gives no ball an id it is not."""
+    from minebl_ros.core.association import ViewModel, identify_global
+
+    sim, amap = scenario_simulator("clutter")
+    results = run_offline(sim, amap, sim.base_pose(0.0), frames=range(0, 40))
+    view = ViewModel(sim.intrinsics)
+    for r in results[28:]:
+        labels = identify_global(r.measurements, amap, view=view).labels
+        pts = r.frame.camera_in_map.inverse().apply(amap.positions)
+        for m, label in zip(r.measurements, labels, strict=True):
+            if label is not None:
+                d = np.linalg.norm(pts - m.position, axis=1)
+                assert amap.ids[int(np.argmin(d))] == label and d.min() < 0.4, (r.frame.index, label)

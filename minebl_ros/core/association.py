@@ -111,6 +111,12 @@ class IdentifierConfig:
     start-up prior). ``workspace``: (lo, hi) box the camera lies in (map frame), with
     ``workspace_margin`` m slack; hypotheses outside it are discarded. ``anchor_sigma``: survey
     uncertainty of the anchor positions (m, isotropic), added to every point covariance.
+
+    ``global_min_anchors``: anchors the global search needs when no pose prior narrows it (start-up
+    without an initial pose, re-acquisition after ``max_pose_age``). Four points leave only 6 dof
+    of residual, and a map of regularly spaced anchors lit by regularly spaced lamps has four-point
+    coincidences far from the truth (the clutter scenario: 6 frames, 11 and 28 m off, chi-square
+    10-22); five leave 9.
     """
 
     gate_probability: float = 0.9999
@@ -119,6 +125,7 @@ class IdentifierConfig:
     prior_probability: float = 0.9999
     ambiguity_ratio: float = 1000.0
     min_anchors: int = 4
+    global_min_anchors: int = 5
     anchor_sigma: float = 0.0
     accel_sigma: float = 0.5
     angular_accel_sigma: float = 0.2
@@ -143,8 +150,9 @@ class IdentifierConfig:
             raise AssociationError(f"consistency_p must lie in (0, 1), got {self.consistency_p}")
         if not self.ambiguity_ratio >= 1.0:
             raise AssociationError(f"ambiguity_ratio must be >= 1, got {self.ambiguity_ratio}")
-        if self.min_anchors < 3:
-            raise AssociationError(f"min_anchors must be at least 3, got {self.min_anchors}")
+        for name in ("min_anchors", "global_min_anchors"):
+            if getattr(self, name) < 3:
+                raise AssociationError(f"{name} must be at least 3, got {getattr(self, name)}")
         for name in ("anchor_sigma", "accel_sigma", "angular_accel_sigma", "speed_sigma", "rate_sigma"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
@@ -803,8 +811,24 @@ def identify_global(
 
     Hypotheses are screened in order of their pose-free support (further balls whose distances to
     the triple fit some anchor): a hypothesis explaining c balls has support of at least c - 3, so
-    once the best explains c, only those with support >= c - 4 can rival it.
+    once the best explains c, only those with support >= c - 4 can rival it. Without ``prior``,
+    ``config.global_min_anchors`` anchors are needed (at least ``min_anchors``).
     """
+    if prior is None and config.global_min_anchors > config.min_anchors:
+        strict = replace(config, min_anchors=config.global_min_anchors)
+        out = _identify_global(measurements, anchors, strict, index, view)
+        return out if out.ok else replace(out, reason=f"{out.reason} (no pose prior)")
+    return _identify_global(measurements, anchors, config, index, view, prior)
+
+
+def _identify_global(
+    measurements: Sequence[NodeMeasurement],
+    anchors: AnchorMap,
+    config: IdentifierConfig,
+    index: MapIndex | None,
+    view: ViewModel | None,
+    prior: PosePrior | None = None,
+) -> Identification:
     cfg = config
     p, C = _measurement_arrays(measurements, cfg.anchor_sigma)
     n = len(p)
@@ -833,9 +857,9 @@ def identify_global(
             break
         level = max(need, level - 2)
     if top < cfg.min_anchors:
-        return _failure(
-            n, GLOBAL, f"best hypothesis explains {top} balls as anchors, {cfg.min_anchors} needed", nhyp=nh
-        )
+        # (hypotheses with too little pose-free support to reach min_anchors are not screened: top 0)
+        best = f"best hypothesis explains {top} balls as anchors" if top else "no hypothesis explains enough balls"
+        return _failure(n, GLOBAL, f"{best}, {cfg.min_anchors} needed", nhyp=nh)
     # Representatives: the best-scoring hypothesis of each group of mutually compatible signatures.
     cost = np.where(sig >= 0, best_d2, 0.0).sum(axis=1)
     cand = np.flatnonzero(count >= max(cfg.min_anchors, top - 1))
