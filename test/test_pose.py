@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from minebl_ros.core import pose as pose_module
 from minebl_ros.core.pose import (
     PoseError,
     PoseEstimate,
@@ -217,3 +218,24 @@ def test_compose_base_pose_rejects_a_bad_covariance() -> None:
         compose_base_pose(Transform.identity(), Transform.identity(), np.eye(3))
     with pytest.raises(PoseError, match="NaN or inf"):
         compose_base_pose(Transform.identity(), Transform.identity(), np.full((6, 6), np.nan))
+
+
+def test_whitened_refinement_solves_the_weighted_normal_equations() -> None:
+    """The whitened Gauss-Newton ends where sum J^T W e = 0 with W = (R C R^T)^-1, and its covariance is
+    (sum J^T W J)^-1 built the direct way at that pose."""
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        n = int(rng.integers(4, 14))
+        a = rng.uniform([-2.0, -3.0, 0.0], [12.0, 3.0, 3.0], (n, 3))
+        R0, t0 = Rotation.from_rotvec(rng.normal(0.0, 0.5, 3)).as_matrix(), rng.normal(0.0, 2.0, 3)
+        Q = Rotation.random(n, random_state=rng.integers(1 << 30)).as_matrix()
+        C = np.einsum("nij,nj,nkj->nik", Q, rng.uniform(1e-4, 3e-3, (n, 3)) ** 2, Q)
+        C = 0.5 * (C + C.transpose(0, 2, 1))
+        p = (a - t0) @ R0 + np.array([rng.multivariate_normal(np.zeros(3), c) for c in C])
+        est = estimate_camera_pose(p, a, C)
+        R, t = est.transform.rotation, est.transform.translation
+        J, e = pose_module._linearise(R, t, p, a)
+        H, g = pose_module._normal_equations(J, e, R @ np.linalg.inv(C) @ R.T)
+        step = np.linalg.solve(H, g)
+        assert float(step @ H @ step) < 1e-5  # at the optimum, to the stopping tolerance
+        np.testing.assert_allclose(est.covariance, np.linalg.inv(H), rtol=1e-9, atol=1e-15)

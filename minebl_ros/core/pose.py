@@ -90,18 +90,27 @@ def estimate_camera_pose(
         sigma2 = max(float(np.sum(e**2)) / (3 * n - 6), MIN_POINT_VARIANCE)
         C_inv = np.broadcast_to(np.eye(3) / sigma2, (n, 3, 3))
     else:
-        # The map-frame weights (R C R^T)^-1 = R C^-1 R^T: C inverted once, not per iteration.
-        C_inv = np.linalg.inv(C)
+        # Whitened residuals: with C_i^-1 = L_i L_i^T, the map-frame weight (R C_i R^T)^-1 is
+        # (R L_i)(R L_i)^T, and as [R p]_x = R [p]_x R^T the whitened Jacobian L_i^T R^T J_i is
+        # [M_i R^T, K_i R^T] with M_i = L_i^T and K_i = -M_i [p_i]_x fixed over the iterations. Each
+        # step is then two (3N, 3) x (3, 3) products and H = A^T A, g = A^T r (the same normal
+        # equations as sum J^T W J, without building the (N, 3, 6) Jacobians every iteration).
+        M = np.linalg.cholesky(np.linalg.inv(C)).transpose(0, 2, 1)
+        K = -np.matmul(M, _skew_stack(p))
+        Mf, Kf = M.reshape(3 * n, 3), K.reshape(3 * n, 3)
         for _ in range(GN_MAX_ITERATIONS):
-            J, e = _linearise(R, t, p, a)
-            H, g = _normal_equations(J, e, R @ C_inv @ R.T)
+            H, g = _whitened_normal_equations(Mf, Kf, M, R, t, p, a)
             delta = -np.linalg.solve(H, g)
             R = rotvec_to_matrix(delta[3:]) @ R
             t = t + delta[:3]
             if float(delta @ H @ delta) < GN_STEP_CHI2 or float(delta @ delta) < GN_TOLERANCE**2:
                 break
-    J, e = _linearise(R, t, p, a)
-    H, _ = _normal_equations(J, e, R @ C_inv @ R.T)
+    e = p @ R.T + t - a
+    if C is None:
+        J, _ = _linearise(R, t, p, a)
+        H, _ = _normal_equations(J, e, R @ C_inv @ R.T)
+    else:
+        H, _ = _whitened_normal_equations(Mf, Kf, M, R, t, p, a)
     cov = np.linalg.inv(H)
     rms = float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
     return PoseEstimate(Transform(R, t), 0.5 * (cov + cov.T), rms, n)
@@ -216,6 +225,24 @@ def _linearise(R: np.ndarray, t: np.ndarray, p: np.ndarray, a: np.ndarray) -> tu
     J[:, 1, 3], J[:, 1, 5] = -q[:, 2], q[:, 0]
     J[:, 2, 3], J[:, 2, 4] = q[:, 1], -q[:, 0]
     return J, e
+
+
+def _whitened_normal_equations(
+    Mf: np.ndarray, Kf: np.ndarray, M: np.ndarray, R: np.ndarray, t: np.ndarray, p: np.ndarray, a: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """J^T W J and J^T W e from the whitened Jacobian [M_i R^T, K_i R^T] and residuals M_i (p_i + R^T (t - a_i))."""
+    Rt = R.T
+    A = np.hstack((Mf @ Rt, Kf @ Rt))
+    r = np.matmul(M, (p + (t - a) @ R)[:, :, None]).reshape(-1)
+    return A.T @ A, A.T @ r
+
+
+def _skew_stack(v: np.ndarray) -> np.ndarray:
+    """[v_i]_x for each row of v (N, 3): (N, 3, 3)."""
+    S = np.zeros((len(v), 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return S
 
 
 def _normal_equations(J: np.ndarray, e: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
