@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from minebl_ros.core import denoise as denoise_module
 from minebl_ros.core.denoise import (
     DenoiseChain,
     DenoiseError,
@@ -188,3 +189,113 @@ def test_denoising_never_creates_depth_inside_an_empty_region(seed, box, iterati
     inner = out.depth_m[y0 + k : y0 + hh - k, x0 + k : x0 + ww - k]
     assert (inner == 0).all()
     assert np.isfinite(out.depth_m).all() and (out.depth_m >= 0).all()
+
+
+class _WindowByWindow(NodeDenoiser):
+    """The per-node chain as it was before the pixel-wise steps ran over all windows at once (the reference)."""
+
+    def process(self, dets, depth_m, state_shift=None):
+        h, w = depth_m.shape
+        p = self.params
+        match = self._associate(dets)
+        tracks: dict = {}
+        out: list = []
+        for (u, v, r), tid in zip(dets, match, strict=True):
+            if not (np.isfinite(u) and np.isfinite(v) and np.isfinite(r)) or not (0 <= u < w and 0 <= v < h):
+                out.append(None)
+                continue
+            half = int(np.ceil(max(1.0, r))) + self.margin_px
+            uc, vc = int(round(u)), int(round(v))
+            u0, v0 = max(0, uc - half), max(0, vc - half)
+            u1, v1 = min(w, uc + half + 1), min(h, vc + half + 1)
+            raw = depth_to_disparity(depth_m[v0:v1, u0:u1], self.focal_baseline)
+            valid = raw > 0
+            prev = self._tracks.get(tid) if tid is not None else None
+            if not valid.any():
+                if tid is None or tid in tracks:
+                    tid = self._next
+                    self._next += 1
+                if prev is not None:
+                    tracks[tid] = denoise_module.replace(prev, u=u, v=v)
+                out.append(
+                    denoise_module.NodeWindow(
+                        u0, v0, raw, valid, np.zeros(raw.shape, bool), np.ones(raw.shape, np.float32), tid
+                    )
+                )
+                continue
+            d = spatial_filter(raw, p) if p.spatial else raw
+            filled = np.zeros(d.shape, bool)
+            if p.fill:
+                d, filled = fill_holes(d, p.fill_iterations)
+            factor = np.ones(d.shape, np.float32)
+            if p.temporal:
+                if prev is not None and prev.shape == d.shape:
+                    temporal = prev.temporal
+                    denoise_module._shift_state(temporal, prev.u0 - u0, prev.v0 - v0)
+                    shift = state_shift(tid) if state_shift is not None else 0.0
+                    if shift and temporal.state is not None:
+                        held = temporal.state > 0
+                        temporal.state[held] += np.float32(shift)
+                else:
+                    temporal = TemporalFilter(p)
+                d = temporal.update(d)
+                factor = temporal.variance_factor.copy()
+            else:
+                temporal = TemporalFilter(p)
+            if tid is None or tid in tracks:
+                tid = self._next
+                self._next += 1
+            tracks[tid] = denoise_module._Track(u, v, u0, v0, d.shape, temporal, (prev.seen + 1) if prev else 1)
+            out.append(denoise_module.NodeWindow(u0, v0, d, valid, filled, factor, tid))
+        self._tracks = tracks
+        return out
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        DenoiseParams(),
+        DenoiseParams(persistence=0, fill_iterations=1),
+        DenoiseParams(spatial=False),
+        DenoiseParams(fill=False),
+        DenoiseParams(temporal=False),
+        DenoiseParams(spatial_method="recursive"),
+    ],
+)
+def test_windows_filtered_together_equal_window_by_window(params: DenoiseParams) -> None:
+    """All windows of a frame filtered at once give bit for bit the windows filtered one by one, over
+    moving, appearing, vanishing, overlapping, border-cut and empty windows and shifted temporal states."""
+    rng = np.random.default_rng(8)
+    fast, ref = NodeDenoiser(FB, params), _WindowByWindow(FB, params)
+    h, w = 90, 140
+    centres = rng.uniform([0, 0], [w, h], (9, 2))
+    radii = rng.uniform(1.0, 9.0, 9)
+    for k in range(40):
+        z = (4.0 + 0.02 * np.arange(w)[None, :] + rng.normal(0, 0.03, (h, w))).astype(np.float32)
+        z[rng.random((h, w)) < 0.15] = np.nan  # scattered holes
+        z[30:50, 60:85] = np.nan  # a region without depth
+        for (cu, cv), r in zip(centres, radii, strict=True):
+            yy, xx = np.ogrid[:h, :w]
+            z[(xx - cu) ** 2 + (yy - cv) ** 2 <= r * r] = 2.5 + 0.001 * k
+        centres += rng.normal(0, 0.8, centres.shape)  # drifting nodes
+        dets = [(float(cu), float(cv), float(r)) for (cu, cv), r in zip(centres, radii, strict=True)]
+        dets = [d for d, keep in zip(dets, rng.random(len(dets)) > 0.15, strict=True) if keep]
+        dets.append((float(w) + 3.0, 5.0, 2.0))  # off the image
+        dets.append((70.0, 40.0, 4.0))  # inside the region without depth
+        if k % 7 == 3:
+            dets.append((0.2, h - 0.7, 6.0))  # cut by the image corner
+
+        def shift(track: int) -> float:
+            return 0.01 * (track % 4) - 0.015
+
+        got, want = fast.process(dets, z, shift), ref.process(dets, z, shift)
+        assert len(got) == len(want)
+        for a, b in zip(got, want, strict=True):
+            assert (a is None) == (b is None)
+            if a is None:
+                continue
+            assert (a.u0, a.v0, a.track) == (b.u0, b.v0, b.track)
+            for field in ("disparity", "valid_raw", "filled", "variance_factor"):
+                x, y = getattr(a, field), getattr(b, field)
+                assert x.dtype == y.dtype and x.shape == y.shape, field
+                assert np.array_equal(x, y), (k, field)

@@ -245,28 +245,36 @@ class TemporalFilter:
             self.history = valid.astype(np.uint8)
             self.variance_factor = np.ones(x.shape, np.float32)
             return self.state.copy()
-        p = self.params
-        al = p.temporal_alpha
-        s, f = self.state, self.variance_factor
-        valid_u8 = cv2.compare(x, 0.0, cv2.CMP_GT)
-        close = cv2.compare(cv2.absdiff(x, s), float(p.temporal_delta_px), cv2.CMP_LE)
-        cv2.bitwise_and(close, valid_u8, dst=close)
-        cv2.bitwise_and(close, cv2.compare(s, 0.0, cv2.CMP_GT), dst=close)
-        out = cv2.addWeighted(x, al, s, 1.0 - al, 0.0)
-        not_close = cv2.bitwise_not(close)
-        cv2.copyTo(x, not_close, out)
-        hist = np.left_shift(self.history, 1, dtype=np.uint8)
-        hist |= valid
-        if p.persistence > 0:
-            hold = cv2.compare(cv2.LUT(hist, _POPCOUNT), float(p.persistence), cv2.CMP_GE)
-            cv2.bitwise_and(hold, cv2.bitwise_not(valid_u8), dst=hold)
-            cv2.copyTo(s, hold, out)
-        f = cv2.addWeighted(f, (1.0 - al) ** 2, f, 0.0, al * al)
-        if self._ones is None or self._ones.shape != f.shape:
-            self._ones = np.ones_like(f)
-        cv2.copyTo(self._ones, not_close, f)
+        if self._ones is None or self._ones.shape != x.shape:
+            self._ones = np.ones(x.shape, np.float32)
+        out, hist, f = _temporal_step(x, valid, self.state, self.history, self.variance_factor, self.params, self._ones)
         self.state, self.history, self.variance_factor = out, hist, f
         return out.copy() if copy else out
+
+
+def _temporal_step(
+    x: np.ndarray, valid: np.ndarray, s: np.ndarray, history: np.ndarray, f: np.ndarray, p: DenoiseParams, ones
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One Eq. 2 update of state s (new arrays: filtered frame, validity history, variance factor).
+
+    Pixel by pixel, so several nodes' windows can be updated at once, laid end to end."""
+    al = p.temporal_alpha
+    valid_u8 = cv2.compare(x, 0.0, cv2.CMP_GT)
+    close = cv2.compare(cv2.absdiff(x, s), float(p.temporal_delta_px), cv2.CMP_LE)
+    cv2.bitwise_and(close, valid_u8, dst=close)
+    cv2.bitwise_and(close, cv2.compare(s, 0.0, cv2.CMP_GT), dst=close)
+    out = cv2.addWeighted(x, al, s, 1.0 - al, 0.0)
+    not_close = cv2.bitwise_not(close)
+    cv2.copyTo(x, not_close, out)
+    hist = np.left_shift(history, 1, dtype=np.uint8)
+    hist |= valid
+    if p.persistence > 0:
+        hold = cv2.compare(cv2.LUT(hist, _POPCOUNT), float(p.persistence), cv2.CMP_GE)
+        cv2.bitwise_and(hold, cv2.bitwise_not(valid_u8), dst=hold)
+        cv2.copyTo(s, hold, out)
+    f = cv2.addWeighted(f, (1.0 - al) ** 2, f, 0.0, al * al)
+    cv2.copyTo(ones, not_close, f)
+    return out, hist, f
 
 
 class DenoisedFrame(NamedTuple):
@@ -388,6 +396,11 @@ class NodeDenoiser:
 
         state_shift(track): the disparity change (px) expected for that node since the last frame
         (from the camera's motion), added to its temporal state so the average does not lag.
+
+        The same filters as the full-frame chain, window by window; the pixel-wise steps (disparity,
+        hole filling, temporal filter) run once over all windows laid side by side (a dozen small
+        windows a frame: numpy's and OpenCV's per-call cost, not the pixels, was the time), the
+        spatial filter window by window (its range kernel depends on each image's value range).
         """
         depth_m = np.asarray(depth_m)
         if depth_m.ndim != 2:
@@ -395,38 +408,31 @@ class NodeDenoiser:
         h, w = depth_m.shape
         p = self.params
         match = self._associate(dets)
-        tracks: dict[int, _Track] = {}
-        out: list[NodeWindow | None] = []
-        for (u, v, r), tid in zip(dets, match, strict=True):
+        boxes: list[tuple[int, int, int, int] | None] = []
+        for u, v, r in dets:
             if not (math.isfinite(u) and math.isfinite(v) and math.isfinite(r)) or not (0 <= u < w and 0 <= v < h):
-                out.append(None)
+                boxes.append(None)
                 continue
             half = int(math.ceil(max(1.0, r))) + self.margin_px
             uc, vc = int(round(u)), int(round(v))
-            u0, v0 = max(0, uc - half), max(0, vc - half)
-            u1, v1 = min(w, uc + half + 1), min(h, vc + half + 1)
-            raw = depth_to_disparity(depth_m[v0:v1, u0:u1], self.focal_baseline)
-            valid = raw > 0
-            if not valid.any():
-                # No reading at all (a saturated or out-of-range ball): nothing to filter, and the
-                # node's temporal state waits for its next reading instead of ageing on nothing.
+            boxes.append((max(0, uc - half), max(0, vc - half), min(w, uc + half + 1), min(h, vc + half + 1)))
+        raws = _windows_disparity(depth_m, boxes, self.focal_baseline)
+        valids = [None if raw is None else raw > 0 for raw in raws]
+        live = [i for i, ok in enumerate(valids) if ok is not None and ok.any()]
+        # Spatial filter per window, then hole filling over all windows at once.
+        ds: dict[int, np.ndarray] = {i: spatial_filter(raws[i], p) if p.spatial else raws[i] for i in live}
+        filled: dict[int, np.ndarray] = {}
+        if p.fill and live:
+            for i, (d, f) in zip(live, _fill_windows([ds[i] for i in live], p.fill_iterations), strict=True):
+                ds[i], filled[i] = d, f
+        # Temporal state: moved with each node, then one update over the windows that continue a track.
+        temporals: dict[int, TemporalFilter] = {}
+        if p.temporal:
+            for i in live:
+                tid = match[i]
                 prev = self._tracks.get(tid) if tid is not None else None
-                if tid is None or tid in tracks:
-                    tid = self._next
-                    self._next += 1
-                if prev is not None:
-                    tracks[tid] = replace(prev, u=u, v=v)
-                ones = np.ones(raw.shape, np.float32)
-                out.append(NodeWindow(u0, v0, raw, valid, np.zeros(raw.shape, bool), ones, tid))
-                continue
-            d = spatial_filter(raw, p) if p.spatial else raw
-            filled = np.zeros(d.shape, bool)
-            if p.fill:
-                d, filled = fill_holes(d, p.fill_iterations)
-            factor = np.ones(d.shape, np.float32)
-            prev = self._tracks.get(tid) if tid is not None else None
-            if p.temporal:
-                if prev is not None and prev.shape == d.shape:
+                u0, v0 = boxes[i][0], boxes[i][1]
+                if prev is not None and prev.shape == ds[i].shape:
                     temporal = prev.temporal
                     _shift_state(temporal, prev.u0 - u0, prev.v0 - v0)
                     shift = state_shift(tid) if state_shift is not None else 0.0
@@ -435,17 +441,119 @@ class NodeDenoiser:
                         temporal.state[held] += np.float32(shift)
                 else:
                     temporal = TemporalFilter(p)
-                d = temporal.update(d)
-                factor = temporal.variance_factor.copy()
+                temporals[i] = temporal
+            factors = _update_temporal(temporals, ds, p)
+        out: list[NodeWindow | None] = []
+        tracks: dict[int, _Track] = {}
+        for i, ((u, v, _), tid) in enumerate(zip(dets, match, strict=True)):
+            if boxes[i] is None:
+                out.append(None)
+                continue
+            u0, v0 = boxes[i][0], boxes[i][1]
+            raw, valid = raws[i], valids[i]
+            prev = self._tracks.get(tid) if tid is not None else None
+            if i not in ds:
+                # No reading at all (a saturated or out-of-range ball): nothing to filter, and the
+                # node's temporal state waits for its next reading instead of ageing on nothing.
+                if tid is None or tid in tracks:
+                    tid = self._next
+                    self._next += 1
+                if prev is not None:
+                    tracks[tid] = replace(prev, u=u, v=v)
+                ones = np.ones(raw.shape, np.float32)
+                out.append(NodeWindow(u0, v0, raw, valid, np.zeros(raw.shape, bool), ones, tid))
+                continue
+            d = ds[i]
+            fill = filled[i] if i in filled else np.zeros(d.shape, bool)
+            if p.temporal:
+                temporal, factor = temporals[i], factors[i]
             else:
-                temporal = TemporalFilter(p)
+                temporal, factor = TemporalFilter(p), np.ones(d.shape, np.float32)
             if tid is None or tid in tracks:
                 tid = self._next
                 self._next += 1
             tracks[tid] = _Track(u, v, u0, v0, d.shape, temporal, (prev.seen + 1) if prev else 1)
-            out.append(NodeWindow(u0, v0, d, valid, filled, factor, tid))
+            out.append(NodeWindow(u0, v0, d, valid, fill, factor, tid))
         self._tracks = tracks
         return out
+
+
+def _windows_disparity(
+    depth_m: np.ndarray, boxes: Sequence[tuple[int, int, int, int] | None], focal_baseline: float
+) -> list[np.ndarray | None]:
+    """depth_to_disparity of each window (u0, v0, u1, v1) of depth_m, by one conversion over all of them."""
+    wins = [None if b is None else depth_m[b[1] : b[3], b[0] : b[2]] for b in boxes]
+    parts = [np.asarray(x, dtype=np.float32).reshape(-1) for x in wins if x is not None]
+    if not parts:
+        return wins
+    flat = depth_to_disparity(np.concatenate(parts)[None, :], focal_baseline)[0]
+    out: list[np.ndarray | None] = []
+    at = 0
+    for x in wins:
+        if x is None:
+            out.append(None)
+            continue
+        out.append(flat[at : at + x.size].reshape(x.shape))
+        at += x.size
+    return out
+
+
+def _fill_windows(ds: Sequence[np.ndarray], iterations: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """fill_holes of each window, by one run over a strip of them with one-pixel gaps between.
+
+    A gap holds +inf disparity: never a hole (so never filled) and, as 1 / inf = 0, never a donor;
+    a window's edge sees 0 beyond it either way, as fill_holes's constant border."""
+    height = max(d.shape[0] for d in ds)
+    width = sum(d.shape[1] + 1 for d in ds) - 1
+    strip = np.full((height, width), np.inf, np.float32)
+    at = []
+    x = 0
+    for d in ds:
+        strip[: d.shape[0], x : x + d.shape[1]] = d
+        at.append(x)
+        x += d.shape[1] + 1
+    strip, filled = fill_holes(strip, iterations, inplace=True)
+    return [
+        (np.ascontiguousarray(strip[: d.shape[0], x : x + d.shape[1]]), filled[: d.shape[0], x : x + d.shape[1]])
+        for d, x in zip(ds, at, strict=True)
+    ]
+
+
+def _update_temporal(
+    temporals: dict[int, TemporalFilter], ds: dict[int, np.ndarray], p: DenoiseParams
+) -> dict[int, np.ndarray]:
+    """Update each window's temporal filter with its frame ds[i] (replaced by the filtered one) and
+    return each one's variance factor (copies, as TemporalFilter.update's); windows continuing a
+    state are updated together, laid end to end."""
+    factors: dict[int, np.ndarray] = {}
+    cont = []
+    for i, tf in temporals.items():
+        if tf.state is None or tf.state.shape != ds[i].shape:
+            ds[i] = tf.update(ds[i])
+            factors[i] = tf.variance_factor.copy()
+        else:
+            cont.append(i)
+    if not cont:
+        return factors
+    x = np.concatenate([ds[i].reshape(-1) for i in cont])[None, :]
+    s = np.concatenate([temporals[i].state.reshape(-1) for i in cont])[None, :]
+    hist = np.concatenate([temporals[i].history.reshape(-1) for i in cont])[None, :]
+    f = np.concatenate([temporals[i].variance_factor.reshape(-1) for i in cont])[None, :]
+    out, hist, f = _temporal_step(x, x > 0, s, hist, f, p, np.ones(x.shape, np.float32))
+    out_copy, f_copy = out[0].copy(), f[0].copy()
+    at = 0
+    for i in cont:
+        shape, n = ds[i].shape, ds[i].size
+        seg = slice(at, at + n)
+        tf = temporals[i]
+        tf.state, tf.history, tf.variance_factor = (
+            out[0, seg].reshape(shape),
+            hist[0, seg].reshape(shape),
+            f[0, seg].reshape(shape),
+        )
+        ds[i], factors[i] = out_copy[seg].reshape(shape), f_copy[seg].reshape(shape)
+        at += n
+    return factors
 
 
 def _shift_state(tf: TemporalFilter, du: int, dv: int) -> None:
