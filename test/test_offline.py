@@ -59,13 +59,18 @@ def test_pose_covariance_is_calibrated_at_camera_rate(scene: str) -> None:
 
 
 def test_clutter_half_hidden_anchor_is_still_identified() -> None:
-    """Clutter, 2.7-3.7 s: a worker hides about a third of an anchor 9.7 m away, whose centroid
-    then sits 0.8-1 px off its centre. Every frame with four or more anchors measured is still
-    labelled correctly (frames 88, 92, 93 and 101 were refused before the occluder model)."""
+    """Clutter, 2.7-3.7 s, started there with a 1 m / 0.35 rad start-up prior: a worker hides about
+    a third of an anchor 9.7 m away, whose centroid then sits 0.8-1 px off its centre. Every frame
+    with four or more anchors measured is labelled correctly (frames 88, 92, 93 and 101 were
+    refused before the occluder model), and no pose is wrong: the second frame, with three anchors
+    and lamps every 4 m, had a four-point fit 3.8 m off the prior that passed the alignment and
+    the prior tests each alone, not both together."""
     from minebl_ros.bench import _labels_verdict
 
     sim, amap = scenario_simulator("clutter")
-    results = run_offline(sim, amap, sim.base_pose(0.0), frames=range(0, 112))[80:]
+    results = run_offline(sim, amap, sim.base_pose(80 / sim.scenario.rate_hz), frames=range(80, 112))
+    err = [np.linalg.norm(r.pose.base_in_map.translation - r.frame.base_in_map.translation) for r in results if r.pose]
+    assert len(err) >= 15 and max(err) < 0.1, err
     verdicts = {r.frame.index: _labels_verdict(r, amap) for r in results}
     counted = {k: v for k, v in verdicts.items() if v is not None}
     assert {88, 92, 93, 101} <= set(counted) and len(counted) >= 12, counted

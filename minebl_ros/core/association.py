@@ -514,6 +514,12 @@ def _refine(
         hyp.prior_d2 = prior_distance(est.transform, est.covariance, prior)
         if hyp.prior_d2 > chi2_ppf(cfg.prior_probability, 6):
             return None, f"pose inconsistent with the prior (chi2 {hyp.prior_d2:.1f}, 6 dof)"
+        # The prior is six more measurements of the pose: the fit must agree with both at once
+        # (a lamp-and-anchor coincidence 4 m off a 1 m start-up prior passes each test alone).
+        if total + hyp.prior_d2 > chi2_isf(cfg.consistency_p, dof + 6):
+            return None, (
+                f"alignment and prior jointly improbable (chi2 {total:.1f} + {hyp.prior_d2:.1f}, {dof + 6} dof)"
+            )
     return hyp, ""
 
 
