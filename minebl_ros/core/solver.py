@@ -1021,24 +1021,15 @@ def _refine_floats(
     halvings = 0
     tol2 = tol * tol
     for _ in range(iterations):
-        cost = 0.0
-        rows = []
+        # cost, gradient and Hessian in one pass (the last two wasted on the rare rejected step)
+        cost = g0 = g1 = g2 = shift = 0.0
+        h00 = h01 = h02 = h11 = h12 = h22 = 0.0
         for bx, by, bz, ri, wi in terms:
             d0, d1, d2 = x0 - bx, x1 - by, x2 - bz
             dd = d0 * d0 + d1 * d1 + d2 * d2
             dist = sqrt(dd) if dd > 1e-24 else 1e-12
             we = wi * (dist - ri)
             cost += we * (dist - ri)
-            rows.append((d0, d1, d2, dist, we, wi, ri))
-        if cost > prev_cost * (1.0 + 1e-12) and halvings < 4:
-            halvings += 1
-            s0, s1, s2 = 0.5 * s0, 0.5 * s1, 0.5 * s2
-            x0, x1, x2 = p0 - s0, p1 - s1, p2 - s2
-            continue
-        halvings = 0
-        g0 = g1 = g2 = shift = 0.0
-        h00 = h01 = h02 = h11 = h12 = h22 = 0.0
-        for d0, d1, d2, dist, we, wi, ri in rows:
             qe = we / dist
             g0 += d0 * qe
             g1 += d1 * qe
@@ -1052,11 +1043,19 @@ def _refine_floats(
             h11 += c1 * d1
             h12 += c1 * d2
             h22 += c * d2 * d2
+        if cost > prev_cost * (1.0 + 1e-12) and halvings < 4:
+            halvings += 1
+            s0, s1, s2 = 0.5 * s0, 0.5 * s1, 0.5 * s2
+            x0, x1, x2 = p0 - s0, p1 - s1, p2 - s2
+            continue
+        halvings = 0
         s = _solve_sym3_floats(h00, h01, h02, h11, h12, h22, g0, g1, g2, shift)
         if s is None:
             h00 = h01 = h02 = h11 = h12 = h22 = 0.0
-            for d0, d1, d2, dist, _, wi, _ in rows:
-                c = wi / (dist * dist)
+            for bx, by, bz, _, wi in terms:
+                d0, d1, d2 = x0 - bx, x1 - by, x2 - bz
+                dd = d0 * d0 + d1 * d1 + d2 * d2
+                c = wi / max(dd, 1e-24)
                 c0, c1 = c * d0, c * d1
                 h00 += c0 * d0
                 h01 += c0 * d1
