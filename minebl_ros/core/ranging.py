@@ -307,7 +307,10 @@ def occluder_direction(
     fb = fx * params.baseline
     front = max((range_m - r) * ray_z, params.min_depth)
     limit = fb / (fb / front + OCCLUDER_SIGMAS * params.disparity_sigma_px)
-    ys, xs = np.nonzero((z < limit) & (z > 0))
+    nearer = z < limit  # (no reading: NaN compares false; 0 is dropped below)
+    if not nearer.any():
+        return None
+    ys, xs = np.nonzero(nearer & (z > 0))
     if ys.size == 0:
         return None
     du, dv = xs + (cols.start - u), ys + (rows.start - v)
@@ -676,8 +679,8 @@ def ball_window(u: float, v: float, radius_px: float, shape: tuple[int, ...], sc
     """(rows, columns) of the square around a detection's disc (radius times scale, at least 1 px), clipped."""
     h, w = shape[:2]
     rwin = max(1.0, radius_px * scale)
-    u0, u1 = max(0, int(np.floor(u - rwin))), min(w, int(np.ceil(u + rwin)) + 1)
-    v0, v1 = max(0, int(np.floor(v - rwin))), min(h, int(np.ceil(v + rwin)) + 1)
+    u0, u1 = max(0, math.floor(u - rwin)), min(w, math.ceil(u + rwin) + 1)
+    v0, v1 = max(0, math.floor(v - rwin)), min(h, math.ceil(v + rwin) + 1)
     return slice(v0, v1), slice(u0, u1)
 
 
