@@ -357,8 +357,15 @@ def soak(
     start: int = 0,
     log_dir: Path | None = None,
     node_env: dict[str, str] | None = None,
+    stages: bool = False,
 ) -> dict:
-    """The pipeline without camera_node, fed at 30 Hz with pre-rendered frames; see the module docstring."""
+    """The pipeline without camera_node, fed at 30 Hz with pre-rendered frames; see the module docstring.
+
+    ``stages``: also subscribe to /minebl/detections and report the median latency to each stage's
+    output as it arrives here (detections, ranges, pose; one more subscriber on the detector), and to
+    the pose's publication (``pose_published``: the DDS source timestamp of the pose writer, without
+    this process's own receive and dispatch), to see where the time goes.
+    """
     import rclpy
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from rclpy.context import Context
@@ -384,16 +391,30 @@ def soak(
     probe = Node("bench_soak_probe", context=ctx)
     executor.add_node(probe)
     poses: list[tuple[int, int]] = []  # (stamp ns, arrival ns)
-    ranged: list[int] = []
+    published: list[tuple[int, int]] = []  # (stamp ns, the pose writer's source timestamp ns)
+    ranged: list[tuple[int, int]] = []
+    detected: list[tuple[int, int]] = []
+
+    def on_pose(m: PoseWithCovarianceStamped, info: dict) -> None:
+        poses.append((stamp_to_ns(m.header.stamp), time.time_ns()))
+        published.append((stamp_to_ns(m.header.stamp), int(info["source_timestamp"])))
+
+    probe.create_subscription(PoseWithCovarianceStamped, "/minebl/pose", on_pose, qos.RELIABLE)
     probe.create_subscription(
-        PoseWithCovarianceStamped,
-        "/minebl/pose",
-        lambda m: poses.append((stamp_to_ns(m.header.stamp), time.time_ns())),
+        RangeArray,
+        "/minebl/ranges",
+        lambda m: ranged.append((stamp_to_ns(m.header.stamp), time.time_ns())),
         qos.RELIABLE,
     )
-    probe.create_subscription(
-        RangeArray, "/minebl/ranges", lambda m: ranged.append(stamp_to_ns(m.header.stamp)), qos.RELIABLE
-    )
+    if stages:
+        from minebl_msgs.msg import NodeDetectionArray
+
+        probe.create_subscription(
+            NodeDetectionArray,
+            "/minebl/detections",
+            lambda m: detected.append((stamp_to_ns(m.header.stamp), time.time_ns())),
+            qos.RELIABLE,
+        )
     from diagnostic_msgs.msg import DiagnosticArray
 
     status: dict[str, dict[str, str]] = {}
@@ -442,10 +463,16 @@ def soak(
     lo, hi = window_ns
     stamps = [s for s in sent.get("stamps", []) if lo <= s <= hi]
     in_window = set(stamps)
-    ranged_w = {s for s in ranged if s in in_window}
+    ranged_w = {s for s, _ in ranged if s in in_window}
     pose_lat = np.array([(a - s) * 1e-6 for s, a in poses if s in in_window])
     dur = (hi - lo) * 1e-9
     lat = _percentiles(pose_lat)
+    stage_ms = {}
+    if stages:
+        stages_in = (("detections", detected), ("ranges", ranged), ("pose", poses), ("pose_published", published))
+        for name, arrivals in stages_in:
+            ms = np.array([(a - s) * 1e-6 for s, a in arrivals if s in in_window])
+            stage_ms[name] = {"p50_ms": float(np.median(ms)) if ms.size else float("nan"), "n": int(ms.size)}
     return {
         "load_average_1min": [load0, _loadavg()],
         "duration_s": dur,
@@ -468,6 +495,7 @@ def soak(
         "memory_growth_pct": sampler.growth_percent(),
         "rss_mb_series": {n: [[round(t, 1), round(m, 1)] for t, m in s] for n, s in sampler.rss.items()},
         "exit_codes": codes,
+        **({"stage_latency_ms": stage_ms} if stages else {}),
     }
 
 
@@ -550,9 +578,17 @@ def main(argv: list[str] | None = None) -> int:
     bench = sub.add_parser("bench", help="run() and print the results as JSON")
     bench.add_argument("--transport-s", type=float, default=10.0)
     bench.add_argument("--soak-s", type=float, default=600.0)
+    one = sub.add_parser("soak", help="soak() alone (no transport cases) and print its results as JSON")
+    one.add_argument("--seconds", type=float, default=60.0)
+    one.add_argument("--stages", action="store_true", help="latency to each stage's output as well")
     args = p.parse_args(argv)
     if args.role == "bench":
         print(json.dumps(run(args.transport_s, args.soak_s), indent=2))
+        return 0
+    if args.role == "soak":
+        res = soak(args.seconds, stages=args.stages)
+        res.pop("rss_mb_series", None)
+        print(json.dumps(res, indent=2))
         return 0
     return {"pub": _role_pub, "sub": _role_sub, "feed": _role_feed}[args.role](args)
 
