@@ -217,33 +217,100 @@ def bench_pose_nees(frames: range | None = None) -> dict[str, dict[str, float]]:
         sim, amap = _load_scene(scene)
         start = sim.base_pose(0.0)
         res = run_offline(sim, amap, Transform(start.rotation, start.translation), OfflineConfig(), frames)
-        axis, full, err = [], [], []  # every frame of the run unless frames says otherwise
-        ident = {"frames_4plus": 0, "correct": 0, "wrong": 0, "none": 0}
-        for r in res:
-            verdict = _labels_verdict(r, amap)
-            if verdict is not None:
-                ident["frames_4plus"] += 1
-                ident[verdict] += 1
-            if r.pose is None:
-                continue
-            e = r.pose.base_in_map.translation - r.frame.base_in_map.translation
-            P = r.pose.covariance[:3, :3]
-            axis.append(e * e / np.diag(P))
-            full.append(float(e @ np.linalg.solve(P, e)) / 3.0)
-            err.append(float(np.linalg.norm(e)))
-        a = np.array(axis).reshape(-1, 3)
-        nees = float(np.mean(full)) if full else float("nan")
-        out[scene] = {
-            "frames": len(res),
-            "poses": len(full),
-            "median_error_m": float(np.median(err)) if err else float("nan"),
-            "nees_x": float(a[:, 0].mean()) if len(a) else float("nan"),
-            "nees_y": float(a[:, 1].mean()) if len(a) else float("nan"),
-            "nees_z": float(a[:, 2].mean()) if len(a) else float("nan"),
-            "nees_per_dof": nees,
-            "calibrated_0.5_to_2": bool(0.5 <= nees <= 2.0),
-            "identification_correct": ident["correct"] / max(ident["frames_4plus"], 1),
-            "identification_wrong_frames": ident["wrong"],
+        out[scene] = _calibration_row(res, amap)  # every frame of the run unless frames says otherwise
+    return out
+
+
+def _calibration_row(res, amap: AnchorMap) -> dict[str, float]:
+    """Pose NEES per axis and per dof, median error and identification of one offline run."""
+    axis, full, err = [], [], []
+    ident = {"frames_4plus": 0, "correct": 0, "wrong": 0, "none": 0}
+    for r in res:
+        verdict = _labels_verdict(r, amap)
+        if verdict is not None:
+            ident["frames_4plus"] += 1
+            ident[verdict] += 1
+        if r.pose is None:
+            continue
+        e = r.pose.base_in_map.translation - r.frame.base_in_map.translation
+        P = r.pose.covariance[:3, :3]
+        axis.append(e * e / np.diag(P))
+        full.append(float(e @ np.linalg.solve(P, e)) / 3.0)
+        err.append(float(np.linalg.norm(e)))
+    a = np.array(axis).reshape(-1, 3)
+    nees = float(np.mean(full)) if full else float("nan")
+    return {
+        "frames": len(res),
+        "poses": len(full),
+        "median_error_m": float(np.median(err)) if err else float("nan"),
+        "nees_x": float(a[:, 0].mean()) if len(a) else float("nan"),
+        "nees_y": float(a[:, 1].mean()) if len(a) else float("nan"),
+        "nees_z": float(a[:, 2].mean()) if len(a) else float("nan"),
+        "nees_per_dof": nees,
+        "calibrated_0.5_to_2": bool(0.5 <= nees <= 2.0),
+        "frames_4_anchors": ident["frames_4plus"],
+        "identification_correct": ident["correct"] / max(ident["frames_4plus"], 1),
+        "identification_wrong_frames": ident["wrong"],
+    }
+
+
+UNSEEN_SCENES = (("clutter", 301), ("default", 302), ("tunnel", 303), ("dark", 304))
+"""Bases and seeds of the scenes :func:`bench_unseen` makes; no development run used these seeds."""
+
+
+def unseen_scene(base: str, seed: int, duration_s: float = 10.0) -> tuple[TunnelSimulator, AnchorMap]:
+    """A bundled scenario made new: its seed, its workers' start, side and speed (plus one more
+    worker), and its anchor layout (each anchor moved up to 0.4 m along the tunnel, one in eight
+    dropped from the map and the scene), all drawn from ``seed``."""
+    rng = np.random.default_rng(seed)
+    d = yaml.safe_load(scenario_path(base).read_text())
+    d.update(seed=seed, duration_s=duration_s)
+    workers = d.setdefault("distractors", {}).setdefault("workers", [])
+    for w in workers:
+        w.update(start_x=float(rng.uniform(3, 16)), start_y=float(rng.uniform(-1.9, 1.9)))
+        w["speed"] = float(rng.uniform(0.2, 0.6))
+    workers.append(
+        {"start_x": float(rng.uniform(3, 10)), "start_y": float(rng.uniform(-1, 1)), "height": 1.6, "speed": 0.35}
+    )
+    sc = Scenario.from_dict(d)
+    p = yaml.safe_load((params_dir() / sc.anchor_map).read_text())["/**"]["ros__parameters"]
+    amap = AnchorMap.from_flat(p["anchor_ids"], p["anchor_positions"], radius=p["anchor_radius"])
+    keep = rng.uniform(size=len(amap.ids)) >= 0.125
+    pos = amap.positions[keep].copy()
+    pos[:, 0] += rng.uniform(-0.4, 0.4, len(pos))
+    ids = [i for i, k in zip(amap.ids, keep, strict=True) if k]
+    amap = AnchorMap.from_flat(ids, pos.ravel().tolist(), radius=amap.radius)
+    return TunnelSimulator(sc, ids, amap.positions), amap
+
+
+def bench_unseen(cold_starts: int = 5, cold_frames: int = 20) -> dict[str, dict[str, float]]:
+    """Identification, pose accuracy and covariance calibration on UNSEEN_SCENES (every frame, from
+    the start with the start-up prior, as :func:`bench_pose_nees`), and ``cold_starts`` starts at
+    random times with a 1 m / 0.35 rad prior centred 0.5 m off the truth, ``cold_frames`` frames
+    each: poses published more than 0.2 m off (wrong identifications), and the share posed."""
+    out = {}
+    for base, seed in UNSEEN_SCENES:
+        sim, amap = unseen_scene(base, seed)
+        start = sim.base_pose(0.0)
+        res = run_offline(sim, amap, Transform(start.rotation, start.translation), OfflineConfig())
+        row = _calibration_row(res, amap)
+        rng = np.random.default_rng([seed, 7])
+        wrong = posed = total = 0
+        for _ in range(cold_starts):
+            k0 = int(rng.integers(0, sim.num_frames - cold_frames))
+            truth = sim.base_pose(k0 / sim.scenario.rate_hz)
+            off = rng.normal(size=3)
+            prior = Transform(truth.rotation, truth.translation + 0.5 * off / np.linalg.norm(off))
+            for r in run_offline(sim, amap, prior, OfflineConfig(), range(k0, k0 + cold_frames)):
+                total += 1
+                if r.pose is not None:
+                    posed += 1
+                    wrong += int(np.linalg.norm(r.pose.base_in_map.translation - r.frame.base_in_map.translation) > 0.2)
+        out[f"{base} (seed {seed})"] = {
+            **row,
+            "anchors": len(amap.ids),
+            "cold_start_posed": posed / max(total, 1),
+            "cold_start_wrong_poses": wrong,
         }
     return out
 
@@ -351,6 +418,35 @@ def _pose_nees_section(nees: dict | None) -> list[str]:
     ]
 
 
+def _unseen_section(unseen: dict | None) -> list[str]:
+    if not unseen:
+        return []
+    cols = [
+        "anchors",
+        "frames_4_anchors",
+        "poses",
+        "median_error_m",
+        "nees_per_dof",
+        "identification_correct",
+        "identification_wrong_frames",
+        "cold_start_posed",
+        "cold_start_wrong_poses",
+    ]
+    rows = {k: {c: float(v[c]) for c in cols} for k, v in unseen.items()}
+    return [
+        "## Unseen scenes and anchor layouts (in process, 10 s at 30 Hz each)",
+        "",
+        "Bundled scenarios made new by seeds no development run used (`bench.unseen_scene`): workers",
+        "placed and paced afresh plus one more, each anchor moved up to 0.4 m along the tunnel and one",
+        "in eight dropped. Columns as above (frames_4_anchors: frames with four or more anchors measured;",
+        "with fewer no pose is possible); cold starts: 5 starts at random times with a",
+        "1 m / 0.35 rad prior centred 0.5 m off the truth, 20 frames each: share of frames posed, and",
+        "poses more than 0.2 m off (none allowed).",
+        "",
+        _table(rows, cols),
+    ]
+
+
 def _ms(seconds: np.ndarray) -> dict[str, float]:
     return {"median_ms": float(np.median(seconds) * 1e3), "p99_ms": float(np.percentile(seconds, 99) * 1e3)}
 
@@ -369,6 +465,7 @@ def run(out_root: Path) -> int:
     solvers = bench_solvers()
     poses, stages, pnp = bench_pipeline()
     pose_nees = bench_pose_nees()
+    unseen = bench_unseen()
     paper = solver_benchmarks.run(out_root / "bench")
     live = bench_live()
     simulator = bench_simulator()
@@ -393,6 +490,7 @@ def run(out_root: Path) -> int:
         "pose_method_tunnel": poses,
         "pose_vs_solvepnp_tunnel": pnp,
         "pose_covariance_calibration": pose_nees,
+        "unseen_scenes": unseen,
         "paper_simulations": paper,
         "stage_latency_848x480": stages,
         "live_pipeline_dds": live,
@@ -459,6 +557,7 @@ def write_markdown(results: dict, out_root: Path) -> None:
             ["availability", "median_error_m", "p90_error_m", "p95_error_m", "error_ratio_vs_ls"],
         ),
         *_pose_nees_section(results.get("pose_covariance_calibration")),
+        *_unseen_section(results.get("unseen_scenes")),
         "## Per-frame latency, 848x480, one process",
         "",
         f"Peer: the paper's {PAPER_LOCALIZATION_MS:.0f} ms per localization (Intel Core i5, 2.3 GHz).",
