@@ -33,3 +33,14 @@ def upper_median(x: np.ndarray) -> float:
     sort: a robust centre where averaging the middle pair does not matter."""
     k = x.size // 2
     return float(np.partition(x, k)[k])
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """[v]_x, the cross-product matrix, for v (..., 3) -> (..., 3, 3); by slice assignment (one
+    allocation, six copies) rather than stacking, which costs several times more for a few rows."""
+    v = np.asarray(v, dtype=float)
+    S = np.zeros(v.shape + (3,))
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -z, y, -x
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = z, -y, x
+    return S

@@ -40,6 +40,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from minebl_ros.core.anchors import AnchorMap
+from minebl_ros.core.arrays import skew
 from minebl_ros.core.camera_model import CameraIntrinsics, project
 from minebl_ros.core.pose import PoseError, estimate_camera_pose, matrix_to_rotvec, rotvec_to_matrix
 from minebl_ros.core.ranging import NodeMeasurement
@@ -270,19 +271,6 @@ class Identification:
 # Geometry helpers
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """[v]_x for v (..., 3) -> (..., 3, 3)."""
-    z = np.zeros(v.shape[:-1])
-    return np.stack(
-        [
-            np.stack([z, -v[..., 2], v[..., 1]], -1),
-            np.stack([v[..., 2], z, -v[..., 0]], -1),
-            np.stack([-v[..., 1], v[..., 0], z], -1),
-        ],
-        -2,
-    )
-
-
 def points_to_map(
     points_cam: np.ndarray,
     covariances_cam: np.ndarray,
@@ -300,7 +288,7 @@ def points_to_map(
     q = p @ R.T
     S = np.einsum("ij,njk,lk->nil", R, C, R)
     if pose_covariance is not None:
-        J = np.concatenate([np.broadcast_to(np.eye(3), (len(p), 3, 3)), -_skew(q)], axis=2)
+        J = np.concatenate([np.broadcast_to(np.eye(3), (len(p), 3, 3)), -skew(q)], axis=2)
         S = S + np.einsum("nij,jk,nlk->nil", J, np.asarray(pose_covariance, dtype=float), J)
     return q + camera_in_map.translation, S
 
@@ -332,7 +320,7 @@ def camera_prior_from_base(
     cam = base_in_map @ camera_in_base
     lever = cam.translation - base_in_map.translation
     G = np.eye(6)
-    G[:3, 3:] = -_skew(lever)
+    G[:3, 3:] = -skew(lever)
     P = G @ np.asarray(base_covariance, dtype=float) @ G.T
     return PosePrior(cam, 0.5 * (P + P.T), age)
 
@@ -426,7 +414,7 @@ def _predictive(p: np.ndarray, C: np.ndarray, A: np.ndarray, labels: np.ndarray,
         return m, S
     R = est.transform.rotation
     q = p[idx] @ R.T
-    J = np.concatenate([np.broadcast_to(np.eye(3), (len(idx), 3, 3)), -_skew(q)], axis=2)
+    J = np.concatenate([np.broadcast_to(np.eye(3), (len(idx), 3, 3)), -skew(q)], axis=2)
     Ci = np.einsum("ij,njk,lk->nil", R, C[idx], R)
     W = np.linalg.inv(Ci)
     JtW = np.einsum("nji,njk->nik", J, W)
@@ -716,7 +704,7 @@ def _batch_refine(
     eye = np.broadcast_to(np.eye(3), P.shape[:2] + (3, 3))
     for it in range(iterations + 1):
         q = np.matmul(P, R.transpose(0, 2, 1))
-        J = np.concatenate([eye, -_skew(q)], axis=3)
+        J = np.concatenate([eye, -skew(q)], axis=3)
         Rk = R[:, None]
         W = np.matmul(np.matmul(Rk, Cinv), Rk.transpose(0, 1, 3, 2))
         JtW = np.matmul(J.transpose(0, 1, 3, 2), W)
@@ -782,7 +770,7 @@ def _screen(
     if live.size == 0:
         return sig, best_d2, count
     R, t, Ph, q, m = R[live], t[live], Ph[live], q[live], m[live]
-    J = np.concatenate([np.broadcast_to(np.eye(3), q.shape[:2] + (3, 3)), -_skew(q)], axis=3)
+    J = np.concatenate([np.broadcast_to(np.eye(3), q.shape[:2] + (3, 3)), -skew(q)], axis=3)
     RC = np.matmul(R[:, None], C[None])
     S = np.matmul(RC, R[:, None].transpose(0, 1, 3, 2)) + np.matmul(np.matmul(J, Ph[:, None]), J.transpose(0, 1, 3, 2))
     Si = np.linalg.inv(S)

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from minebl_ros.core.anchors import AnchorMap
+from minebl_ros.core.arrays import skew
 from minebl_ros.core.association import Identification, chi2_isf, points_to_map
 from minebl_ros.core.pose import PoseError, PoseEstimate, compose_base_pose, estimate_camera_pose
 from minebl_ros.core.ranging import NodeMeasurement, point_range
@@ -335,7 +336,7 @@ class _FrameGeometry:
         q = p @ R.T
         J = np.zeros((len(p), 3, 6))
         J[:, :, :3] = np.eye(3)
-        J[:, :, 3:] = -_skew_rows(q)
+        J[:, :, 3:] = -skew(q)
         W = np.linalg.inv(np.einsum("ij,njk,lk->nil", R, C, R))
         # Optimality sum_k J_k^T W_k r_k = 0 with r_k = R p_k + t - a_k: d pose = -Lambda^-1 J_k^T W_k R d p_k.
         gains = -np.einsum("ij,njk,nkl,lm->nim", est.covariance, J.transpose(0, 2, 1), W, R)
@@ -362,7 +363,7 @@ class _FrameGeometry:
         Sz = Sz.reshape(3 * (K + 1), 3 * (K + 1))
         # Route B: x = R q + t, pose from the anchors.
         rq = R @ target.position
-        Jq = np.hstack([np.eye(3), -_skew_rows(rq[None])[0]])
+        Jq = np.hstack([np.eye(3), -skew(rq[None])[0]])
         JB = np.empty((3, 3 * (K + 1)))
         JB[:, :3] = R
         JB[:, 3:] = np.matmul(Jq, self.gains).transpose(1, 0, 2).reshape(3, 3 * K)
@@ -443,18 +444,6 @@ def _range_jacobian(
     if not np.all(np.isfinite(L)) or np.max(np.abs(L)) > 1e3:
         return None
     return L
-
-
-def _skew_rows(v: np.ndarray) -> np.ndarray:
-    z = np.zeros(len(v))
-    return np.stack(
-        [
-            np.stack([z, -v[:, 2], v[:, 1]], -1),
-            np.stack([v[:, 2], z, -v[:, 0]], -1),
-            np.stack([-v[:, 1], v[:, 0], z], -1),
-        ],
-        -2,
-    )
 
 
 def _sym(P: np.ndarray) -> np.ndarray:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from minebl_ros.core.arrays import skew
 from minebl_ros.core.transforms import Transform
 
 MIN_POINTS = 3
@@ -96,7 +97,7 @@ def estimate_camera_pose(
         # step is then two (3N, 3) x (3, 3) products and H = A^T A, g = A^T r (the same normal
         # equations as sum J^T W J, without building the (N, 3, 6) Jacobians every iteration).
         M = np.linalg.cholesky(np.linalg.inv(C)).transpose(0, 2, 1)
-        K = -np.matmul(M, _skew_stack(p))
+        K = -np.matmul(M, skew(p))
         Mf, Kf = M.reshape(3 * n, 3), K.reshape(3 * n, 3)
         for _ in range(GN_MAX_ITERATIONS):
             H, g = _whitened_normal_equations(Mf, Kf, M, R, t, p, a)
@@ -133,7 +134,7 @@ def compose_base_pose(
     base_in_map = camera_in_map @ camera_in_base.inverse()
     lever = camera_in_map.translation - base_in_map.translation
     G = np.eye(6)
-    G[:3, 3:] = _skew(lever)
+    G[:3, 3:] = skew(lever)
     cov = G @ P @ G.T
     return base_in_map, 0.5 * (cov + cov.T)
 
@@ -211,10 +212,6 @@ def matrix_to_rotvec(matrix: np.ndarray) -> np.ndarray:
     return np.array([scale * x, scale * y, scale * z])
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 def _linearise(R: np.ndarray, t: np.ndarray, p: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Jacobians (N, 3, 6) of the residuals in the module convention, and the residuals (N, 3)."""
     q = p @ R.T
@@ -235,14 +232,6 @@ def _whitened_normal_equations(
     A = np.hstack((Mf @ Rt, Kf @ Rt))
     r = np.matmul(M, (p + (t - a) @ R)[:, :, None]).reshape(-1)
     return A.T @ A, A.T @ r
-
-
-def _skew_stack(v: np.ndarray) -> np.ndarray:
-    """[v_i]_x for each row of v (N, 3): (N, 3, 3)."""
-    S = np.zeros((len(v), 3, 3))
-    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    return S
 
 
 def _normal_equations(J: np.ndarray, e: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -329,14 +329,20 @@ def occluder_direction(
 _RAYS: dict[CameraIntrinsics, np.ndarray] = {}
 
 
+_LAST_RAYS: list = [None, None]  # (intrinsics object, rays): an identity check before hashing the dataclass
+
+
 def unit_rays(intr: CameraIntrinsics) -> np.ndarray:
     """Unit ray directions (H, W, 3) of every pixel centre, distortion removed (cached per camera)."""
+    if _LAST_RAYS[0] is intr:
+        return _LAST_RAYS[1]
     rays = _RAYS.get(intr)
     if rays is None:
         rays = pixel_rays(intr)
         rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
         _RAYS.clear()
         _RAYS[intr] = rays
+    _LAST_RAYS[:] = [intr, rays]
     return rays
 
 
