@@ -229,15 +229,7 @@ class _WindowByWindow(NodeDenoiser):
                 d, filled = fill_holes(d, p.fill_iterations)
             factor = np.ones(d.shape, np.float32)
             if p.temporal:
-                if prev is not None and prev.shape == d.shape:
-                    temporal = prev.temporal
-                    denoise_module._shift_state(temporal, prev.u0 - u0, prev.v0 - v0)
-                    shift = state_shift(tid) if state_shift is not None else 0.0
-                    if shift and temporal.state is not None:
-                        held = temporal.state > 0
-                        temporal.state[held] += np.float32(shift)
-                else:
-                    temporal = TemporalFilter(p)
+                temporal = denoise_module._carried_temporal(prev, d.shape, u0, v0, tid, state_shift, p)
                 d = temporal.update(d)
                 factor = temporal.variance_factor.copy()
             else:

@@ -431,17 +431,7 @@ class NodeDenoiser:
             for i in live:
                 tid = match[i]
                 prev = self._tracks.get(tid) if tid is not None else None
-                u0, v0 = boxes[i][0], boxes[i][1]
-                if prev is not None and prev.shape == ds[i].shape:
-                    temporal = prev.temporal
-                    _shift_state(temporal, prev.u0 - u0, prev.v0 - v0)
-                    shift = state_shift(tid) if state_shift is not None else 0.0
-                    if shift and temporal.state is not None:
-                        held = temporal.state > 0
-                        temporal.state[held] += np.float32(shift)
-                else:
-                    temporal = TemporalFilter(p)
-                temporals[i] = temporal
+                temporals[i] = _carried_temporal(prev, ds[i].shape, boxes[i][0], boxes[i][1], tid, state_shift, p)
             factors = _update_temporal(temporals, ds, p)
         out: list[NodeWindow | None] = []
         tracks: dict[int, _Track] = {}
@@ -476,6 +466,29 @@ class NodeDenoiser:
             out.append(NodeWindow(u0, v0, d, valid, fill, factor, tid))
         self._tracks = tracks
         return out
+
+
+def _carried_temporal(
+    prev: _Track | None,
+    shape: tuple[int, ...],
+    u0: int,
+    v0: int,
+    tid: int | None,
+    state_shift: Callable[[int], float] | None,
+    p: DenoiseParams,
+) -> TemporalFilter:
+    """The node's temporal filter carried into this frame's window (moved with the window, its
+    state shifted by the disparity change expected for the node), or a new one when the window's
+    size changed or the node is new."""
+    if prev is None or prev.shape != shape:
+        return TemporalFilter(p)
+    temporal = prev.temporal
+    _shift_state(temporal, prev.u0 - u0, prev.v0 - v0)
+    shift = state_shift(tid) if state_shift is not None and tid is not None else 0.0
+    if shift and temporal.state is not None:
+        held = temporal.state > 0
+        temporal.state[held] += np.float32(shift)
+    return temporal
 
 
 def _windows_disparity(
