@@ -500,14 +500,17 @@ def _windows_disparity(
     if not parts:
         return wins
     flat = depth_to_disparity(np.concatenate(parts)[None, :], focal_baseline)[0]
-    out: list[np.ndarray | None] = []
-    at = 0
-    for x in wins:
-        if x is None:
-            out.append(None)
-            continue
-        out.append(flat[at : at + x.size].reshape(x.shape))
-        at += x.size
+    split = iter(_unstack(flat, [x.shape for x in wins if x is not None]))
+    return [None if x is None else next(split) for x in wins]
+
+
+def _unstack(flat: np.ndarray, shapes: Sequence[tuple[int, ...]]) -> list[np.ndarray]:
+    """Windows of these shapes laid end to end in the 1-D ``flat``, as views."""
+    out, at = [], 0
+    for shape in shapes:
+        n = math.prod(shape)
+        out.append(flat[at : at + n].reshape(shape))
+        at += n
     return out
 
 
@@ -553,19 +556,12 @@ def _update_temporal(
     hist = np.concatenate([temporals[i].history.reshape(-1) for i in cont])[None, :]
     f = np.concatenate([temporals[i].variance_factor.reshape(-1) for i in cont])[None, :]
     out, hist, f = _temporal_step(x, x > 0, s, hist, f, p, np.ones(x.shape, np.float32))
-    out_copy, f_copy = out[0].copy(), f[0].copy()
-    at = 0
-    for i in cont:
-        shape, n = ds[i].shape, ds[i].size
-        seg = slice(at, at + n)
+    shapes = [ds[i].shape for i in cont]
+    parts = zip(*(_unstack(a, shapes) for a in (out[0], hist[0], f[0], out[0].copy(), f[0].copy())), strict=True)
+    for i, (state, history, factor, d, factor_copy) in zip(cont, parts, strict=True):
         tf = temporals[i]
-        tf.state, tf.history, tf.variance_factor = (
-            out[0, seg].reshape(shape),
-            hist[0, seg].reshape(shape),
-            f[0, seg].reshape(shape),
-        )
-        ds[i], factors[i] = out_copy[seg].reshape(shape), f_copy[seg].reshape(shape)
-        at += n
+        tf.state, tf.history, tf.variance_factor = state, history, factor
+        ds[i], factors[i] = d, factor_copy
     return factors
 
 

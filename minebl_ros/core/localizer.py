@@ -363,7 +363,7 @@ class _FrameGeometry:
         Sz = Sz.reshape(3 * (K + 1), 3 * (K + 1))
         # Route B: x = R q + t, pose from the anchors.
         rq = R @ target.position
-        Jq = np.hstack([np.eye(3), -skew(rq[None])[0]])
+        Jq = np.hstack([np.eye(3), -skew(rq)])
         JB = np.empty((3, 3 * (K + 1)))
         JB[:, :3] = R
         JB[:, 3:] = np.matmul(Jq, self.gains).transpose(1, 0, 2).reshape(3, 3 * K)

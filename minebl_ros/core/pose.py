@@ -97,10 +97,9 @@ def estimate_camera_pose(
         # step is then two (3N, 3) x (3, 3) products and H = A^T A, g = A^T r (the same normal
         # equations as sum J^T W J, without building the (N, 3, 6) Jacobians every iteration).
         M = np.linalg.cholesky(np.linalg.inv(C)).transpose(0, 2, 1)
-        K = -np.matmul(M, skew(p))
-        Mf, Kf = M.reshape(3 * n, 3), K.reshape(3 * n, 3)
+        K = -np.matmul(M, skew(p)).reshape(3 * n, 3)
         for _ in range(GN_MAX_ITERATIONS):
-            H, g = _whitened_normal_equations(Mf, Kf, M, R, t, p, a)
+            H, g = _whitened_normal_equations(M, K, R, t, p, a)
             delta = -np.linalg.solve(H, g)
             R = rotvec_to_matrix(delta[3:]) @ R
             t = t + delta[:3]
@@ -111,7 +110,7 @@ def estimate_camera_pose(
         J, _ = _linearise(R, t, p, a)
         H, _ = _normal_equations(J, e, R @ C_inv @ R.T)
     else:
-        H, _ = _whitened_normal_equations(Mf, Kf, M, R, t, p, a)
+        H, _ = _whitened_normal_equations(M, K, R, t, p, a)
     cov = np.linalg.inv(H)
     rms = float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
     return PoseEstimate(Transform(R, t), 0.5 * (cov + cov.T), rms, n)
@@ -225,11 +224,12 @@ def _linearise(R: np.ndarray, t: np.ndarray, p: np.ndarray, a: np.ndarray) -> tu
 
 
 def _whitened_normal_equations(
-    Mf: np.ndarray, Kf: np.ndarray, M: np.ndarray, R: np.ndarray, t: np.ndarray, p: np.ndarray, a: np.ndarray
+    M: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray, p: np.ndarray, a: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """J^T W J and J^T W e from the whitened Jacobian [M_i R^T, K_i R^T] and residuals M_i (p_i + R^T (t - a_i))."""
+    """J^T W J and J^T W e from the whitened Jacobian [M_i R^T, K_i R^T] (M (N, 3, 3), K stacked
+    (3N, 3)) and residuals M_i (p_i + R^T (t - a_i))."""
     Rt = R.T
-    A = np.hstack((Mf @ Rt, Kf @ Rt))
+    A = np.hstack((M.reshape(-1, 3) @ Rt, K @ Rt))
     r = np.matmul(M, (p + (t - a) @ R)[:, :, None]).reshape(-1)
     return A.T @ A, A.T @ r
 

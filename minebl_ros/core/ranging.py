@@ -326,23 +326,19 @@ def occluder_direction(
     return ou / norm, ov / norm, radius_exp
 
 
-_RAYS: dict[CameraIntrinsics, np.ndarray] = {}
-
-
-_LAST_RAYS: list = [None, None]  # (intrinsics object, rays): an identity check before hashing the dataclass
+_RAYS: list = [None, None]  # the last camera's (intrinsics, unit rays)
 
 
 def unit_rays(intr: CameraIntrinsics) -> np.ndarray:
-    """Unit ray directions (H, W, 3) of every pixel centre, distortion removed (cached per camera)."""
-    if _LAST_RAYS[0] is intr:
-        return _LAST_RAYS[1]
-    rays = _RAYS.get(intr)
-    if rays is None:
+    """Unit ray directions (H, W, 3) of every pixel centre, distortion removed (cached for the last
+    camera; checked by identity first, as comparing the intrinsics dataclass costs microseconds)."""
+    last, rays = _RAYS
+    if last is intr:
+        return rays
+    if last is None or last != intr:
         rays = pixel_rays(intr)
         rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
-        _RAYS.clear()
-        _RAYS[intr] = rays
-    _LAST_RAYS[:] = [intr, rays]
+    _RAYS[:] = [intr, rays]
     return rays
 
 
