@@ -265,3 +265,48 @@ def test_half_hidden_ball_centre_is_within_its_covariance(dist: float) -> None:
     w_occ, w_free = np.linalg.eigvalsh(m.covariance), np.linalg.eigvalsh(free.covariance)
     assert w_occ[-1] > 4.0 * w_free[-1] or w_occ[1] > 4.0 * w_free[1]  # one direction grew
     assert w_occ[0] == pytest.approx(w_free[0], rel=0.3)  # the other lateral one did not
+
+
+def test_windows_measured_together_match_each_alone() -> None:
+    """measure_windows over a frame's balls at once gives each ball what it gives alone, and None
+    where alone it gives None (cut by the border, no depth), in order."""
+    from minebl_ros.core.denoise import depth_to_disparity
+    from minebl_ros.core.ranging import BallWindow, ball_window, measure_window, measure_windows
+
+    params = RangingParams(ball_radius=R)
+    rng = np.random.default_rng(3)
+    centres = [
+        np.array([x, y, z]) for x, y, z in ((-0.8, -0.2, 2.0), (0.3, 0.1, 4.5), (1.2, 0.4, 8.0), (-0.2, 0.3, 6.0))
+    ]
+    depth = np.full((INTR.height, INTR.width), np.inf, np.float32)
+    dets = []
+    for c in centres:
+        d, uv, r_px = sphere_depth(c, 10.5, rng, params)
+        on_ball = np.hypot(*np.meshgrid(np.arange(INTR.width) - uv[0], np.arange(INTR.height) - uv[1])) < 1.6 * r_px
+        depth = np.where(on_ball, d, np.fmin(depth, d))
+        dets.append((float(uv[0]), float(uv[1]), float(r_px)))
+    depth[np.isinf(depth)] = 10.5
+    u, v, r = dets[3]
+    depth[int(v) + 1 :, int(u - 3 * r) : int(u + 3 * r)] = 1.5  # the fourth ball half hidden
+    dets += [(1.0, 100.0, 4.0), (400.0, 40.0, 3.0)]  # cut by the border; on a patch with no reading
+    depth[35:46, 395:406] = np.nan
+    fb = INTR.fx * params.baseline
+    wins = []
+    for u, v, r in dets:
+        rows, cols = ball_window(u, v, r, depth.shape)
+        wins.append(BallWindow(u, v, r, depth_to_disparity(depth[rows, cols], fb), cols.start, rows.start))
+    kw = {"offset_px": 0.02, "offset_var": 1e-4, "depth_m": depth}
+    together = measure_windows(wins, INTR, params, **kw)
+    alone = [measure_window(*w[:6], INTR, params, **kw) for w in wins]
+    assert [m is None for m in together] == [False, False, False, False, True, True]
+    for a, b in zip(alone, together, strict=True):
+        if a is None:
+            assert b is None
+            continue
+        assert a.num_pixels == b.num_pixels
+        np.testing.assert_allclose(b.position, a.position, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(b.covariance, a.covariance, rtol=1e-9, atol=1e-15)
+    # the occluder model grew the half-hidden ball's covariance and no other's
+    blind = [measure_window(*w[:6], INTR, params, offset_px=0.02, offset_var=1e-4) for w in wins[:4]]
+    grown = [np.linalg.eigvalsh(t.covariance - b.covariance)[-1] for t, b in zip(together[:4], blind, strict=True)]
+    assert grown[3] > 1e-6 and max(abs(g) for g in grown[:3]) < 1e-15

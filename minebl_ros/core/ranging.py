@@ -29,7 +29,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from minebl_ros.core.arrays import mean, upper_median
 from minebl_ros.core.camera_model import CameraIntrinsics, pixel_rays
 from minebl_ros.core.denoise import DenoiseChain, DenoisedFrame, DenoiseParams, NodeDenoiser, depth_to_disparity
 from minebl_ros.core.transforms import Transform
@@ -42,7 +41,7 @@ ranged: the centroid of a truncated disc is not the ball's centre (0: any cut)."
 
 
 TRUNCATION_SIGMAS = 4.0
-"""Pixels are kept up to this many disparity sigmas beyond ``max_depth`` (see :func:`measure_window`)."""
+"""Pixels are kept up to this many disparity sigmas beyond ``max_depth`` (see :func:`measure_windows`)."""
 
 
 class RangingError(ValueError):
@@ -142,6 +141,24 @@ def measure_node(
     return measure_node_offset(u, v, radius_px, depth_m, intr, params, 0.0, 0.0)
 
 
+class BallWindow(NamedTuple):
+    """One detection and the disparity window around it, as :func:`measure_windows` takes them.
+
+    disparity: (h, w) px, top-left pixel (u0, v0) of the image; usable: pixels that had a reading
+    (filled ones excluded), None for all; variance_factor: the temporal filter's per-pixel factor,
+    None for 1.
+    """
+
+    u: float
+    v: float
+    radius_px: float
+    disparity: np.ndarray
+    u0: int
+    v0: int
+    usable: np.ndarray | None = None
+    variance_factor: np.ndarray | None = None
+
+
 def measure_window(
     u: float,
     v: float,
@@ -158,116 +175,191 @@ def measure_window(
     offset_var: float = 0.0,
     depth_m: np.ndarray | None = None,
 ) -> NodeMeasurement | None:
-    """Centre of the ball at (u, v) from a disparity window whose top-left pixel is (u0, v0).
+    """Centre of the ball at (u, v) from a disparity window whose top-left pixel is (u0, v0);
+    :func:`measure_windows` for one window."""
+    win = BallWindow(u, v, radius_px, disparity, u0, v0, usable, variance_factor)
+    return measure_windows([win], intr, params, offset_px=offset_px, offset_var=offset_var, depth_m=depth_m)[0]
 
-    usable: pixels that had a reading (filled ones excluded); variance_factor: the temporal
-    filter's per-pixel factor; offset_px / offset_var: the disparity offset to remove and its
-    variance; depth_m: the frame's raw depth (m), searched round the ball for a nearer surface
-    that hides part of it (see :func:`occluder_direction`).
+
+def measure_windows(
+    windows: Sequence[BallWindow],
+    intr: CameraIntrinsics,
+    params: RangingParams = RangingParams(),
+    *,
+    offset_px: float = 0.0,
+    offset_var: float = 0.0,
+    depth_m: np.ndarray | None = None,
+) -> list[NodeMeasurement | None]:
+    """Centre and covariance of each window's ball (None where it has too little depth or is cut
+    by the image border), the windows' pixels processed together (a frame's dozen windows of 20-60
+    pixels each: numpy's per-call cost, not the arithmetic, is the time).
+
+    offset_px / offset_var: the disparity offset to remove and its variance; depth_m: the frame's
+    raw depth (m), searched round each ball for a nearer surface that hides part of it
+    (see :func:`occluder_direction`).
+
+    Per ball: pixels in depth range inside the detected radius give one estimate each of the
+    centre's range along the centre ray (the module docstring); the nearest cluster of those
+    (:func:`_front_clusters`) is gated at 3 robust sigmas, then cut to the disc a ball subtends at
+    the range found; their mean is the range, with the variance of the module docstring.
     """
+    out: list[NodeMeasurement | None] = [None] * len(windows)
+    r = params.ball_radius
+    fb = intr.fx * params.baseline
+    f2 = intr.fx * intr.fx
     # A ball cut by the image border has no reliable centre (the detector sees part of the disc):
     # refused beyond BORDER_CUT_MAX of its radius, its centre error grown by half the cut below.
-    cut = radius_px - min(u + 0.5, v + 0.5, intr.width - 0.5 - u, intr.height - 0.5 - v)
-    if cut > BORDER_CUT_MAX * radius_px:
-        return None
-    centre_var_px = params.centre_variance_px(radius_px) + (0.5 * max(cut, 0.0)) ** 2
-    fb = intr.fx * params.baseline
-    hh, ww = disparity.shape
-    rwin = max(1.0, radius_px * params.window_scale)
-    d = disparity - np.float32(offset_px)
-    zmin, zmax = params.min_depth, params.max_depth
+    live, centre_var = [], []
+    for k, w in enumerate(windows):
+        cut = w.radius_px - min(w.u + 0.5, w.v + 0.5, intr.width - 0.5 - w.u, intr.height - 0.5 - w.v)
+        if cut <= BORDER_CUT_MAX * w.radius_px and w.disparity.size:
+            live.append(k)
+            centre_var.append(params.centre_variance_px(w.radius_px) + (0.5 * max(cut, 0.0)) ** 2)
+    if not live:
+        return out
+    wins = [windows[k] for k in live]
+    nw = len(wins)
+    cvar = np.array(centre_var)
+    uc = np.array([w.u for w in wins], dtype=float)
+    vc = np.array([w.v for w in wins], dtype=float)
+    rpx = np.array([w.radius_px for w in wins], dtype=float)
+    u0 = np.array([w.u0 for w in wins])
+    v0 = np.array([w.v0 for w in wins])
+    width = np.array([w.disparity.shape[1] for w in wins])
+    size = np.array([w.disparity.size for w in wins])
+    start = np.concatenate(([0], np.cumsum(size)[:-1]))
+    disp = np.concatenate([w.disparity.reshape(-1) for w in wins]).astype(np.float32, copy=False)
+    d = disp - np.float32(offset_px)
     # Depth in range, in disparity; also excludes holes (0). The far limit gives way by
     # TRUNCATION_SIGMAS of the matcher's noise: cutting a ball near max_depth at its noisy pixels'
     # readings would keep those read too near (a D455 pixel at 9.8 m reads beyond 10 m 15 % of the
     # time) and bias its centre near.
-    ok = (d >= fb / zmax - TRUNCATION_SIGMAS * params.disparity_sigma_px) & (d <= fb / zmin) & (disparity > 0)
-    if usable is not None:
-        ok &= usable
-    ys, xs = np.nonzero(ok)
-    du, dv = xs + (u0 - u), ys + (v0 - v)
+    zmin, zmax = params.min_depth, params.max_depth
+    ok = (d >= fb / zmax - TRUNCATION_SIGMAS * params.disparity_sigma_px) & (d <= fb / zmin) & (disp > 0)
+    if any(w.usable is not None for w in wins):
+        ok &= np.concatenate(
+            [np.ones(w.disparity.size, bool) if w.usable is None else w.usable.reshape(-1) for w in wins]
+        )
+    seg = np.repeat(np.arange(nw), size)
+    idx = np.flatnonzero(ok)
+    seg = seg[idx]
+    local = idx - start[seg]
+    ys, xs = local // width[seg], local % width[seg]
+    du, dv = xs + (u0 - uc)[seg], ys + (v0 - vc)[seg]
     d_px = np.sqrt(du * du + dv * dv)
-    inside = d_px <= rwin
-    ys, xs, d_px, du, dv = ys[inside], xs[inside], d_px[inside], du[inside], dv[inside]
-    if ys.size < params.min_pixels:
-        return None
-    z = fb / d[ys, xs].astype(float)
+    inside = d_px <= np.maximum(1.0, rpx * params.window_scale)[seg]
+    idx, seg, xs, ys, du, dv, d_px = (a[inside] for a in (idx, seg, xs, ys, du, dv, d_px))
+    count = np.bincount(seg, minlength=nw)
+    z = fb / d[idx].astype(float)
     # Along each pixel's ray n_i (unit), the surface is at range s_i = z_i / n_iz; at angle a from
     # the centre ray n_c, the centre's range is s_i cos a + sqrt(r^2 - (s_i sin a)^2).
-    n_i = unit_rays(intr)[ys + v0, xs + u0]
-    n_c = _unit_ray(u, v, intr)
+    n_i = unit_rays(intr)[ys + v0[seg], xs + u0[seg]]
+    n_c = _unit_rays_at(uc, vc, intr)
     s_i = z / n_i[:, 2]
-    cos_a = np.minimum(n_i @ n_c, 1.0)
-    r = params.ball_radius
+    cos_a = np.minimum(np.einsum("ij,ij->i", n_i, n_c[seg]), 1.0)
     rc = s_i * cos_a + np.sqrt(np.maximum(r * r - s_i * s_i * (1.0 - cos_a * cos_a), 0.0))
-    front = _front_cluster(rc, r, params, intr.fx, MIN_VISIBLE_RADIUS * intr.fx * r / radius_px)
-    if np.count_nonzero(front) < params.min_pixels:
-        return None
-    med = upper_median(rc[front])
-    sigma_pix = float(stereo_depth_sigma(med, intr.fx, params))
-    mad = 1.4826 * upper_median(np.abs(rc[front] - med))
-    keep = front & (np.abs(rc - med) <= 3.0 * max(mad, sigma_pix) + 0.5 * r)
-    n = int(np.count_nonzero(keep))
-    if n < params.min_pixels:
-        return None
+    front, med, mad = _front_clusters(rc, seg, count, nw, r, params, intr.fx, MIN_VISIBLE_RADIUS * intr.fx * r / rpx)
+    sigma_pix = stereo_depth_sigma(med, intr.fx, params)
+    keep = front & (np.abs(rc - med[seg]) <= (3.0 * np.maximum(mad, sigma_pix) + 0.5 * r)[seg])
+    n = np.bincount(seg[keep], minlength=nw)
     # The window follows the detector's radius, which can exceed the ball (blooming, blur): keep
     # only pixels inside the disc a ball of this size subtends at the range found, where the
     # wall the anchor is mounted on cannot pass for the ball.
     # (in angle from the centre ray, so the lens's distortion and the stretch of off-axis images
     # do not matter; at least the central pixel's worth)
-    sin_disc = min(0.9 * r / max(mean(rc[keep]), r), 1.0)
+    mean_rc = np.bincount(seg[keep], rc[keep], minlength=nw) / np.maximum(n, 1)
+    sin_disc = np.minimum(0.9 * r / np.maximum(mean_rc, r), 1.0)
     sin_a2 = 1.0 - cos_a * cos_a
-    inner = keep & ((sin_a2 <= sin_disc * sin_disc) | (d_px <= 1.0))
-    if np.count_nonzero(inner) >= params.min_pixels:
-        keep = inner
-        n = int(np.count_nonzero(keep))
-    range_hat = mean(rc[keep])
-    occluder = None
-    if depth_m is not None:
-        occluder = occluder_direction(u, v, radius_px, depth_m, range_hat, float(n_c[2]), intr.fx, params)
-    factor = 1.0
-    if variance_factor is not None and params.temporal_variance:
-        factor = mean(variance_factor[ys[keep], xs[keep]])
-    dr_dd = range_hat * range_hat * float(n_c[2]) / fb
-    corr = _correlation_sum(xs[keep], ys[keep], params.disparity_corr_px)
-    var_mean_d = params.pixel_disparity_variance() * factor * corr / n**2
+    inner = keep & ((sin_a2 <= (sin_disc * sin_disc)[seg]) | (d_px <= 1.0))
+    n_inner = np.bincount(seg[inner], minlength=nw)
+    use_inner = n_inner >= params.min_pixels
+    keep = np.where(use_inner[seg], inner, keep)
+    n = np.where(use_inner, n_inner, n)
+    good = n >= params.min_pixels
+    ks, sk = np.flatnonzero(keep), seg[keep]
+    nn_ = np.maximum(n, 1)
+    range_hat = np.bincount(sk, rc[ks], minlength=nw) / nn_
+    factor = np.ones(nw)
+    if params.temporal_variance and any(w.variance_factor is not None for w in wins):
+        vf = np.concatenate(
+            [
+                np.ones(w.disparity.size, np.float32) if w.variance_factor is None else w.variance_factor.reshape(-1)
+                for w in wins
+            ]
+        )
+        factor = np.bincount(sk, vf[idx[ks]].astype(float), minlength=nw) / nn_
+    ray_z = n_c[:, 2]
+    dr_dd = range_hat * range_hat * ray_z / fb
+    bounds = np.cumsum(n)[:-1]
+    corr = np.array(
+        [
+            _correlation_sum(x, y, params.disparity_corr_px) if good[j] else 1.0
+            for j, (x, y) in enumerate(zip(np.split(xs[ks], bounds), np.split(ys[ks], bounds), strict=True))
+        ]
+    )
+    var_mean_d = params.pixel_disparity_variance() * factor * corr / nn_.astype(float) ** 2
     var_d = var_mean_d + params.node_disparity_sigma_px**2 + offset_var
-    gx, gy = _centre_ray_gradient(s_i[keep], cos_a[keep], du[keep], dv[keep], d_px[keep], r)
-    f2 = intr.fx * intr.fx
-    var_r = dr_dd**2 * var_d + params.radius_sigma**2 + (gx * gx + gy * gy) * centre_var_px / f2
-    position = n_c * range_hat
-    var_lat = range_hat * range_hat * centre_var_px / f2
-    nn = np.outer(n_c, n_c)
-    cov = var_r * nn + var_lat * (np.eye(3) - nn)
-    if occluder is not None:
-        # The visible part's centroid lies off the ball's centre, away from the occluder, by up to
-        # about the disc's radius (a sliver left): half the radius as the sigma along that direction.
-        ou, ov, radius_exp = occluder
-        var_o = (0.5 * radius_exp) ** 2 / f2
-        if ou == 0.0 and ov == 0.0:
-            cov = cov + ((gx * gx + gy * gy) * var_o) * nn + (range_hat * range_hat * var_o) * (np.eye(3) - nn)
-        else:
-            g = gx * ou + gy * ov
-            lateral = np.array([ou, ov, 0.0]) - n_c * (n_c[0] * ou + n_c[1] * ov)
-            lateral /= np.linalg.norm(lateral)
-            cov = cov + (g * g * var_o) * nn + (range_hat * range_hat * var_o) * np.outer(lateral, lateral)
-    return NodeMeasurement(float(u), float(v), position, cov, n)
+    gx, gy = _centre_ray_gradients(s_i[ks], cos_a[ks], du[ks], dv[ks], d_px[ks], sk, nn_, r)
+    var_r = dr_dd**2 * var_d + params.radius_sigma**2 + (gx * gx + gy * gy) * cvar / f2
+    var_lat = range_hat * range_hat * cvar / f2
+    nn = n_c[:, :, None] * n_c[:, None, :]
+    cov = var_r[:, None, None] * nn + var_lat[:, None, None] * (np.eye(3) - nn)
+    position = n_c * range_hat[:, None]
+    for j in np.flatnonzero(good):
+        w, c = wins[j], cov[j]
+        if depth_m is not None:
+            occluder = occluder_direction(w.u, w.v, w.radius_px, depth_m, range_hat[j], ray_z[j], intr.fx, params)
+            if occluder is not None:
+                c = c + _occluder_covariance(occluder, n_c[j], nn[j], float(range_hat[j]), gx[j], gy[j], f2)
+        out[live[j]] = NodeMeasurement(float(w.u), float(w.v), position[j], c, int(n[j]))
+    return out
 
 
-def _centre_ray_gradient(
-    s: np.ndarray, cos_a: np.ndarray, du: np.ndarray, dv: np.ndarray, d_px: np.ndarray, r: float
-) -> tuple[float, float]:
-    """Derivative of the range estimate by the centre ray's angle along the image axes (m/rad).
+def _occluder_covariance(
+    occluder: tuple[float, float, float],
+    n_c: np.ndarray,
+    nn: np.ndarray,
+    range_m: float,
+    gx: float,
+    gy: float,
+    f2: float,
+) -> np.ndarray:
+    """Covariance added by a surface that hides part of the ball: the visible part's centroid lies
+    off the ball's centre, away from the occluder, by up to about the disc's radius (a sliver left),
+    so half the radius is the sigma along that direction."""
+    ou, ov, radius_exp = occluder
+    var_o = (0.5 * radius_exp) ** 2 / f2
+    if ou == 0.0 and ov == 0.0:
+        return ((gx * gx + gy * gy) * var_o) * nn + (range_m * range_m * var_o) * (np.eye(3) - nn)
+    g = gx * ou + gy * ov
+    lateral = np.array([ou, ov, 0.0]) - n_c * (n_c[0] * ou + n_c[1] * ov)
+    lateral /= np.linalg.norm(lateral)
+    return (g * g * var_o) * nn + (range_m * range_m * var_o) * np.outer(lateral, lateral)
+
+
+def _centre_ray_gradients(
+    s: np.ndarray,
+    cos_a: np.ndarray,
+    du: np.ndarray,
+    dv: np.ndarray,
+    d_px: np.ndarray,
+    seg: np.ndarray,
+    n: np.ndarray,
+    r: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Derivative of each ball's range estimate by the centre ray's angle along the image axes (m/rad).
 
     Each pixel's centre estimate moves with the angle a between its ray and the centre's,
     d rc / d a = -s sin a (1 + s cos a / sqrt(r^2 - s^2 sin^2 a)); a centre error shifts every
     pixel's angle along its direction from the centre, so pixels all round the disc cancel and
-    pixels on one side (a limb, a half-hidden ball) add up.
+    pixels on one side (a limb, a half-hidden ball) add up. seg: each pixel's ball, n: pixels per ball.
     """
     sin_a = np.sqrt(np.maximum(1.0 - cos_a * cos_a, 0.0))
     root = np.sqrt(np.maximum(r * r - (s * sin_a) ** 2, (0.05 * r) ** 2))
     slope = -s * sin_a * (1.0 + s * cos_a / root)
     inv = 1.0 / np.maximum(d_px, 1e-6)
-    return mean(slope * du * inv), mean(slope * dv * inv)
+    m = len(n)
+    return np.bincount(seg, slope * du * inv, minlength=m) / n, np.bincount(seg, slope * dv * inv, minlength=m) / n
 
 
 OCCLUDER_REACH_PX = 0.5
@@ -342,16 +434,17 @@ def unit_rays(intr: CameraIntrinsics) -> np.ndarray:
     return rays
 
 
-def _unit_ray(u: float, v: float, intr: CameraIntrinsics) -> np.ndarray:
-    """Unit ray through sub-pixel (u, v), bilinear in the cached per-pixel rays."""
+def _unit_rays_at(u: np.ndarray, v: np.ndarray, intr: CameraIntrinsics) -> np.ndarray:
+    """Unit rays (n, 3) through sub-pixel points (u, v), bilinear in the cached per-pixel rays."""
     rays = unit_rays(intr)
     h, w = rays.shape[:2]
-    u0, v0 = min(max(int(u), 0), w - 2), min(max(int(v), 0), h - 2)
-    fu, fv = u - u0, v - v0
-    top = (1 - fu) * rays[v0, u0] + fu * rays[v0, u0 + 1]
-    bot = (1 - fu) * rays[v0 + 1, u0] + fu * rays[v0 + 1, u0 + 1]
+    iu = np.clip(u.astype(int), 0, w - 2)
+    iv = np.clip(v.astype(int), 0, h - 2)
+    fu, fv = (u - iu)[:, None], (v - iv)[:, None]
+    top = (1 - fu) * rays[iv, iu] + fu * rays[iv, iu + 1]
+    bot = (1 - fu) * rays[iv + 1, iu] + fu * rays[iv + 1, iu + 1]
     n = (1 - fv) * top + fv * bot
-    return n / np.linalg.norm(n)
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
 EXACT_CORRELATION_MAX = 64
@@ -378,25 +471,52 @@ MIN_VISIBLE_RADIUS = 0.5
 depth nearer than a ball of the detected size could be is something in front of it."""
 
 
-def _front_cluster(zc: np.ndarray, r: float, params: RangingParams, fx: float, min_range: float) -> np.ndarray:
-    """Mask of the centre-depth samples of the nearest surface: split at gaps wider than the ball or the noise.
+def _front_clusters(
+    rc: np.ndarray,
+    seg: np.ndarray,
+    count: np.ndarray,
+    nw: int,
+    r: float,
+    params: RangingParams,
+    fx: float,
+    min_range: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each ball's samples of its nearest surface: split at gaps wider than the ball or the noise.
 
-    A window around a ball also catches the wall behind it; those samples sit a depth
-    discontinuity further away, so the ball is the nearest cluster holding a fair share of pixels
-    whose range fits the detection's size (beyond min_range: a pipe or a person in front of a
-    half-hidden ball is nearer than that).
+    rc: centre-range samples, seg: their ball (0..nw-1), count: samples per ball. A window around a
+    ball also catches the wall behind it; those samples sit a depth discontinuity further away, so
+    the ball is the nearest cluster holding a fair share of its pixels whose range fits the
+    detection's size (beyond min_range: a pipe or a person in front of a half-hidden ball is nearer
+    than that). Returns the mask of the chosen clusters' samples, and per ball their upper median and
+    the 1.4826-scaled upper median of the absolute deviations from it (0 for a ball without one).
     """
-    order = np.argsort(zc, kind="stable")
-    srt = zc[order]
+    front = np.zeros(rc.size, bool)
+    med, mad = np.zeros(nw), np.zeros(nw)
+    if rc.size == 0:
+        return front, med, mad
+    order = np.lexsort((rc, seg))
+    srt, sseg = rc[order], seg[order]
     gap = np.maximum(2.0 * r, 3.0 * stereo_depth_sigma(srt[:-1], fx, params))
-    bounds = np.concatenate(([0], np.flatnonzero(np.diff(srt) > gap) + 1, [srt.size]))
-    need = max(params.min_pixels, int(0.15 * srt.size))
-    mask = np.zeros(zc.size, bool)
-    for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
-        if hi - lo >= need and srt[hi - 1] >= min_range:
-            mask[order[lo:hi]] = True
-            break
-    return mask
+    brk = (np.diff(srt) > gap) | (sseg[1:] != sseg[:-1])
+    cid = np.concatenate(([0], np.cumsum(brk)))
+    starts = np.concatenate(([0], np.flatnonzero(brk) + 1))
+    ends = np.concatenate((starts[1:], [srt.size]))
+    cseg = sseg[starts]
+    need = np.maximum(params.min_pixels, (0.15 * count).astype(int))
+    fit = np.flatnonzero((ends - starts >= need[cseg]) & (srt[ends - 1] >= min_range[cseg]))
+    balls, first = np.unique(cseg[fit], return_index=True)
+    chosen = fit[first]
+    if chosen.size == 0:
+        return front, med, mad
+    lo, size = starts[chosen], ends[chosen] - starts[chosen]
+    med[balls] = srt[lo + size // 2]
+    pos = np.flatnonzero(np.isin(cid, chosen))
+    front[order[pos]] = True
+    dev = np.abs(srt[pos] - med[sseg[pos]])
+    dev = dev[np.lexsort((dev, sseg[pos]))]
+    at = np.concatenate(([0], np.cumsum(size)[:-1]))
+    mad[balls] = 1.4826 * dev[at + size // 2]
+    return front, med, mad
 
 
 def measure_nodes(
@@ -603,22 +723,21 @@ class NodeRanger:
         off, off_var = (self.offset.value, self.offset.variance) if p.estimate_offset else (0.0, 0.0)
         kw = {"offset_px": off, "offset_var": off_var}
         if p.denoise_mode == "raw":
-            return [measure_node_offset(u, v, r, depth_m, intr, p, off, off_var) for u, v, r in dets]
+            return measure_windows(
+                [_raw_window(u, v, r, depth_m, intr, p) for u, v, r in dets], intr, p, depth_m=depth_m, **kw
+            )
         if p.denoise_mode == "full_frame":
             fr = self._chain.process(depth_m)
             self.last_frame = fr
             usable = np.isfinite(depth_m) & (depth_m > 0)
-            out = []
+            wins = []
             for u, v, r in dets:
-                win = ball_window(u, v, r, depth_m.shape, p.window_scale)
-                u0, v0 = win[1].start, win[0].start
-                out.append(
-                    measure_window(
-                        u, v, r, fr.disparity[win], u0, v0, intr, p,
-                        usable=usable[win], variance_factor=fr.variance_factor[win], depth_m=depth_m, **kw,
-                    )
+                rows, cols = ball_window(u, v, r, depth_m.shape, p.window_scale)
+                wins.append(
+                    BallWindow(u, v, r, fr.disparity[rows, cols], cols.start, rows.start, usable[rows, cols],
+                               fr.variance_factor[rows, cols])
                 )  # fmt: skip
-            return out
+            return measure_windows(wins, intr, p, depth_m=depth_m, **kw)
         last, velocity = self._last_points, self._velocity
 
         def shift(track: int) -> float:
@@ -631,19 +750,20 @@ class NodeRanger:
                 moved = camera_motion.apply(moved)
             return fb / moved[2] - fb / q[2] if moved[2] > 0 and q[2] > 0 else 0.0
 
-        out = []
         self._last_points, self._track_of, self._velocity = {}, {}, {}
-        for (u, v, r), win in zip(dets, self._nodes.process(dets, depth_m, shift), strict=True):
-            if win is None:
-                out.append(None)
-                continue
-            m = measure_window(
-                u, v, r, win.disparity, win.u0, win.v0, intr, p,
-                usable=win.valid_raw, variance_factor=win.variance_factor, depth_m=depth_m, **kw,
-            )  # fmt: skip
+        nodes = self._nodes.process(dets, depth_m, shift)
+        wins = [
+            None if w is None else BallWindow(u, v, r, w.disparity, w.u0, w.v0, w.valid_raw, w.variance_factor)
+            for (u, v, r), w in zip(dets, nodes, strict=True)
+        ]
+        live = [w for w in wins if w is not None]
+        measured = iter(measure_windows(live, intr, p, depth_m=depth_m, **kw))
+        out = []
+        for w, node in zip(wins, nodes, strict=True):
+            m = None if w is None else next(measured)
             if m is not None:
-                self._last_points[win.track] = m.position
-                self._track_of[id(m)] = win.track
+                self._last_points[node.track] = m.position
+                self._track_of[id(m)] = node.track
             out.append(m)
         return out
 
@@ -669,12 +789,17 @@ def measure_node_offset(
     offset_var: float,
 ) -> NodeMeasurement | None:
     """:func:`measure_node` with a disparity offset removed."""
-    win = ball_window(u, v, radius_px, depth_m.shape, params.window_scale)
-    disp = depth_to_disparity(depth_m[win], intr.fx * params.baseline)
-    return measure_window(
-        u, v, radius_px, disp, win[1].start, win[0].start, intr, params,
-        offset_px=offset_px, offset_var=offset_var, depth_m=depth_m,
-    )  # fmt: skip
+    win = _raw_window(u, v, radius_px, depth_m, intr, params)
+    return measure_windows([win], intr, params, offset_px=offset_px, offset_var=offset_var, depth_m=depth_m)[0]
+
+
+def _raw_window(
+    u: float, v: float, radius_px: float, depth_m: np.ndarray, intr: CameraIntrinsics, params: RangingParams
+) -> BallWindow:
+    """The undenoised disparity window of a detection."""
+    rows, cols = ball_window(u, v, radius_px, depth_m.shape, params.window_scale)
+    disp = depth_to_disparity(depth_m[rows, cols], intr.fx * params.baseline)
+    return BallWindow(u, v, radius_px, disp, cols.start, rows.start)
 
 
 def ball_window(u: float, v: float, radius_px: float, shape: tuple[int, ...], scale: float = 1.0) -> tuple[slice, ...]:
