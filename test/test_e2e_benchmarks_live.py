@@ -21,6 +21,8 @@ def test_soak_measures_latency_rate_cpu_and_memory(tmp_path) -> None:
     assert r["frames_sent"] >= 90, r
     assert r["frames_ranged"] > 0.5 * r["frames_sent"], (r, logs)
     assert r["poses"] > 0 and 0.0 < r["latency_p50_ms"] <= r["latency_p99_ms"], (r, logs)
+    # published before it arrives, and after its image was stamped
+    assert 0.0 < r["publication_latency_p50_ms"] < r["latency_p50_ms"], r
     assert set(r["cpu_percent"]) == {"detector_node", "ranging_node", "pose_solver_node", "frame feeder", "collector"}
     assert all(v > 0 for v in r["cpu_percent"].values()), r["cpu_percent"]
     assert all(math.isfinite(v) for v in r["memory_growth_pct"].values())

@@ -467,6 +467,7 @@ def soak(
     pose_lat = np.array([(a - s) * 1e-6 for s, a in poses if s in in_window])
     dur = (hi - lo) * 1e-9
     lat = _percentiles(pose_lat)
+    pub = _percentiles(np.array([(a - s) * 1e-6 for s, a in published if s in in_window]))
     stage_ms = {}
     if stages:
         stages_in = (("detections", detected), ("ranges", ranged), ("pose", poses), ("pose_published", published))
@@ -486,6 +487,8 @@ def soak(
         "latency_p50_ms": lat["p50_ms"],
         "latency_p99_ms": lat["p99_ms"],
         "latency_max_ms": lat["max_ms"],
+        "publication_latency_p50_ms": pub["p50_ms"],
+        "publication_latency_p99_ms": pub["p99_ms"],
         "cpu_percent": cpu,
         "processing_median_ms": {
             n.split(":")[0]: float(v[PROC]) for n, v in status.items() if PROC in v and n.split(":")[0] in pipe.procs
@@ -504,7 +507,17 @@ def run(transport_s: float = 10.0, soak_s: float = 600.0) -> dict:
     results = {"transport_848x480_30hz": transport(transport_s), "soak_e2e_30hz": soak(soak_s)}
     s = results["soak_e2e_30hz"]
     growth = max(s["memory_growth_pct"][n] for n in s["memory_growth_pct"] if n != "collector")
+    # The latency is to the pose's publication (the pose writer's DDS source timestamp); to
+    # its arrival in a subscriber is what a consumer sees, one more hop and that process's dispatch.
     results["targets"] = {
+        "publication_latency_p50_ms": {
+            "target": TARGETS["latency_p50_ms"],
+            "measured": s["publication_latency_p50_ms"],
+        },
+        "publication_latency_p99_ms": {
+            "target": TARGETS["latency_p99_ms"],
+            "measured": s["publication_latency_p99_ms"],
+        },
         "latency_p50_ms": {"target": TARGETS["latency_p50_ms"], "measured": s["latency_p50_ms"]},
         "latency_p99_ms": {"target": TARGETS["latency_p99_ms"], "measured": s["latency_p99_ms"]},
         "dropped_fraction": {"target": TARGETS["dropped_fraction"], "measured": s["dropped_fraction"]},
@@ -535,7 +548,8 @@ def markdown(results: dict) -> list[str]:
         "",
         f"Soak: detector, ranging and pose solver as processes, fed {s['sent_rate_hz']:.1f} frames/s of",
         f"pre-rendered 848x480 frames for {s['duration_s']:.0f} s; latency from the image stamp to the pose's",
-        "arrival in a subscriber. The robot stands at its dock in these frames (looped without a jump);",
+        "publication (`publication_latency_*`, the pose writer's DDS source timestamp) and to its arrival",
+        "in a subscriber (`latency_*`). The robot stands at its dock in these frames (looped without a jump);",
         f"load average {s['load_average_1min'][0]:.1f} at the start, {s['load_average_1min'][1]:.1f} at the end",
         f"on {os.cpu_count()} cores shared with other work.",
         "",
