@@ -15,8 +15,6 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from minebl_ros.core.arrays import mean, median
-
 
 class DetectionError(ValueError):
     """The image or the parameters given to the detector are unusable."""
@@ -130,11 +128,7 @@ def detect_nodes(rgb: np.ndarray, params: ClassicalParams = ClassicalParams()) -
     cand = 1 + np.flatnonzero((areas >= params.min_area) & (areas <= params.max_area))
     if len(cand) > params.max_components:
         cand = cand[np.argsort(-stats[cand, cv2.CC_STAT_AREA], kind="stable")[: params.max_components]]
-    out = []
-    for lab in cand:
-        det = _examine(grey, labels, int(lab), stats[lab], thr, params)
-        if det is not None and det.score >= params.min_score:
-            out.append(det)
+    out = [d for d in _examine_all(grey, labels, cand, stats, thr, params) if d.score >= params.min_score]
     out.sort(key=lambda d: (-d.score, d.v, d.u))
     return out
 
@@ -162,76 +156,112 @@ def _components(mask: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
     return n, labels, stats
 
 
-def _examine(
-    grey: np.ndarray,
-    labels: np.ndarray,
-    lab: int,
-    stat: np.ndarray,
-    thr: float,
-    params: ClassicalParams,
-) -> Detection | None:
-    """Shape and contrast tests of one component; its refined detection or None."""
-    x, y, w, h, area = (int(v) for v in stat[:5])
-    aspect = max(w, h) / min(w, h)
-    fill = area / float(w * h)
-    if aspect > params.max_aspect or fill < params.min_fill:
-        return None
-    r_est = math.sqrt(area / math.pi)
+def _examine_all(
+    grey: np.ndarray, labels: np.ndarray, cand: np.ndarray, stats: np.ndarray, thr: float, params: ClassicalParams
+) -> list[Detection]:
+    """Shape and contrast tests of the candidate components, and the refined detections of those that
+    pass: each component's crop (its box plus the ring's margin) laid end to end with the others and
+    tested at once (a frame's dozen small blobs: numpy's per-call cost, not the pixels, was the time).
+
+    Per blob: bounding-box aspect and fill; from shape_min_area up, second-moment elongation and the
+    fill of the moment ellipse; then a ring round it must be dark (few pixels above the threshold)
+    and its median background the blob's mean exceeds by min_contrast. The centre is the
+    background-subtracted intensity-weighted centroid inside the ring, the radius that of a disc of
+    the blob's flux at its peak (the mean of its brightest quarter).
+    """
+    x, y, w, h, area = (stats[cand, i].astype(int) for i in range(5))
+    aspect = np.maximum(w, h) / np.minimum(w, h)
+    fill = area / (w * h).astype(float)
+    ok = (aspect <= params.max_aspect) & (fill >= params.min_fill)
+    cand, x, y, w, h, area, fill = (a[ok] for a in (cand, x, y, w, h, area, fill))
+    nb = cand.size
+    if nb == 0:
+        return []
     margin = int(math.ceil(params.ring_gap_px + params.ring_width_px)) + 1
     hh, ww = grey.shape
-    x0, y0 = max(x - margin, 0), max(y - margin, 0)
-    x1, y1 = min(x + w + margin, ww), min(y + h + margin, hh)
-    g = grey[y0:y1, x0:x1].astype(np.float32)
-    lab_crop = labels[y0:y1, x0:x1]
-    own = lab_crop == lab
-
-    ys, xs = np.nonzero(own)
-    mx, my = mean(xs), mean(ys)
-    elong = 1.0
-    if area >= params.shape_min_area:
-        dx, dy = xs - mx, ys - my
-        cxx, cyy, cxy = mean(dx * dx), mean(dy * dy), mean(dx * dy)
-        tr, det = cxx + cyy, cxx * cyy - cxy * cxy
-        disc = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
-        l1, l2 = tr / 2.0 + disc, tr / 2.0 - disc
-        if l2 <= 0.0:
-            return None
-        elong = math.sqrt(l1 / l2)
-        ell_fill = area / (4.0 * math.pi * math.sqrt(det))  # 1 for a filled ellipse
-        lo, hi = params.ellipse_fill_range
-        if elong > params.max_elongation or not lo <= ell_fill <= hi:
-            return None
-        if area >= params.max_fill_min_area and fill > params.max_fill:
-            return None
-
-    gy = np.arange(y1 - y0)[:, None]  # broadcast (an mgrid's two full arrays cost more than the arithmetic)
-    gx = np.arange(x1 - x0)[None, :]
-    dist = np.hypot(gx - mx, gy - my)
-    r_in = r_est + params.ring_gap_px
-    ring = (dist >= r_in) & (dist < r_in + params.ring_width_px) & ~own
-    if np.count_nonzero(ring) < 4:
-        return None
-    ring_vals = g[ring]
-    if mean(ring_vals > thr) > params.max_ring_bright_fraction:
-        return None
-    bg = median(ring_vals)
+    x0, y0 = np.maximum(x - margin, 0), np.maximum(y - margin, 0)
+    x1, y1 = np.minimum(x + w + margin, ww), np.minimum(y + h + margin, hh)
+    cw, size = x1 - x0, (x1 - x0) * (y1 - y0)
+    crops = [(slice(a, b), slice(c, d)) for a, b, c, d in zip(y0, y1, x0, x1, strict=True)]
+    g = np.concatenate([grey[c].reshape(-1) for c in crops]).astype(np.float32)
+    lab = np.concatenate([labels[c].reshape(-1) for c in crops])
+    seg = np.repeat(np.arange(nb), size)
+    local = np.arange(seg.size) - np.repeat(np.cumsum(size) - size, size)
+    gy, gx = local // cw[seg], local % cw[seg]
+    own = lab == cand[seg]
+    so = seg[own]
+    area_f = area.astype(float)
+    mx = np.bincount(so, gx[own], minlength=nb) / area_f
+    my = np.bincount(so, gy[own], minlength=nb) / area_f
+    # Moment shape tests (tiny blobs are blocky: only from shape_min_area up).
+    dx, dy = gx[own] - mx[so], gy[own] - my[so]
+    cxx = np.bincount(so, dx * dx, minlength=nb) / area_f
+    cyy = np.bincount(so, dy * dy, minlength=nb) / area_f
+    cxy = np.bincount(so, dx * dy, minlength=nb) / area_f
+    tr, det = cxx + cyy, cxx * cyy - cxy * cxy
+    disc = np.sqrt(np.maximum(tr * tr / 4.0 - det, 0.0))
+    l1, l2 = tr / 2.0 + disc, tr / 2.0 - disc
+    shaped = area >= params.shape_min_area
+    with np.errstate(divide="ignore", invalid="ignore"):
+        elong = np.where(shaped, np.sqrt(l1 / l2), 1.0)
+        ell_fill = area / (4.0 * math.pi * np.sqrt(det))  # 1 for a filled ellipse
+    lo, hi = params.ellipse_fill_range
+    bad_shape = shaped & (
+        (l2 <= 0.0)
+        | (elong > params.max_elongation)
+        | ~((ell_fill >= lo) & (ell_fill <= hi))
+        | ((area >= params.max_fill_min_area) & (fill > params.max_fill))
+    )
+    # The ring round the blob: dark, and the background its contrast is measured against.
+    dist = np.hypot(gx - mx[seg], gy - my[seg])
+    r_in = np.sqrt(area / math.pi) + params.ring_gap_px
+    ring = (dist >= r_in[seg]) & (dist < (r_in + params.ring_width_px)[seg]) & ~own
+    sr, ring_vals = seg[ring], g[ring]
+    n_ring = np.bincount(sr, minlength=nb)
+    bright = np.bincount(sr, ring_vals > thr, minlength=nb) / np.maximum(n_ring, 1)
+    bg = _segment_medians(ring_vals, sr, n_ring)
     vals = g[own]
-    contrast = mean(vals) - bg
-    if contrast < params.min_contrast:
-        return None
+    contrast = np.bincount(so, vals, minlength=nb) / area_f - bg
+    others = (lab != 0) & ~own
+    weights = np.where((dist < r_in[seg]) & ~others, np.maximum(g - bg[seg], 0.0), 0.0)
+    total = np.bincount(seg, weights, minlength=nb)
+    passed = (
+        ~bad_shape
+        & (n_ring >= 4)
+        & (bright <= params.max_ring_bright_fraction)
+        & (contrast >= params.min_contrast)
+        & (total > 0.0)
+    )
+    if not passed.any():
+        return []
+    safe = np.where(total > 0.0, total, 1.0)
+    u = x0 + np.bincount(seg, weights * gx, minlength=nb) / safe
+    v = y0 + np.bincount(seg, weights * gy, minlength=nb) / safe
+    k = np.maximum(1, area // 4)
+    peak = _segment_top_means(vals, so, area, k) - bg
+    radius = np.sqrt(total / np.maximum(peak, 1.0) / math.pi)
+    roundness = np.minimum(fill / (math.pi / 4.0), 1.0) / elong
+    score = np.minimum(contrast / 128.0, 1.0) * roundness
+    return [Detection(float(u[j]), float(v[j]), float(radius[j]), float(score[j])) for j in np.flatnonzero(passed)]
 
-    # Background-subtracted intensity-weighted centroid over the blob and its soft edge.
-    others = (lab_crop != 0) & ~own
-    weights = np.where((dist < r_in) & ~others, np.maximum(g - bg, 0.0), 0.0)
-    total = float(weights.sum())
-    if total <= 0.0:
-        return None
-    u = x0 + float((weights * gx).sum()) / total
-    v = y0 + float((weights * gy).sum()) / total
-    k = max(1, area // 4)
-    peak = mean(np.partition(vals, len(vals) - k)[-k:]) - bg
-    radius = math.sqrt(total / max(peak, 1.0) / math.pi)
 
-    roundness = min(fill / (math.pi / 4.0), 1.0) / elong
-    score = min(contrast / 128.0, 1.0) * roundness
-    return Detection(u, v, radius, float(score))
+def _segment_medians(x: np.ndarray, seg: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """np.median of x over each segment (0 for an empty one)."""
+    s = x[np.lexsort((x, seg))].astype(float)
+    start = np.cumsum(counts) - counts
+    out = np.zeros(counts.size)
+    have = counts > 0
+    c, st = counts[have], start[have]
+    hi = s[st + c // 2]
+    lo = s[st + (c - 1) // 2]
+    out[have] = 0.5 * (lo + hi)
+    return out
+
+
+def _segment_top_means(x: np.ndarray, seg: np.ndarray, counts: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Mean of the k[j] largest values of x over each segment j (counts[j] >= k[j] >= 1)."""
+    order = np.lexsort((-x, seg))
+    start = np.cumsum(counts) - counts
+    rank = np.arange(x.size) - np.repeat(start, counts)
+    top = rank < np.repeat(k, counts)
+    return np.bincount(seg[order][top], x[order][top].astype(float), minlength=counts.size) / k
