@@ -17,6 +17,7 @@ import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import CameraInfo, Image
 from simdata import bundled_anchors, default_simulator
 from std_msgs.msg import Header
@@ -77,8 +78,8 @@ class RangingRig:
 
     def send(self, det=None, depth=None, info=None) -> None:
         n = self.node
-        if depth is not None:
-            n._on_depth(depth)
+        if depth is not None:  # as its raw subscription receives it
+            n._on_serialized_depth(serialize_message(depth))
         if info is not None:
             n._on_info(info)
         if det is not None:
@@ -448,13 +449,31 @@ def test_detector_bad_image_refused_by_name_and_recovers(ros, detector, case) ->
     node, got = detector
     bad, key, text = DETECTOR_CASES[case]
     bad.header = header(T0)
-    node._on_image(bad)
+    node._on_serialized_image(serialize_message(bad))  # as its raw subscription receives it
     assert key in node.health.faults
     assert any(f"[{key}," in m and text in m for m in node.health.logged), list(node.health.logged)
     good = _color(T0 + PERIOD)
-    node._on_image(good)
+    node._on_serialized_image(serialize_message(good))
     assert ros.spin_until(lambda: bool(got))
     assert got[0].header.stamp == good.header.stamp and len(got[0].detections) >= 4
+
+
+def test_undecodable_image_bytes_are_refused_and_the_nodes_recover(ros, rig, detector) -> None:
+    """Bytes that are no Image (a raw publisher's garbage, a truncated sample) on either camera topic."""
+    node, got = detector
+    good = serialize_message(_color(T0))
+    for junk in (b"", b"\x00\x01\x00\x00" + b"\xff" * 40, good[: len(good) // 2]):
+        node._on_serialized_image(junk)
+        assert "bad_image" in node.health.faults
+        assert any("cannot be decoded" in m for m in node.health.logged), list(node.health.logged)
+        rig.node._on_serialized_depth(junk)
+        assert "bad_frame" in rig.node.health.faults
+    node._on_serialized_image(good)
+    assert ros.spin_until(lambda: bool(got))
+    assert got[0].header.stamp == header(T0).stamp and len(got) == 1
+    before = len(rig.got)
+    stamp = rig.good()
+    rig.next_ranges(stamp, before)
 
 
 def test_detector_accepts_bgr8_and_mono8(ros, detector) -> None:

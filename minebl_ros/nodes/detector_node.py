@@ -21,7 +21,7 @@ from minebl_ros.core.detection.classical import ClassicalParams, detect_nodes
 from minebl_ros.core.detection.onnx_detector import OnnxDetector, OnnxParams
 from minebl_ros.ros import diagnostics as diag
 from minebl_ros.ros import inputs, qos
-from minebl_ros.ros.convert import ConversionError, detections_msg
+from minebl_ros.ros.convert import ConversionError, RawImage, detections_msg, image_from_cdr
 from minebl_ros.ros.params import ParamBinding, ParamSpec
 from minebl_ros.ros.runtime import spin_node
 
@@ -121,10 +121,22 @@ class DetectorNode(Node):
         if cfg.input_stream != self._stream:
             if self._sub is not None:
                 self.destroy_subscription(self._sub)
-            self._sub = self.create_subscription(Image, STREAMS[cfg.input_stream], self._on_image, qos.SENSOR)
+            # Raw: the image is decoded by image_from_cdr, off rclpy's slower message conversion.
+            self._sub = self.create_subscription(
+                Image, STREAMS[cfg.input_stream], self._on_serialized_image, qos.SENSOR, raw=True
+            )
             self._stream = cfg.input_stream
 
-    def _on_image(self, msg: Image) -> None:
+    def _on_serialized_image(self, data: bytes) -> None:
+        try:
+            msg = image_from_cdr(data)
+        except ConversionError as exc:
+            self.health.input("image")
+            self.health.fault("bad_image", f"{self._params.snapshot.input_stream} image rejected: {exc}")
+            return
+        self._on_image(msg)
+
+    def _on_image(self, msg: Image | RawImage) -> None:
         t0 = time.perf_counter()
         self.health.input("image")
         cfg = self._params.snapshot

@@ -34,8 +34,10 @@ from minebl_ros.ros import diagnostics as diag
 from minebl_ros.ros import inputs, qos
 from minebl_ros.ros.convert import (
     ConversionError,
+    RawImage,
     anchor_map_from_msg,
     detections_to_numpy,
+    image_from_cdr,
     numpy_to_image,
     pose_to_transform,
     range_array_msg,
@@ -148,12 +150,12 @@ class RangingConfig:
 class _Depth(NamedTuple):
     """A depth message and its conversion to metres (or why it was refused, raised when it is paired)."""
 
-    msg: Image
+    msg: Image | RawImage
     depth_m: np.ndarray | None
     error: ValueError | None
 
     @classmethod
-    def convert(cls, msg: Image) -> _Depth:
+    def convert(cls, msg: Image | RawImage) -> _Depth:
         try:
             return cls(msg, inputs.depth_to_m(msg), None)
         except ValueError as exc:  # InputError or ConversionError: reported with the frame it belongs to
@@ -179,7 +181,7 @@ class RangingNode(Node):
         self._pub_denoised = self.create_publisher(Image, "/minebl/depth/denoised", qos.SENSOR)
         self.create_subscription(NodeDetectionArray, "/minebl/detections", self._on_det, qos.RELIABLE)
         depth_ns = "/camera/camera/aligned_depth_to_color"
-        self.create_subscription(Image, f"{depth_ns}/image_raw", self._on_depth, qos.SENSOR)
+        self.create_subscription(Image, f"{depth_ns}/image_raw", self._on_serialized_depth, qos.SENSOR, raw=True)
         self.create_subscription(CameraInfo, f"{depth_ns}/camera_info", self._on_info, qos.SENSOR)
         self.create_subscription(PoseWithCovarianceStamped, "/minebl/pose", self._on_pose, qos.RELIABLE)
         self.create_subscription(AnchorMap, "/minebl/anchors", self._on_anchors, qos.LATCHED)
@@ -207,7 +209,17 @@ class RangingNode(Node):
         self.health.input("det")
         self._sync.add("det", stamp_to_ns(msg.header.stamp), msg)
 
-    def _on_depth(self, msg: Image) -> None:
+    def _on_serialized_depth(self, data: bytes) -> None:
+        """Raw, decoded by image_from_cdr (a tenth of rclpy's conversion time for a depth image)."""
+        try:
+            msg = image_from_cdr(data)
+        except ConversionError as exc:
+            self.health.input("depth")
+            self.health.fault("bad_frame", f"depth image rejected: {exc}")
+            return
+        self._on_depth(msg)
+
+    def _on_depth(self, msg: Image | RawImage) -> None:
         """Converted on arrival: the depth comes before the detections of its frame (the detector is
         still at work on the colour image), so the conversion stays off the path from detections to ranges."""
         self.health.input("depth")

@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, PoseStamped, PoseWithCovarianceStamped
+from rosbags.serde import SerdeError
+from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys.store import Typestore
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
 
@@ -58,6 +63,46 @@ def image_to_depth_m(msg: Image) -> np.ndarray:
     depth = mm.astype(np.float32) * np.float32(0.001)
     depth[mm == 0] = np.nan
     return depth
+
+
+class RawImage(NamedTuple):
+    """A sensor_msgs/Image decoded from its serialized form: Image's fields, ``data`` a uint8 array."""
+
+    header: Header
+    height: int
+    width: int
+    encoding: str
+    is_bigendian: int
+    step: int
+    data: np.ndarray
+
+
+@lru_cache(maxsize=1)
+def _jazzy_types() -> Typestore:
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def image_from_cdr(data: bytes) -> RawImage:
+    """An Image from a raw subscription's CDR bytes, by rosbags' deserialiser.
+
+    For camera images on the critical path: rclpy's conversion of an 848x480 rgb8 Image into a
+    Python message took 0.77 ms here, rosbags' 0.07 ms, and the pixels come as the numpy array the
+    nodes decode anyway.
+    """
+    try:
+        m = _jazzy_types().deserialize_cdr(data, "sensor_msgs/msg/Image")
+    except SerdeError as exc:
+        raise ConversionError(f"image message cannot be decoded ({len(data)} bytes): {exc}") from exc
+    stamp = Time(sec=int(m.header.stamp.sec), nanosec=int(m.header.stamp.nanosec))
+    return RawImage(
+        Header(stamp=stamp, frame_id=m.header.frame_id),
+        int(m.height),
+        int(m.width),
+        m.encoding,
+        int(m.is_bigendian),
+        int(m.step),
+        np.asarray(m.data, dtype=np.uint8),
+    )
 
 
 def numpy_to_image(arr: np.ndarray, encoding: str, header: Header) -> Image:
