@@ -21,7 +21,7 @@ from minebl_ros.core.detection.classical import ClassicalParams, detect_nodes
 from minebl_ros.core.detection.onnx_detector import OnnxDetector, OnnxParams
 from minebl_ros.ros import diagnostics as diag
 from minebl_ros.ros import inputs, qos
-from minebl_ros.ros.convert import ConversionError, RawImage, detections_msg, image_from_cdr
+from minebl_ros.ros.convert import ConversionError, RawImage, detections_msg, handle_serialized_image
 from minebl_ros.ros.params import ParamBinding, ParamSpec
 from minebl_ros.ros.runtime import spin_node
 
@@ -128,13 +128,11 @@ class DetectorNode(Node):
             self._stream = cfg.input_stream
 
     def _on_serialized_image(self, data: bytes) -> None:
-        try:
-            msg = image_from_cdr(data)
-        except ConversionError as exc:
-            self.health.input("image")
-            self.health.fault("bad_image", f"{self._params.snapshot.input_stream} image rejected: {exc}")
-            return
-        self._on_image(msg)
+        handle_serialized_image(data, self._on_image, self._undecodable)
+
+    def _undecodable(self, exc: ConversionError) -> None:
+        self.health.input("image")
+        self.health.fault("bad_image", f"{self._params.snapshot.input_stream} image rejected: {exc}")
 
     def _on_image(self, msg: Image | RawImage) -> None:
         t0 = time.perf_counter()

@@ -37,7 +37,7 @@ from minebl_ros.ros.convert import (
     RawImage,
     anchor_map_from_msg,
     detections_to_numpy,
-    image_from_cdr,
+    handle_serialized_image,
     numpy_to_image,
     pose_to_transform,
     range_array_msg,
@@ -211,13 +211,11 @@ class RangingNode(Node):
 
     def _on_serialized_depth(self, data: bytes) -> None:
         """Raw, decoded by image_from_cdr (a tenth of rclpy's conversion time for a depth image)."""
-        try:
-            msg = image_from_cdr(data)
-        except ConversionError as exc:
-            self.health.input("depth")
-            self.health.fault("bad_frame", f"depth image rejected: {exc}")
-            return
-        self._on_depth(msg)
+        handle_serialized_image(data, self._on_depth, self._undecodable_depth)
+
+    def _undecodable_depth(self, exc: ConversionError) -> None:
+        self.health.input("depth")
+        self.health.fault("bad_frame", f"depth image rejected: {exc}")
 
     def _on_depth(self, msg: Image | RawImage) -> None:
         """Converted on arrival: the depth comes before the detections of its frame (the detector is

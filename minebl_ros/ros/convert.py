@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -103,6 +103,19 @@ def image_from_cdr(data: bytes) -> RawImage:
         int(m.step),
         np.asarray(m.data, dtype=np.uint8),
     )
+
+
+def handle_serialized_image(
+    data: bytes, handler: Callable[[RawImage], None], refuse: Callable[[ConversionError], None]
+) -> None:
+    """A raw image subscription's bytes: decoded (:func:`image_from_cdr`) and handed to ``handler``, or
+    ``refuse`` told why they are no Image."""
+    try:
+        msg = image_from_cdr(data)
+    except ConversionError as exc:
+        refuse(exc)
+        return
+    handler(msg)
 
 
 def numpy_to_image(arr: np.ndarray, encoding: str, header: Header) -> Image:
