@@ -221,11 +221,20 @@ def bench_pose_nees(frames: range | None = None) -> dict[str, dict[str, float]]:
     return out
 
 
+PHANTOM_TARGET_M = 0.5
+"""A published target fix further than this from every true target is a phantom (a lamp taken for a ball)."""
+
+
 def _calibration_row(res, amap: AnchorMap) -> dict[str, float]:
     """Pose NEES per axis and per dof, median error and identification of one offline run."""
     axis, full, err = [], [], []
     ident = {"frames_4plus": 0, "correct": 0, "wrong": 0, "none": 0}
+    fixes, phantom = 0, 0
     for r in res:
+        truth = [t.position for t in r.frame.targets]
+        for t in r.targets:
+            fixes += 1
+            phantom += not any(np.linalg.norm(t.position - q) <= PHANTOM_TARGET_M for q in truth)
         verdict = _labels_verdict(r, amap)
         if verdict is not None:
             ident["frames_4plus"] += 1
@@ -251,6 +260,8 @@ def _calibration_row(res, amap: AnchorMap) -> dict[str, float]:
         "frames_4_anchors": ident["frames_4plus"],
         "identification_correct": ident["correct"] / max(ident["frames_4plus"], 1),
         "identification_wrong_frames": ident["wrong"],
+        "target_fixes": fixes,
+        "phantom_target_share": phantom / fixes if fixes else 0.0,
     }
 
 
@@ -401,8 +412,10 @@ def _pose_nees_section(nees: dict | None) -> list[str]:
         "nees_per_dof",
         "identification_correct",
         "identification_wrong_frames",
+        "target_fixes",
+        "phantom_target_share",
     ]
-    rows = {k: {c: float(v[c]) for c in cols} for k, v in nees.items()}
+    rows = {k: {c: float(v.get(c, float("nan"))) for c in cols} for k, v in nees.items()}
     met = [k for k, v in nees.items() if v["calibrated_0.5_to_2"]]
     return [
         "## Robot-position covariance calibration and identification (in process, every frame of each scenario, 30 Hz)",
@@ -411,7 +424,8 @@ def _pose_nees_section(nees: dict | None) -> list[str]:
         "(e_i^2 / P_ii) and over the three axes (e^T P^-1 e / 3); calibrated: 0.5 to 2 (issue 6).",
         "Identification: share of the frames with four or more anchors measured (a centre within 15 cm)",
         "whose anchor labels are all the true anchors nearest the measured centres (target: 99.9 %);",
-        "wrong frames: any anchor mislabelled.",
+        "wrong frames: any anchor mislabelled. Targets: fixes published over the run, and the share of",
+        f"them more than {PHANTOM_TARGET_M:g} m from every true target (phantoms: a lamp or a glare taken for a ball).",
         f"Within 0.5 to 2: {', '.join(met) or 'none'} of {len(nees)}.",
         "",
         _table(rows, cols),
@@ -431,8 +445,9 @@ def _unseen_section(unseen: dict | None) -> list[str]:
         "identification_wrong_frames",
         "cold_start_posed",
         "cold_start_wrong_poses",
+        "phantom_target_share",
     ]
-    rows = {k: {c: float(v[c]) for c in cols} for k, v in unseen.items()}
+    rows = {k: {c: float(v.get(c, float("nan"))) for c in cols} for k, v in unseen.items()}
     return [
         "## Unseen scenes and anchor layouts (in process, 10 s at 30 Hz each)",
         "",

@@ -52,6 +52,7 @@ def test_shipped_model_on_heldout_frames(detector: OnnxDetector, heldout) -> Non
     assert found_near / near >= 0.98, res["by_lux"]
     assert found_far / far >= 0.85, res["by_lux"]
     assert res["overall"]["precision"] >= 0.93, res["overall"]
+    assert sum(res["false_detections_on"].values()) == res["overall"]["false"]
     # The infrared stream goes through the same model.
     ir = evaluate(detector.detect, heldout, "infra1")
     assert ir["frames"] >= 5
@@ -155,6 +156,18 @@ def test_latency_on_one_thread(detector: OnnxDetector, heldout) -> None:
         ts.append(time.perf_counter() - t0)
     # The target is 10 ms (make bench measures it); CI machines are shared, so only gross regressions fail.
     assert np.median(ts) < 0.03, np.median(ts)
+
+
+def test_false_detections_are_told_apart_by_what_they_lie_on() -> None:
+    from minebl_ros.benchmarks.detection import false_kind
+
+    seen = (("lamp", 100.0, 50.0, 4.0), ("strip", 300.0, 200.0, 6.0), ("dust", 500.0, 50.0, 1.0))
+    assert false_kind(Detection(101.0, 52.0, 3.0, 0.9), seen) == "lamp"
+    assert false_kind(Detection(100.0, 56.9, 2.0, 0.9), seen) == "lamp"  # within 4 + 3 px
+    assert false_kind(Detection(100.0, 57.1, 2.0, 0.9), seen) == "other"
+    assert false_kind(Detection(305.0, 203.0, 2.0, 0.9), seen) == "strip"
+    assert false_kind(Detection(500.0, 50.0, 2.0, 0.9), seen) == "other"  # not a kind that is counted
+    assert false_kind(Detection(10.0, 10.0, 2.0, 0.9), ()) == "other"
 
 
 def test_heldout_set_is_balanced_over_light_levels() -> None:

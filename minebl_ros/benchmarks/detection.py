@@ -11,12 +11,16 @@ lies within max(3 px, its radius) (one detection per truth, nearest first). A de
 when it lies on no ball at all: not within max(3 px, 1.5 radius) of any ball centre in front of
 the camera (hidden, cut by the border or past 10 m included). Precision per distance bin assigns
 false detections to the bin of the range their radius implies (fx * ball radius / radius).
+False detections are told apart by what they lie on: within the equal-area radius of a lamp, a
+safety strip or a lamp's reflection in a puddle (its mean pixel, from the simulator) plus
+max(3 px, 1.5 detection radii), else "other" (dust motes, rock texture, edges).
 Latency: wall time of one ``detect`` call per 848x480 frame (grey conversion, inference on one
 onnxruntime thread, decoding) over all held-out frames, median and 99th percentile.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -109,6 +113,19 @@ class _Tally:
         }
 
 
+FALSE_KINDS = ("lamp", "strip", "lamp_reflection", "other")
+
+
+def false_kind(det: Detection, distractors: tuple[tuple[str, float, float, float], ...]) -> str:
+    """What a false detection lies on (see the module docstring): the nearest distractor in reach, or "other"."""
+    best, kind = math.inf, "other"
+    for k, u, v, r in distractors:
+        d = math.hypot(u - det.u, v - det.v)
+        if d <= r + max(3.0, 1.5 * det.radius) and d < best:
+            best, kind = d, k
+    return kind if kind in FALSE_KINDS else "other"
+
+
 def _bin(r: float) -> str | None:
     for lo, hi in DIST_BINS:
         if lo <= r < hi or (hi == MAX_RANGE_M and r == hi):
@@ -123,6 +140,7 @@ def evaluate(detect, samples: list[Sample], stream: str = "color") -> dict:
     total = _Tally()
     times = []
     centre: dict[str, list[np.ndarray]] = {k: [] for k in by_dist}
+    false_on = dict.fromkeys(FALSE_KINDS, 0)
     for s in samples:
         img = s.grey if stream == "color" else s.infra
         if img is None:
@@ -142,6 +160,9 @@ def evaluate(detect, samples: list[Sample], stream: str = "color") -> dict:
             for t in (b, near, lux["all"], total):
                 t.truth += 1
                 t.found += int(h)
+        for det, ok in zip(dets, m.det_true, strict=True):
+            if not ok:
+                false_on[false_kind(det, s.distractors)] += 1
         for ok, r in zip(m.det_true, m.det_range, strict=True):
             key = _bin(float(r))
             near = lux["0-5" if r < 5.0 else "5-10"]
@@ -160,6 +181,7 @@ def evaluate(detect, samples: list[Sample], stream: str = "color") -> dict:
         },
         "latency_ms": {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))} if len(ms) else {},
         "centre_rms_px": {k: _axis_rms(v) for k, v in [*centre.items(), ("all", pooled)]},
+        "false_detections_on": false_on,
     }
 
 
@@ -310,6 +332,16 @@ def markdown(res: dict) -> list[str]:
         lat = t["latency_median_ms"]
         cells.append(f"{lat['value']:.2f}{'' if lat['met'] else ' (short)'}")
         md.append(f"| {name} | " + " | ".join(cells) + f" | {'yes' if all(v['met'] for v in t.values()) else 'no'} |")
+    md += [
+        "",
+        "What the false detections lie on (counts over the held-out frames; module docstring):",
+        "",
+        "| detector | " + " | ".join(FALSE_KINDS) + " | all |",
+        "|---|" + "---|" * (len(FALSE_KINDS) + 1),
+    ]
+    for name in ("onnx", "classical"):
+        on = det[name].get("false_detections_on", {})
+        md.append(f"| {name} | " + " | ".join(str(on.get(k, 0)) for k in FALSE_KINDS) + f" | {sum(on.values())} |")
     abl = det.get("ablation_without_reorganization")
     if abl is not None:
         withr = det["ablation_with_reorganization"]

@@ -45,7 +45,9 @@ class DatasetError(ValueError):
 @dataclass
 class Sample:
     """One labelled frame. positives (K, 4): u, v, radius_px, range_m of the visible balls;
-    visible_fraction (K,); others (M, 3): u, v, radius_px of every other ball in front."""
+    visible_fraction (K,); others (M, 3): u, v, radius_px of every other ball in front;
+    distractors: (kind, u, v, equal-area radius px) of the lamps, strips and lamp reflections in view
+    (for telling what false detections lie on; not kept in the training cache)."""
 
     grey: np.ndarray  # (H, W) uint8, from the colour image
     infra: np.ndarray | None  # (H, W) uint8 left infrared, aligned to colour
@@ -55,6 +57,7 @@ class Sample:
     lux: float
     base: str
     scene_seed: int
+    distractors: tuple[tuple[str, float, float, float], ...] = ()
 
 
 @cache
@@ -167,7 +170,9 @@ def render_scene(split: str, i: int, frames: int = 2) -> list[Sample]:
         f = sim.frame(int(k))
         pos, frac, others = labels_of(f, sim)
         grey = cv2.cvtColor(f.color, cv2.COLOR_RGB2GRAY)
-        out.append(Sample(grey, f.infra, pos, frac, others, float(sc.lighting.lux), d["name"].split("_")[-1], sc.seed))
+        seen = tuple((x.kind, x.u, x.v, math.sqrt(x.pixels / math.pi)) for x in f.distractors if math.isfinite(x.u))
+        base = d["name"].split("_")[-1]
+        out.append(Sample(grey, f.infra, pos, frac, others, float(sc.lighting.lux), base, sc.seed, seen))
     return out
 
 
