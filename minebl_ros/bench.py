@@ -415,7 +415,6 @@ def _pose_nees_section(nees: dict | None) -> list[str]:
         "target_fixes",
         "phantom_target_share",
     ]
-    rows = {k: {c: float(v.get(c, float("nan"))) for c in cols} for k, v in nees.items()}
     met = [k for k, v in nees.items() if v["calibrated_0.5_to_2"]]
     return [
         "## Robot-position covariance calibration and identification (in process, every frame of each scenario, 30 Hz)",
@@ -428,7 +427,7 @@ def _pose_nees_section(nees: dict | None) -> list[str]:
         f"them more than {PHANTOM_TARGET_M:g} m from every true target (phantoms: a lamp or a glare taken for a ball).",
         f"Within 0.5 to 2: {', '.join(met) or 'none'} of {len(nees)}.",
         "",
-        _table(rows, cols),
+        _table(nees, cols),
     ]
 
 
@@ -447,7 +446,6 @@ def _unseen_section(unseen: dict | None) -> list[str]:
         "cold_start_wrong_poses",
         "phantom_target_share",
     ]
-    rows = {k: {c: float(v.get(c, float("nan"))) for c in cols} for k, v in unseen.items()}
     return [
         "## Unseen scenes and anchor layouts (in process, 10 s at 30 Hz each)",
         "",
@@ -458,7 +456,7 @@ def _unseen_section(unseen: dict | None) -> list[str]:
         "1 m / 0.35 rad prior centred 0.5 m off the truth, 20 frames each: share of frames posed, and",
         "poses more than 0.2 m off (none allowed).",
         "",
-        _table(rows, cols),
+        _table(unseen, cols),
     ]
 
 

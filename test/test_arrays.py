@@ -34,3 +34,16 @@ def test_skew_is_the_cross_product_matrix_for_any_leading_shape() -> None:
     np.testing.assert_allclose(np.einsum("...ij,...j->...i", skew(v), w), np.cross(v, w), atol=1e-15)
     S = skew(v[0, 0])
     assert S.shape == (3, 3) and np.array_equal(S, -S.T)
+
+
+def test_segment_coordinates_name_each_windows_row_and_column() -> None:
+    from minebl_ros.core.arrays import segment_coordinates
+
+    wins = [np.arange(6).reshape(2, 3), np.arange(4).reshape(4, 1), np.arange(10).reshape(2, 5)]
+    sizes, widths = np.array([w.size for w in wins]), np.array([w.shape[1] for w in wins])
+    flat = np.concatenate([w.reshape(-1) for w in wins])
+    seg, rows, cols = segment_coordinates(sizes, widths)
+    assert [wins[s][r, c] for s, r, c in zip(seg, rows, cols, strict=True)] == flat.tolist()
+    idx = np.array([1, 6, 9, 19])
+    seg, rows, cols = segment_coordinates(sizes, widths, idx)
+    assert seg.tolist() == [0, 1, 1, 2] and rows.tolist() == [0, 0, 3, 1] and cols.tolist() == [1, 0, 0, 4]

@@ -44,3 +44,19 @@ def skew(v: np.ndarray) -> np.ndarray:
     S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -z, y, -x
     S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = z, -y, x
     return S
+
+
+def segment_coordinates(
+    sizes: np.ndarray, widths: np.ndarray, idx: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Windows of ``sizes`` pixels, rows ``widths`` wide, laid end to end in one flat array: the
+    window, row and column of each element (or of the elements at ``idx``), so that a frame's small
+    windows can be processed in one pass."""
+    seg = np.repeat(np.arange(len(sizes)), sizes)
+    start = np.cumsum(sizes) - sizes
+    if idx is None:
+        idx = np.arange(seg.size)
+    else:
+        seg = seg[idx]
+    local = idx - start[seg]
+    return seg, local // widths[seg], local % widths[seg]

@@ -29,6 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from minebl_ros.core.arrays import segment_coordinates
 from minebl_ros.core.camera_model import CameraIntrinsics, pixel_rays
 from minebl_ros.core.denoise import DenoiseChain, DenoisedFrame, DenoiseParams, NodeDenoiser, depth_to_disparity
 from minebl_ros.core.transforms import Transform
@@ -227,7 +228,6 @@ def measure_windows(
     v0 = np.array([w.v0 for w in wins])
     width = np.array([w.disparity.shape[1] for w in wins])
     size = np.array([w.disparity.size for w in wins])
-    start = np.concatenate(([0], np.cumsum(size)[:-1]))
     disp = np.concatenate([w.disparity.reshape(-1) for w in wins]).astype(np.float32, copy=False)
     d = disp - np.float32(offset_px)
     # Depth in range, in disparity; also excludes holes (0). The far limit gives way by
@@ -240,11 +240,8 @@ def measure_windows(
         ok &= np.concatenate(
             [np.ones(w.disparity.size, bool) if w.usable is None else w.usable.reshape(-1) for w in wins]
         )
-    seg = np.repeat(np.arange(nw), size)
     idx = np.flatnonzero(ok)
-    seg = seg[idx]
-    local = idx - start[seg]
-    ys, xs = local // width[seg], local % width[seg]
+    seg, ys, xs = segment_coordinates(size, width, idx)
     du, dv = xs + (u0 - uc)[seg], ys + (v0 - vc)[seg]
     d_px = np.sqrt(du * du + dv * dv)
     inside = d_px <= np.maximum(1.0, rpx * params.window_scale)[seg]

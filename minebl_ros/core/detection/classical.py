@@ -15,6 +15,8 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from minebl_ros.core.arrays import segment_coordinates
+
 
 class DetectionError(ValueError):
     """The image or the parameters given to the detector are unusable."""
@@ -185,9 +187,7 @@ def _examine_all(
     crops = [(slice(a, b), slice(c, d)) for a, b, c, d in zip(y0, y1, x0, x1, strict=True)]
     g = np.concatenate([grey[c].reshape(-1) for c in crops]).astype(np.float32)
     lab = np.concatenate([labels[c].reshape(-1) for c in crops])
-    seg = np.repeat(np.arange(nb), size)
-    local = np.arange(seg.size) - np.repeat(np.cumsum(size) - size, size)
-    gy, gx = local // cw[seg], local % cw[seg]
+    seg, gy, gx = segment_coordinates(size, cw)
     own = lab == cand[seg]
     so = seg[own]
     area_f = area.astype(float)
