@@ -53,6 +53,10 @@ def test_shipped_model_on_heldout_frames(detector: OnnxDetector, heldout) -> Non
     assert found_far / far >= 0.85, res["by_lux"]
     assert res["overall"]["precision"] >= 0.93, res["overall"]
     assert sum(res["false_detections_on"].values()) == res["overall"]["false"]
+    mb = res["missed_beside"]
+    assert sum(v["balls"] for v in mb.values()) == res["overall"]["truth"]
+    missed = res["overall"]["truth"] - round(res["overall"]["recall"] * res["overall"]["truth"])
+    assert sum(v["missed"] for v in mb.values()) == missed
     # The infrared stream goes through the same model.
     ir = evaluate(detector.detect, heldout, "infra1")
     assert ir["frames"] >= 5
@@ -112,7 +116,8 @@ def test_decode_peaks_offsets_and_nms() -> None:
     maps[0] = -8.0
     maps[0, 3, 5] = 4.0  # one ball: cell (5, 3), offset (+0.25, -0.25), radius 2
     maps[1, 3, 5], maps[2, 3, 5], maps[3, 3, 5] = 0.25, -0.25, np.log(2.0)
-    maps[0, 3, 6] = 3.0  # its neighbour: not a local maximum
+    maps[0, 3, 6] = 3.0  # its neighbour, regressing to a centre 1 px away: the same ball
+    maps[1, 3, 6], maps[2, 3, 6] = -0.5, -0.25
     maps[0, 8, 10] = 2.0  # a large ball lighting two cells 4 px apart ...
     maps[0, 8, 12] = 1.5
     maps[3, 8, 10] = maps[3, 8, 12] = np.log(9.0)  # ... radius 9: NMS keeps the better one
@@ -123,6 +128,14 @@ def test_decode_peaks_offsets_and_nms() -> None:
     assert d.u == pytest.approx(4 * 5.25 + 1.5) and d.v == pytest.approx(4 * 2.75 + 1.5)
     assert d.radius == pytest.approx(2.0, rel=1e-5) and d.score == pytest.approx(1 / (1 + np.exp(-4.0)), rel=1e-5)
     assert dets[1].u == pytest.approx(41.5) and dets[1].radius == pytest.approx(9.0, rel=1e-5)
+
+    # Two far balls 5 px apart, their centres in neighbouring cells: a 3x3 peak rule would keep one.
+    maps[0, 5, 1], maps[0, 5, 2] = 2.5, 2.4
+    maps[1, 5, 1], maps[1, 5, 2] = 0.5, 0.75
+    maps[3, 5, 1] = maps[3, 5, 2] = np.log(1.6)
+    pair = [d for d in decode(maps, 0.0, (48, 64), OnnxParams()) if d.v == pytest.approx(21.5)]
+    assert sorted(d.u for d in pair) == pytest.approx([7.5, 12.5])
+    assert len(decode(maps, 0.0, (48, 64), OnnxParams(nms_min_px=6.0))) == 3  # the pair is one ball
 
 
 def test_blank_frames_give_nothing(detector: OnnxDetector) -> None:
@@ -168,6 +181,24 @@ def test_false_detections_are_told_apart_by_what_they_lie_on() -> None:
     assert false_kind(Detection(305.0, 203.0, 2.0, 0.9), seen) == "strip"
     assert false_kind(Detection(500.0, 50.0, 2.0, 0.9), seen) == "other"  # not a kind that is counted
     assert false_kind(Detection(10.0, 10.0, 2.0, 0.9), ()) == "other"
+
+
+def test_missed_balls_are_told_apart_by_what_they_lie_beside() -> None:
+    from minebl_ros.benchmarks.detection import missed_kind
+
+    pos = np.array([[100.0, 100.0, 3.0, 4.0], [107.0, 100.0, 2.0, 5.0], [300.0, 100.0, 2.0, 9.0], [500, 90, 2, 3]])
+    frac = np.array([1.0, 1.0, 1.0, 0.6])
+    lamps = (("lamp", 300.0, 108.0, 4.0), ("dust", 500.0, 95.0, 3.0))
+    # Discs 2 px apart (7 - 3 - 2) merge; one more pixel and they would not.
+    assert missed_kind(0, pos, frac, np.zeros((0, 3)), lamps) == "ball"
+    assert missed_kind(1, pos, frac, np.zeros((0, 3)), lamps) == "ball"
+    far = pos.copy()
+    far[1, 0] = 107.1
+    assert missed_kind(0, far, frac, np.zeros((0, 3)), ()) == "isolated"
+    assert missed_kind(0, far, frac, np.array([[96.0, 100.0, 1.0]]), ()) == "ball"  # a hidden ball counts too
+    assert missed_kind(2, pos, frac, np.zeros((0, 3)), lamps) == "distractor"  # 8 <= 4 + 2 + 3
+    assert missed_kind(2, pos, frac, np.zeros((0, 3)), (("lamp", 300.0, 109.1, 4.0),)) == "isolated"
+    assert missed_kind(3, pos, frac, np.zeros((0, 3)), lamps) == "partly_hidden"  # dust is not a distractor kind
 
 
 def test_heldout_set_is_balanced_over_light_levels() -> None:

@@ -14,6 +14,10 @@ false detections to the bin of the range their radius implies (fx * ball radius 
 False detections are told apart by what they lie on: within the equal-area radius of a lamp, a
 safety strip or a lamp's reflection in a puddle (its mean pixel, from the simulator) plus
 max(3 px, 1.5 detection radii), else "other" (dust motes, rock texture, edges).
+Missed balls are told apart by what they lie beside (first that applies): another ball whose disc
+comes within 2 px of theirs ("ball"), a lamp, strip or lamp reflection within 3 px of their disc
+("distractor"), under 80 % of their pixels unhidden ("partly_hidden"), else "isolated"; each
+with the share of all counted balls of that kind that was missed.
 Latency: wall time of one ``detect`` call per 848x480 frame (grey conversion, inference on one
 onnxruntime thread, decoding) over all held-out frames, median and 99th percentile.
 """
@@ -126,6 +130,27 @@ def false_kind(det: Detection, distractors: tuple[tuple[str, float, float, float
     return kind if kind in FALSE_KINDS else "other"
 
 
+MISSED_KINDS = ("ball", "distractor", "partly_hidden", "isolated")
+
+
+def missed_kind(
+    i: int,
+    positives: np.ndarray,
+    frac: np.ndarray,
+    others: np.ndarray,
+    distractors: tuple[tuple[str, float, float, float], ...],
+) -> str:
+    """What counted truth i lies beside (module docstring): why a miss may be hard, or "isolated"."""
+    u, v, r = (float(x) for x in positives[i, :3])
+    balls = np.vstack([np.delete(positives[:, :3], i, axis=0), np.asarray(others, float).reshape(-1, 3)])
+    if len(balls) and (np.hypot(balls[:, 0] - u, balls[:, 1] - v) <= balls[:, 2] + r + 2.0).any():
+        return "ball"
+    for k, du, dv, dr in distractors:
+        if k in FALSE_KINDS and math.hypot(du - u, dv - v) <= dr + r + 3.0:
+            return "distractor"
+    return "partly_hidden" if frac[i] < 0.8 else "isolated"
+
+
 def _bin(r: float) -> str | None:
     for lo, hi in DIST_BINS:
         if lo <= r < hi or (hi == MAX_RANGE_M and r == hi):
@@ -141,6 +166,7 @@ def evaluate(detect, samples: list[Sample], stream: str = "color") -> dict:
     times = []
     centre: dict[str, list[np.ndarray]] = {k: [] for k in by_dist}
     false_on = dict.fromkeys(FALSE_KINDS, 0)
+    beside = {k: _Tally() for k in MISSED_KINDS}
     for s in samples:
         img = s.grey if stream == "color" else s.infra
         if img is None:
@@ -150,9 +176,12 @@ def evaluate(detect, samples: list[Sample], stream: str = "color") -> dict:
         times.append(time.perf_counter() - t0)
         m = match_frame(dets, s.positives, s.visible_fraction, s.others)
         lux = by_lux.setdefault(f"{s.lux:g}", {"0-5": _Tally(), "5-10": _Tally(), "all": _Tally()})
-        for h, r, ce in zip(m.truth_hit, s.positives[:, 3], m.centre_error, strict=True):
+        for i, (h, r, ce) in enumerate(zip(m.truth_hit, s.positives[:, 3], m.centre_error, strict=True)):
             if h < 0:
                 continue
+            kind = beside[missed_kind(i, s.positives, s.visible_fraction, s.others, s.distractors)]
+            kind.truth += 1
+            kind.found += int(h)
             if h:
                 centre[_bin(r)].append(ce)
             b = by_dist[_bin(r)]
@@ -182,6 +211,7 @@ def evaluate(detect, samples: list[Sample], stream: str = "color") -> dict:
         "latency_ms": {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99))} if len(ms) else {},
         "centre_rms_px": {k: _axis_rms(v) for k, v in [*centre.items(), ("all", pooled)]},
         "false_detections_on": false_on,
+        "missed_beside": {k: {"missed": t.truth - t.found, "balls": t.truth} for k, t in beside.items()},
     }
 
 
@@ -342,6 +372,18 @@ def markdown(res: dict) -> list[str]:
     for name in ("onnx", "classical"):
         on = det[name].get("false_detections_on", {})
         md.append(f"| {name} | " + " | ".join(str(on.get(k, 0)) for k in FALSE_KINDS) + f" | {sum(on.values())} |")
+    md += [
+        "",
+        "What the missed balls lie beside (missed / counted balls of that kind; module docstring):",
+        "",
+        "| detector | " + " | ".join(k.replace("_", " ") for k in MISSED_KINDS) + " | all |",
+        "|---|" + "---|" * (len(MISSED_KINDS) + 1),
+    ]
+    for name in ("onnx", "classical"):
+        mb = det[name].get("missed_beside", {})
+        cells = [f"{mb[k]['missed']} / {mb[k]['balls']}" if k in mb else "-" for k in MISSED_KINDS]
+        tot = sum(v["missed"] for v in mb.values()), sum(v["balls"] for v in mb.values())
+        md.append(f"| {name} | " + " | ".join(cells) + f" | {tot[0]} / {tot[1]} |")
     abl = det.get("ablation_without_reorganization")
     if abl is not None:
         withr = det["ablation_with_reorganization"]

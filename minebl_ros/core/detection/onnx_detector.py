@@ -3,9 +3,11 @@
 The model sees the whole 848x480 grey frame (from colour, or the infrared image as it is) at full
 resolution, so a ball of 1.5 to 2 px radius keeps its pixels; no letterbox or tiling is needed.
 It outputs, at stride 4, a ball-centre heatmap, a sub-cell offset and the log radius. Decoding:
-cells whose heat is a 3x3 local maximum above the score threshold become detections at
-``4 * (cell + offset) + 1.5`` px; then a distance NMS keeps the best of detections closer than
-the larger of their radii (one large ball can light two neighbouring cells).
+every cell whose heat is above the score threshold proposes a ball at ``4 * (cell + offset) + 1.5``
+px; a distance NMS, best first, keeps a proposal unless a kept one lies closer than the larger of
+their radii (and ``nms_min_px``). The suppression is in pixels, not cells: a 3x3 local-maximum
+rule on the heatmap would also drop the second of two far balls 4 to 8 px apart, whose centres
+fall in neighbouring cells, while the cells one ball lights all regress to the same centre.
 """
 
 from __future__ import annotations
@@ -109,29 +111,29 @@ class OnnxDetector:
 
 
 def decode(maps: np.ndarray, logit_thr: float, shape: tuple[int, int], params: OnnxParams) -> list[Detection]:
-    """Peaks of the heatmap above logit_thr -> detections in image pixels, after distance NMS."""
+    """Cells of the heatmap above logit_thr -> detections in image pixels, after distance NMS."""
     heat = maps[0]
     ys, xs = np.nonzero(heat > logit_thr)
     if len(ys) == 0:
         return []
-    hc, wc = heat.shape
-    padded = np.pad(heat, 1, mode="constant", constant_values=-np.inf)
-    local = np.stack([padded[ys + dy, xs + dx] for dy in range(3) for dx in range(3)]).max(axis=0)
-    peak = heat[ys, xs] >= local
-    ys, xs = ys[peak], xs[peak]
-    logits = heat[ys, xs]
     u = STRIDE * (xs + maps[1, ys, xs]) + 1.5
     v = STRIDE * (ys + maps[2, ys, xs]) + 1.5
     r = np.exp(np.clip(maps[3, ys, xs], -2.0, 5.0))
-    score = 1.0 / (1.0 + np.exp(-logits))
+    logits = heat[ys, xs]
     h, w = shape
     ok = (u > -1.0) & (u < w) & (v > -1.0) & (v < h)
-    order = np.argsort(-score[ok], kind="stable")
-    u, v, r, score = u[ok][order], v[ok][order], r[ok][order], score[ok][order]
+    order = np.argsort(-logits[ok], kind="stable")
+    u, v, r, logits = u[ok][order], v[ok][order], r[ok][order], logits[ok][order]
+    reach = np.maximum(np.maximum(r[:, None], r[None, :]), params.nms_min_px)
+    suppresses = np.hypot(u[:, None] - u[None, :], v[:, None] - v[None, :]) < reach
+    alive = np.ones(len(u), dtype=bool)
     kept: list[int] = []
     for i in range(len(u)):
-        if all(math.hypot(u[i] - u[j], v[i] - v[j]) >= max(params.nms_min_px, r[i], r[j]) for j in kept):
-            kept.append(i)
-            if len(kept) >= params.max_detections:
-                break
-    return [Detection(float(u[i]), float(v[i]), float(r[i]), float(score[i])) for i in kept]
+        if not alive[i]:
+            continue
+        kept.append(i)
+        if len(kept) >= params.max_detections:
+            break
+        alive &= ~suppresses[i]
+    score = 1.0 / (1.0 + np.exp(-logits[kept]))
+    return [Detection(float(u[i]), float(v[i]), float(r[i]), float(sc)) for i, sc in zip(kept, score, strict=True)]
