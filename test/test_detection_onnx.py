@@ -204,3 +204,20 @@ def test_missed_balls_are_told_apart_by_what_they_lie_beside() -> None:
 def test_heldout_set_is_balanced_over_light_levels() -> None:
     samples = heldout_samples(7, 1)
     assert sorted(s.lux for s in samples) == sorted(LUX_LEVELS)
+
+
+def test_emitter_off_dimming_counts_balls_and_lamps() -> None:
+    from minebl_ros.benchmarks.detection import emitter_off_dimming
+    from minebl_ros.training.dataset import Sample
+
+    on = np.zeros((60, 80), np.uint8)
+    on[10, 10] = on[30, 30] = on[50, 70] = 255
+    off = on.copy()
+    off[10, 10] = 120  # a ball 1.5 m away that dims to under half
+    pos = np.array([[10.0, 10.0, 2.0, 1.5], [30.0, 30.0, 2.0, 6.0]])
+    s = Sample(on, on, pos, np.array([1.0, 1.0]), np.zeros((0, 3)), 1.0, "x", 1, (("lamp", 70.0, 50.0, 1.0),), off)
+    res = emitter_off_dimming([s, Sample(on, None, pos, np.ones(2), np.zeros((0, 3)), 1.0, "x", 1)])
+    assert res["0-2"] == {"count": 1, "dims": 1.0, "saturated_off": 0.0}
+    assert res["5-8"] == {"count": 1, "dims": 0.0, "saturated_off": 1.0}
+    assert res["lamp"] == {"count": 1, "dims": 0.0, "saturated_off": 1.0}
+    assert res["2-5"]["count"] == 0

@@ -145,3 +145,19 @@ def test_infrared_image_shows_retroreflectors_brightest() -> None:
     assert f.infra[int(round(n.v)), int(round(n.u))] == 255
     assert np.median(f.infra) < 60
     assert np.mean(f.infra == 255) < 0.01  # only the ball (and nothing else) saturates
+
+
+def test_emitter_off_frame_loses_the_projector_only() -> None:
+    sim = TunnelSimulator(Scenario.from_dict(scene(infra=True)), [1], BALL)
+    on, off = sim.frame(0), sim.frame(0, projector=False)
+    (n,) = on.visible
+    assert np.array_equal(on.color, off.color) and np.array_equal(on.depth_mm, off.depth_mm)
+    assert np.median(off.infra) < 0.5 * np.median(on.infra)  # the projector lit the rock
+    # The ball, 3 m ahead, still saturates: it returns the robot's own lamp, whose little
+    # near-infrared (cool-white LED) is still ~1/10 of the projector's; without that lamp it fades.
+    assert off.infra[int(round(n.v)), int(round(n.u))] == 255
+    dim = scene(infra=True, lighting={"lux": 250.0, "ambient": "led", "lamp_cd": 1.0})
+    dark = TunnelSimulator(Scenario.from_dict(dim), [1], BALL)
+    lit, unlit = dark.frame(0), dark.frame(0, projector=False)
+    assert lit.infra[int(round(n.v)), int(round(n.u))] == 255
+    assert unlit.infra[int(round(n.v)), int(round(n.u))] < 64

@@ -18,6 +18,12 @@ Missed balls are told apart by what they lie beside (first that applies): anothe
 comes within 2 px of theirs ("ball"), a lamp, strip or lamp reflection within 3 px of their disc
 ("distractor"), under 80 % of their pixels unhidden ("partly_hidden"), else "isolated"; each
 with the share of all counted balls of that kind that was missed.
+Emitter-off check: each held-out infrared image is rendered again with the projector off (the
+D455's alternate-frame ``emitter_on_off`` mode, same instant); a counted ball or a lamp "dims"
+when the brightest pixel of its disc (1 px margin) falls to at most half of its projector-on
+value. A lamp emits the same light either way; a ball returns the projector's light and also
+the robot's own lamp's near-infrared, so whether it dims says whether that cue could tell them
+apart.
 Latency: wall time of one ``detect`` call per 848x480 frame (grey conversion, inference on one
 onnxruntime thread, decoding) over all held-out frames, median and 99th percentile.
 """
@@ -220,11 +226,49 @@ def _axis_rms(errors: list[np.ndarray]) -> float:
     return float(np.sqrt(np.mean(np.square(errors)))) if errors else float("nan")
 
 
-def heldout_samples(scenes: int = 70, frames: int = 2) -> list[Sample]:
+def heldout_samples(scenes: int = 70, frames: int = 2, emitter_off: bool = False) -> list[Sample]:
     """The held-out set (module docstring); 70 scenes = every light level x base pair, 10 per level."""
     if scenes < len(LUX_LEVELS):
         raise BenchmarkError(f"need at least {len(LUX_LEVELS)} scenes (one per light level), got {scenes}")
-    return render_split("heldout", range(scenes), frames)
+    return render_split("heldout", range(scenes), frames, emitter_off)
+
+
+DIM_FRACTION = 0.5
+
+
+def _disc_peak(img: np.ndarray, u: float, v: float, r: float) -> int:
+    h, w = img.shape
+    m = int(math.ceil(max(r, 1.0))) + 1
+    ui, vi = int(round(u)), int(round(v))
+    patch = img[max(vi - m, 0) : min(vi + m + 1, h), max(ui - m, 0) : min(ui + m + 1, w)]
+    return int(patch.max()) if patch.size else 0
+
+
+def emitter_off_dimming(samples: list[Sample]) -> dict[str, dict[str, float]]:
+    """Per distance bin for counted balls, and for lamps: how many dim with the projector off
+    (module docstring), and how many stay saturated (255)."""
+    rows: dict[str, list[tuple[bool, bool]]] = {f"{lo:g}-{hi:g}": [] for lo, hi in DIST_BINS}
+    rows["lamp"] = []
+    for s in samples:
+        if s.infra is None or s.infra_off is None:
+            continue
+        for (u, v, r, rng), f in zip(s.positives, s.visible_fraction, strict=True):
+            if f >= MIN_VISIBLE and rng <= MAX_RANGE_M:
+                on, off = _disc_peak(s.infra, u, v, r), _disc_peak(s.infra_off, u, v, r)
+                rows[_bin(float(rng))].append((off <= DIM_FRACTION * on, off >= 255))
+        for kind, u, v, r in s.distractors:
+            if kind == "lamp" and 0 <= u < s.infra.shape[1] and 0 <= v < s.infra.shape[0]:
+                on, off = _disc_peak(s.infra, u, v, r), _disc_peak(s.infra_off, u, v, r)
+                rows["lamp"].append((off <= DIM_FRACTION * on, off >= 255))
+    out = {}
+    for k, xs in rows.items():
+        a = np.array(xs, dtype=bool).reshape(-1, 2)
+        out[k] = {
+            "count": len(a),
+            "dims": float(a[:, 0].mean()) if len(a) else float("nan"),
+            "saturated_off": float(a[:, 1].mean()) if len(a) else float("nan"),
+        }
+    return out
 
 
 def check_targets(res: dict) -> dict[str, dict[str, float | bool]]:
@@ -247,7 +291,7 @@ def run(
 ) -> dict:
     """Held-out figures of the ONNX model (colour and infrared), the classical baseline and the ablation."""
     t0 = time.time()
-    samples = heldout_samples(scenes, frames)
+    samples = heldout_samples(scenes, frames, emitter_off=True)
     render_s = time.time() - t0
     onnx = OnnxDetector(model, OnnxParams(num_threads=1))
     onnx.detect(samples[0].grey)  # first call allocates
@@ -276,6 +320,7 @@ def run(
         "score_threshold": onnx.score_threshold,
         "detectors": results,
         "targets": {k: check_targets(v) for k, v in results.items() if k in ("onnx", "classical")},
+        "emitter_off_dimming": emitter_off_dimming(samples),
         "paper": PAPER,
     }
 
@@ -407,6 +452,21 @@ def markdown(res: dict) -> list[str]:
             f"| all | {_f(o['recall'])} | {_f(a['recall'])} | {_f(o['precision'])} | {_f(a['precision'])} | "
             f"{_ratio(o['recall'], a['recall'])} |"
         )
+    dim = res.get("emitter_off_dimming")
+    if dim is not None:
+        md += [
+            "",
+            "With the projector off (every held-out infrared frame rendered again without it): the share of"
+            f" balls and lamps whose brightest pixel falls to at most {DIM_FRACTION:g} of its projector-on value,"
+            " and the share still saturated (module docstring). A lamp keeps its light; a ball keeps the robot"
+            " lamp's near-infrared, which its retroreflection returns as it does the projector's:",
+            "",
+            "| in the image | count | dims | still saturated |",
+            "|---|---|---|---|",
+        ]
+        for k, v in dim.items():
+            name = "lamps" if k == "lamp" else f"balls at {k} m"
+            md.append(f"| {name} | {v['count']} | {_f(v['dims'])} | {_f(v['saturated_off'])} |")
     ir = det.get("onnx_infra1")
     md += [
         "",

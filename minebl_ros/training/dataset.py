@@ -47,7 +47,8 @@ class Sample:
     """One labelled frame. positives (K, 4): u, v, radius_px, range_m of the visible balls;
     visible_fraction (K,); others (M, 3): u, v, radius_px of every other ball in front;
     distractors: (kind, u, v, equal-area radius px) of the lamps, strips and lamp reflections in view
-    (for telling what false detections lie on; not kept in the training cache)."""
+    (for telling what false detections lie on; not kept in the training cache); infra_off: the
+    infrared image of the same instant with the projector off, when asked for (emitter_off)."""
 
     grey: np.ndarray  # (H, W) uint8, from the colour image
     infra: np.ndarray | None  # (H, W) uint8 left infrared, aligned to colour
@@ -58,6 +59,7 @@ class Sample:
     base: str
     scene_seed: int
     distractors: tuple[tuple[str, float, float, float], ...] = ()
+    infra_off: np.ndarray | None = None
 
 
 @cache
@@ -155,8 +157,9 @@ def labels_of(frame: SimFrame, sim: TunnelSimulator) -> tuple[np.ndarray, np.nda
     return pos, frac, allb
 
 
-def render_scene(split: str, i: int, frames: int = 2) -> list[Sample]:
-    """Render `frames` frames of scene i of split (times spread over its 2 s)."""
+def render_scene(split: str, i: int, frames: int = 2, emitter_off: bool = False) -> list[Sample]:
+    """Render `frames` frames of scene i of split (times spread over its 2 s); emitter_off also
+    renders each infrared image with the projector off (``Sample.infra_off``)."""
     d, rng = scene_dict(split, i)
     sc = Scenario.from_dict(d)
     probe = TunnelSimulator(sc, [], np.zeros((0, 3)))
@@ -172,15 +175,16 @@ def render_scene(split: str, i: int, frames: int = 2) -> list[Sample]:
         grey = cv2.cvtColor(f.color, cv2.COLOR_RGB2GRAY)
         seen = tuple((x.kind, x.u, x.v, math.sqrt(x.pixels / math.pi)) for x in f.distractors if math.isfinite(x.u))
         base = d["name"].split("_")[-1]
-        out.append(Sample(grey, f.infra, pos, frac, others, float(sc.lighting.lux), base, sc.seed, seen))
+        off = sim.frame(int(k), projector=False).infra if emitter_off and f.infra is not None else None
+        out.append(Sample(grey, f.infra, pos, frac, others, float(sc.lighting.lux), base, sc.seed, seen, off))
     return out
 
 
-def render_split(split: str, scenes: range, frames: int = 2) -> list[Sample]:
+def render_split(split: str, scenes: range, frames: int = 2, emitter_off: bool = False) -> list[Sample]:
     """All samples of scenes of split, in order."""
     if len(scenes) == 0:
         raise DatasetError(f"need at least one scene, got {scenes}")
     out: list[Sample] = []
     for i in scenes:
-        out.extend(render_scene(split, i, frames))
+        out.extend(render_scene(split, i, frames, emitter_off))
     return out

@@ -448,8 +448,14 @@ class TunnelSimulator:
         return solids
 
     # ------------------------------------------------------------------------------------------
-    def frame(self, k: int) -> SimFrame:
-        """Render frame k (0 <= k < num_frames); deterministic in (scenario.seed, k)."""
+    def frame(self, k: int, projector: bool = True) -> SimFrame:
+        """Render frame k (0 <= k < num_frames); deterministic in (scenario.seed, k).
+
+        projector False renders the infrared image of an emitter-off frame (the D455's
+        ``emitter_on_off`` mode alternates them): no dots, no projector light returned by the
+        retroreflectors, only ambient, lamps and the robot's lamp. Depth is still modelled as
+        with the projector on.
+        """
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k < self.num_frames:
             raise SimulatorError(f"frame index must be an int in [0, {self.num_frames}), got {k!r}")
         k = int(k)
@@ -501,9 +507,12 @@ class TunnelSimulator:
             invalid=invalid,
         )
         infra = None
-        if sc.infra:  # the projector's dots modulate what it lights
-            ir_a *= self._dots
-            ir_a += ir_b
+        if sc.infra:
+            if projector:  # its dots modulate what it lights
+                ir_a *= self._dots
+                ir_a += ir_b
+            else:
+                ir_a = ir_b
             ir_a *= self._ir_gain
             infra = infra_sensor(ir_a, sc.sensor, np.random.default_rng([seed, k, _RNG_INFRA]))
 
