@@ -6,7 +6,7 @@
 #   make test    build, lint, then pytest -q test   (ROS_DOMAIN_ID=42 unless given)
 #   make demo    python -m minebl_ros.cli demo --duration 20   (ROS_DOMAIN_ID=43)
 #   make bench   python -m minebl_ros.cli bench                (ROS_DOMAIN_ID=44)
-#   make train   retrain models/ballnet.onnx (+ the ablation pair) from simulated frames (CPU, ~45 min)
+#   make train   retrain models/ballnet.onnx (+ the ablation pair) from simulated frames (CPU, ~70 min)
 #   make clean   remove build/ install/ log/
 #
 # Every ROS-touching recipe runs under scripts/env.sh (venv, LD_LIBRARY_PATH and
@@ -95,7 +95,7 @@ bench: build
 
 # Training extras (torch CPU wheel from the machine's disk, onnx) go into .venv only here; see
 # requirements-train.txt and models/MODEL_CARD.md. Frames are rendered on all cores into
-# build/minebl_train, then the shipped model (8000 iterations) and, beside it, the ablation pair
+# build/minebl_train, then the shipped model (10000 iterations) and, beside it, the ablation pair
 # (2000 iterations with and without copy-paste + histogram matching) train, one torch thread each
 # (deterministic, as in the model card).
 TORCH_WHEEL ?= /opt/wheels/torch-2.13.0+cpu-cp311-cp311-manylinux_2_28_x86_64.whl
@@ -108,8 +108,8 @@ train: $(VENV_STAMP)
 	mkdir -p build
 	$(TRAIN) --workers $$(nproc) --render-only
 	$(TRAIN) --out models/ballnet.onnx > build/train_ballnet.log 2>&1 & a=$$!; \
-	( $(TRAIN) --iterations 2000 --out models/ballnet_ablation_reorg.onnx && \
-	  $(TRAIN) --iterations 2000 --no-reorganize --out models/ballnet_ablation_no_reorg.onnx ) \
+	( $(TRAIN) --iterations 2000 --negative-weight 2 --out models/ballnet_ablation_reorg.onnx && \
+	  $(TRAIN) --iterations 2000 --negative-weight 2 --no-reorganize --out models/ballnet_ablation_no_reorg.onnx ) \
 	  > build/train_ballnet_ablation.log 2>&1 & b=$$!; \
 	wait $$a; ra=$$?; wait $$b; rb=$$?; tail -n 12 build/train_ballnet.log build/train_ballnet_ablation.log; \
 	test $$ra -eq 0 -a $$rb -eq 0

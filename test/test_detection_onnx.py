@@ -47,11 +47,11 @@ def test_shipped_model_on_heldout_frames(detector: OnnxDetector, heldout) -> Non
     assert near >= 80 and far >= 80, (near, far)
     found_near = sum(v["0-5"]["recall"] * v["0-5"]["truth"] for v in res["by_lux"].values() if v["0-5"]["truth"])
     found_far = sum(v["5-10"]["recall"] * v["5-10"]["truth"] for v in res["by_lux"].values() if v["5-10"]["truth"])
-    # Shipped model (width 24) on these frames: 100.0 % / 89.3 % recall, 95.3 % precision (the width-16 model
-    # before it: 99.0 / 85.7 / 94.7; classical: 96.2 / 81.3 / 87.6).
+    # Shipped model (width 24, hard-negative weight 4) on these frames: 100.0 % / 90.2 % recall, 96.1 % precision
+    # (the weight-2 model before it: 100.0 / 89.3 / 95.3; classical: 96.2 / 81.2 / 87.6).
     assert found_near / near >= 0.98, res["by_lux"]
     assert found_far / far >= 0.85, res["by_lux"]
-    assert res["overall"]["precision"] >= 0.93, res["overall"]
+    assert res["overall"]["precision"] >= 0.94, res["overall"]
     assert sum(res["false_detections_on"].values()) == res["overall"]["false"]
     mb = res["missed_beside"]
     assert sum(v["balls"] for v in mb.values()) == res["overall"]["truth"]
@@ -60,7 +60,7 @@ def test_shipped_model_on_heldout_frames(detector: OnnxDetector, heldout) -> Non
     # The infrared stream goes through the same model.
     ir = evaluate(detector.detect, heldout, "infra1")
     assert ir["frames"] >= 5
-    assert ir["overall"]["recall"] >= 0.94 and ir["overall"]["precision"] >= 0.89, ir["overall"]  # 98.2, 91.9
+    assert ir["overall"]["recall"] >= 0.94 and ir["overall"]["precision"] >= 0.92, ir["overall"]  # 97.6, 95.3
 
 
 def test_centres_and_radii_are_subpixel_on_simulated_frames(detector: OnnxDetector, heldout) -> None:

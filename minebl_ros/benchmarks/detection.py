@@ -47,7 +47,7 @@ MAX_RANGE_M = 10.0
 MIN_VISIBLE = 0.5
 TARGETS = {"recall_0_5": 0.99, "recall_5_10": 0.95, "precision": 0.99, "latency_median_ms": 10.0}
 PAPER = {"recall_0_5": 0.90, "recall_5_10": 0.80, "across_light": 0.97}
-# The ablation pair: one recipe, 2000 iterations, with and without small-target reorganization.
+# The ablation pair: one recipe (hard-negative weight 2), 2000 iterations, with and without reorganization.
 ABLATION_MODELS = (
     DEFAULT_MODEL.with_name("ballnet_ablation_reorg.onnx"),
     DEFAULT_MODEL.with_name("ballnet_ablation_no_reorg.onnx"),
@@ -434,8 +434,9 @@ def markdown(res: dict) -> list[str]:
         withr = det["ablation_with_reorganization"]
         md += [
             "",
-            "Ablation: the shipped recipe at 2000 iterations, with (`models/ballnet_ablation_reorg.onnx`) and without"
-            " (`models/ballnet_ablation_no_reorg.onnx`) small-target reorganization (copy-paste + histogram matching),"
+            "Ablation: the shipped recipe with hard-negative weight 2 (the model before) at 2000 iterations, with"
+            " (`models/ballnet_ablation_reorg.onnx`) and without (`models/ballnet_ablation_no_reorg.onnx`)"
+            " small-target reorganization (copy-paste + histogram matching),"
             " each at its own validation-chosen threshold:",
             "",
             "| distance (m) | recall with | recall without | precision with | precision without | recall ratio |",

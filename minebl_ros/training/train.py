@@ -41,11 +41,11 @@ class TrainConfig:
     scenes: int = 560
     val_scenes: int = 40
     frames_per_scene: int = 2
-    iterations: int = 8000
+    iterations: int = 10000
     batch: int = 16
     lr: float = 3e-3
     width: int = 24
-    negative_weight: float = 2.0  # background loss weight at bright non-ball spots of a crop (hard negatives)
+    negative_weight: float = 4.0  # background loss weight at bright non-ball spots of a crop (hard negatives)
     seed: int = 7
     reorganize: bool = True
     histogram_matching: bool = True
