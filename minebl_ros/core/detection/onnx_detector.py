@@ -124,16 +124,15 @@ def decode(maps: np.ndarray, logit_thr: float, shape: tuple[int, int], params: O
     ok = (u > -1.0) & (u < w) & (v > -1.0) & (v < h)
     order = np.argsort(-logits[ok], kind="stable")
     u, v, r, logits = u[ok][order], v[ok][order], r[ok][order], logits[ok][order]
-    reach = np.maximum(np.maximum(r[:, None], r[None, :]), params.nms_min_px)
-    suppresses = np.hypot(u[:, None] - u[None, :], v[:, None] - v[None, :]) < reach
+    floor = np.maximum(r, params.nms_min_px)
     alive = np.ones(len(u), dtype=bool)
     kept: list[int] = []
-    for i in range(len(u)):
+    for i in range(len(u)):  # memory linear in the proposals, whatever the threshold lets through
         if not alive[i]:
             continue
         kept.append(i)
         if len(kept) >= params.max_detections:
             break
-        alive &= ~suppresses[i]
+        alive &= np.hypot(u - u[i], v - v[i]) >= np.maximum(floor, r[i])
     score = 1.0 / (1.0 + np.exp(-logits[kept]))
     return [Detection(float(u[i]), float(v[i]), float(r[i]), float(sc)) for i, sc in zip(kept, score, strict=True)]
