@@ -185,9 +185,9 @@ def evaluate(detect, samples: list[Sample], stream: str = "color") -> dict:
         for i, (h, r, ce) in enumerate(zip(m.truth_hit, s.positives[:, 3], m.centre_error, strict=True)):
             if h < 0:
                 continue
-            kind = beside[missed_kind(i, s.positives, s.visible_fraction, s.others, s.distractors)]
-            kind.truth += 1
-            kind.found += int(h)
+            tally = beside[missed_kind(i, s.positives, s.visible_fraction, s.others, s.distractors)]
+            tally.truth += 1
+            tally.found += int(h)
             if h:
                 centre[_bin(r)].append(ce)
             b = by_dist[_bin(r)]
