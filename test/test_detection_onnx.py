@@ -221,3 +221,50 @@ def test_emitter_off_dimming_counts_balls_and_lamps() -> None:
     assert res["5-8"] == {"count": 1, "dims": 0.0, "saturated_off": 1.0}
     assert res["lamp"] == {"count": 1, "dims": 0.0, "saturated_off": 1.0}
     assert res["2-5"]["count"] == 0
+
+
+def test_operating_points_equal_decoding_at_each_threshold(detector: OnnxDetector, heldout) -> None:
+    from minebl_ros.benchmarks.detection import BenchmarkError, operating_points
+
+    ops = operating_points(heldout, thresholds=(0.6, 0.3))
+    assert [o["threshold"] for o in ops] == [0.3, 0.6]
+    for o in ops:
+        direct = evaluate(OnnxDetector(params=OnnxParams(score_threshold=o["threshold"])).detect, heldout)["overall"]
+        assert (o["recall"], o["precision"]) == (direct["recall"], direct["precision"])
+    assert ops[0]["recall"] > ops[1]["recall"]
+    assert ops[0]["precision"] < ops[1]["precision"]
+    for bad in ((), (0.0, 0.5), (0.5, 1.0)):
+        with pytest.raises(BenchmarkError, match="thresholds"):
+            operating_points(heldout, thresholds=bad)
+
+
+def test_lamp_cues_measure_brightness_and_implied_size() -> None:
+    from minebl_ros.benchmarks.detection import lamp_cues
+    from minebl_ros.core.camera_model import CameraIntrinsics
+    from minebl_ros.training.dataset import Sample
+
+    intr = CameraIntrinsics(848, 480, 424.0, 424.0, 423.5, 239.5)
+    grey = np.zeros((480, 848), np.uint8)
+    infra = np.zeros_like(grey)
+    depth = np.full(grey.shape, 9000, np.uint16)  # the wall behind
+    yy, xx = np.mgrid[:480, :848]
+    # A 35 mm ball 3 m away (4.9 px), and a 80 mm lamp dome 4 m away (8.5 px) whose front is its depth.
+    r_ball, r_lamp = 424.0 * 0.035 / 3.0, 424.0 * 0.08 / 4.0
+    ball = (xx - 300) ** 2 + (yy - 200) ** 2 <= r_ball**2
+    lamp = (xx - 600) ** 2 + (yy - 200) ** 2 <= r_lamp**2
+    grey[ball], infra[ball], depth[ball] = 255, 255, 3000 - 35
+    grey[lamp], infra[lamp], depth[lamp] = 240, 90, 4000 - 80
+    pos = np.array([[300.0, 200.0, r_ball, 3.0]])
+    lamps = (("lamp", 600.0, 200.0, r_lamp),)
+    s = Sample(grey, infra, pos, np.ones(1), np.zeros((0, 3)), 1.0, "x", 1, lamps, None, depth, intr)
+    dets = [Detection(300.0, 200.0, r_ball, 0.9), Detection(600.0, 200.0, r_lamp, 0.5)]
+    res = lamp_cues(lambda img: dets, [s, Sample(grey, infra, pos, np.ones(1), np.zeros((0, 3)), 1.0, "x", 1)])
+    assert res["count"] == {"ball": 1, "lamp": 1}
+    cues = res["cues"]
+    assert cues["colour_mean"]["ball"]["p50"] == 255.0 and cues["colour_mean"]["lamp"]["p50"] == 240.0
+    assert cues["infra_mean"]["lamp"]["p50"] == 90.0
+    # Image radius x range / fx over 35 mm: about 1 for the ball, at least 80 / 35 for the lamp (the
+    # ranging takes its flat face for a 35 mm ball's front, so it reads the lamp a little farther).
+    assert cues["implied_radius_ratio"]["ball"]["p50"] == pytest.approx(1.0, abs=0.05)
+    assert 0.08 / 0.035 <= cues["implied_radius_ratio"]["lamp"]["p50"] <= 1.15 * 0.08 / 0.035
+    assert cues["implied_radius_ratio"]["lamps_inside"] == 0 and res["lamps_inside_every_cue"] == 0

@@ -114,6 +114,7 @@ def test_match_frame_counts_hits_false_and_ignored() -> None:
     m = match_frame(dets, pos, frac, others)
     assert m.n_truth == 2
     assert m.truth_hit.tolist() == [1, 0, -1]
+    assert m.truth_det.tolist() == [0, -1, 4]  # the hidden ball keeps its match, not counted
     assert m.det_true.tolist() == [1, 1, 1, 0, 1]
     assert m.det_range[0] == 3.0
     # centre errors of found balls only

@@ -24,6 +24,14 @@ when the brightest pixel of its disc (1 px margin) falls to at most half of its 
 value. A lamp emits the same light either way; a ball returns the projector's light and also
 the robot's own lamp's near-infrared, so whether it dims says whether that cue could tell them
 apart.
+Operating points: the ONNX model's detections at the lowest threshold of the sweep, kept at each
+higher one by score (the NMS is greedy best first, so this equals decoding at that threshold), each
+counted as above: whether any threshold meets every target at the worst light level.
+Single-frame cues of lamps: for each false detection on a lamp and each found ball, what one frame
+shows at the detected disc: the mean grey of the colour image and of the infrared image over it,
+and the ball radius its image radius and depth imply (image radius x measured range / fx, from
+``ranging.measure_nodes`` on the aligned depth) over the true radius. A lamp lies "inside" on a
+cue when its value falls within the 1st to 99th percentile of the found balls' values.
 Latency: wall time of one ``detect`` call per 848x480 frame (grey conversion, inference on one
 onnxruntime thread, decoding) over all held-out frames, median and 99th percentile.
 """
@@ -40,6 +48,7 @@ import numpy as np
 
 from minebl_ros.core.detection.classical import Detection, detect_nodes
 from minebl_ros.core.detection.onnx_detector import DEFAULT_MODEL, OnnxDetector, OnnxParams
+from minebl_ros.core.ranging import RangingParams, measure_nodes
 from minebl_ros.training.dataset import LUX_LEVELS, Sample, render_split
 
 DIST_BINS = ((0.0, 2.0), (2.0, 5.0), (5.0, 8.0), (8.0, 10.0))
@@ -63,13 +72,15 @@ class BenchmarkError(ValueError):
 class FrameMatch(NamedTuple):
     """truth_hit (K,): 1 found, 0 missed, -1 not counted; det_true (D,): 1 on a ball, 0 false;
     det_range (D,): range of the matched truth, else the range implied by the radius;
-    centre_error (K, 2): detection minus true centre (px) of each found truth, NaN for the rest."""
+    centre_error (K, 2): detection minus true centre (px) of each found truth, NaN for the rest;
+    truth_det (K,): index of the detection matched to each truth, -1 for none."""
 
     n_truth: int
     truth_hit: np.ndarray
     det_true: np.ndarray
     det_range: np.ndarray
     centre_error: np.ndarray
+    truth_det: np.ndarray
 
 
 def match_frame(dets: list[Detection], positives: np.ndarray, frac: np.ndarray, others: np.ndarray) -> FrameMatch:
@@ -82,6 +93,7 @@ def match_frame(dets: list[Detection], positives: np.ndarray, frac: np.ndarray, 
     det_true = np.zeros(len(dets), dtype=int)
     det_range = FX_848 * BALL_RADIUS_M / np.maximum(du[:, 2], 0.3)
     centre_error = np.full((len(pos), 2), np.nan)
+    truth_det = np.full(len(pos), -1)
     if len(dets) and len(pos):
         dist = np.hypot(pos[:, None, 0] - du[None, :, 0], pos[:, None, 1] - du[None, :, 1])
         gate = np.maximum(3.0, pos[:, 2])[:, None]
@@ -92,6 +104,7 @@ def match_frame(dets: list[Detection], positives: np.ndarray, frac: np.ndarray, 
                 continue
             used_t.add(i)
             used_d.add(j)
+            truth_det[i] = j
             if counted[i]:
                 hit[i] = 1
                 centre_error[i] = du[j, :2] - pos[i, :2]
@@ -102,7 +115,7 @@ def match_frame(dets: list[Detection], positives: np.ndarray, frac: np.ndarray, 
         dist = np.hypot(balls[:, None, 0] - du[None, :, 0], balls[:, None, 1] - du[None, :, 1])
         near = (dist <= np.maximum(3.0, 1.5 * balls[:, 2])[:, None]).any(axis=0)
         det_true = np.maximum(det_true, near.astype(int))
-    return FrameMatch(int(counted.sum()), hit, det_true, det_range, centre_error)
+    return FrameMatch(int(counted.sum()), hit, det_true, det_range, centre_error, truth_det)
 
 
 @dataclass
@@ -226,11 +239,12 @@ def _axis_rms(errors: list[np.ndarray]) -> float:
     return float(np.sqrt(np.mean(np.square(errors)))) if errors else float("nan")
 
 
-def heldout_samples(scenes: int = 70, frames: int = 2, emitter_off: bool = False) -> list[Sample]:
-    """The held-out set (module docstring); 70 scenes = every light level x base pair, 10 per level."""
+def heldout_samples(scenes: int = 70, frames: int = 2, emitter_off: bool = False, depth: bool = False) -> list[Sample]:
+    """The held-out set (module docstring); 70 scenes = every light level x base pair, 10 per level;
+    emitter_off and depth as in :func:`render_split`."""
     if scenes < len(LUX_LEVELS):
         raise BenchmarkError(f"need at least {len(LUX_LEVELS)} scenes (one per light level), got {scenes}")
-    return render_split("heldout", range(scenes), frames, emitter_off)
+    return render_split("heldout", range(scenes), frames, emitter_off, depth)
 
 
 DIM_FRACTION = 0.5
@@ -271,6 +285,111 @@ def emitter_off_dimming(samples: list[Sample]) -> dict[str, dict[str, float]]:
     return out
 
 
+OPERATING_THRESHOLDS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+
+
+def operating_points(
+    samples: list[Sample], model: Path | None = None, thresholds: tuple[float, ...] = OPERATING_THRESHOLDS
+) -> list[dict[str, float | bool]]:
+    """The ONNX model at each score threshold (module docstring): overall recall and precision, and
+    the worst light level's recall within 5 m, at 5-10 m and precision, with whether all three meet
+    the targets."""
+    if not thresholds or not all(0.0 < t < 1.0 for t in thresholds):
+        raise BenchmarkError(f"thresholds must be a non-empty sequence in (0, 1), got {thresholds}")
+    low = OnnxDetector(model, OnnxParams(num_threads=1, score_threshold=min(thresholds)))
+    found = {id(s.grey): low.detect(s.grey) for s in samples}
+    out = []
+    for thr in sorted(thresholds):
+
+        def detect(img: np.ndarray, thr: float = thr) -> list[Detection]:
+            return [d for d in found[id(img)] if d.score > thr]
+
+        res = evaluate(detect, samples)
+        worst = check_targets(res)
+        keys = ("recall_0_5", "recall_5_10", "precision")
+        out.append(
+            {
+                "threshold": thr,
+                "recall": res["overall"]["recall"],
+                "precision": res["overall"]["precision"],
+                **{f"worst_{k}": worst[k]["value"] for k in keys},
+                "met": all(worst[k]["met"] for k in keys),
+            }
+        )
+    return out
+
+
+CUES = ("colour_mean", "infra_mean", "implied_radius_ratio")
+
+
+def _disc_mean(img: np.ndarray, u: float, v: float, r: float) -> float:
+    h, w = img.shape
+    m = int(math.ceil(max(r, 1.0)))
+    ui, vi = int(round(u)), int(round(v))
+    y0, x0 = max(vi - m, 0), max(ui - m, 0)
+    patch = img[y0 : min(vi + m + 1, h), x0 : min(ui + m + 1, w)].astype(float)
+    yy, xx = np.mgrid[y0 : y0 + patch.shape[0], x0 : x0 + patch.shape[1]]
+    inside = (xx - u) ** 2 + (yy - v) ** 2 <= max(r, 1.0) ** 2
+    return float(patch[inside].mean()) if inside.any() else float("nan")
+
+
+def lamp_cues(detect, samples: list[Sample], ball_radius: float = BALL_RADIUS_M) -> dict:
+    """Single-frame cues of found balls and of false detections on lamps (module docstring):
+    percentiles per cue and class, the share of lamps inside the balls' 1-99 % range per cue, and
+    how many lamps lie inside on every cue they have."""
+    values: dict[str, dict[str, list[float]]] = {k: {c: [] for c in CUES} for k in ("ball", "lamp")}
+    lamp_rows: list[dict[str, float]] = []
+    params = RangingParams(ball_radius=ball_radius)
+    for s in samples:
+        if s.depth_mm is None or s.intrinsics is None:
+            continue
+        dets = detect(s.grey)
+        m = match_frame(dets, s.positives, s.visible_fraction, s.others)
+        hit_det = set(m.truth_det[m.truth_hit == 1].tolist())
+        depth_m = s.depth_mm.astype(np.float32) * np.float32(1e-3)
+        meas = measure_nodes([(d.u, d.v, d.radius) for d in dets], depth_m, s.intrinsics, params)
+        for j, (d, ok, nm) in enumerate(zip(dets, m.det_true, meas, strict=True)):
+            kind = "ball" if j in hit_det else ("lamp" if not ok and false_kind(d, s.distractors) == "lamp" else None)
+            if kind is None:
+                continue
+            row = {
+                "colour_mean": _disc_mean(s.grey, d.u, d.v, d.radius),
+                "infra_mean": _disc_mean(s.infra, d.u, d.v, d.radius) if s.infra is not None else float("nan"),
+                "implied_radius_ratio": (
+                    d.radius * float(np.linalg.norm(nm.position)) / s.intrinsics.fx / ball_radius
+                    if nm is not None
+                    else float("nan")
+                ),
+            }
+            for c in CUES:
+                if math.isfinite(row[c]):
+                    values[kind][c].append(row[c])
+            if kind == "lamp":
+                lamp_rows.append(row)
+    out: dict = {"count": {k: len(values[k]["colour_mean"]) for k in values}, "cues": {}}
+    bounds = {}
+    for c in CUES:
+        b = np.array(values["ball"][c])
+        lamps = np.array(values["lamp"][c])
+        pct = (1, 5, 50, 95, 99)
+        lo, hi = np.percentile(b, [1, 99]) if len(b) else (math.nan, math.nan)
+        bounds[c] = (lo, hi)
+        out["cues"][c] = {
+            "ball": dict(zip([f"p{q}" for q in pct], np.percentile(b, pct).tolist(), strict=True)) if len(b) else {},
+            "lamp": dict(zip([f"p{q}" for q in pct], np.percentile(lamps, pct).tolist(), strict=True))
+            if len(lamps)
+            else {},
+            "lamps_measured": len(lamps),
+            "lamps_inside": int(((lamps >= lo) & (lamps <= hi)).sum()) if len(lamps) else 0,
+        }
+    inside_all = 0
+    for row in lamp_rows:
+        have = [c for c in CUES if math.isfinite(row[c])]
+        inside_all += all(bounds[c][0] <= row[c] <= bounds[c][1] for c in have)
+    out["lamps_inside_every_cue"] = inside_all
+    return out
+
+
 def check_targets(res: dict) -> dict[str, dict[str, float | bool]]:
     """Worst light level against the issue's targets: {target: {value, target, met}}."""
     worst = {"recall_0_5": 1.0, "recall_5_10": 1.0, "precision": 1.0}
@@ -291,7 +410,7 @@ def run(
 ) -> dict:
     """Held-out figures of the ONNX model (colour and infrared), the classical baseline and the ablation."""
     t0 = time.time()
-    samples = heldout_samples(scenes, frames, emitter_off=True)
+    samples = heldout_samples(scenes, frames, emitter_off=True, depth=True)
     render_s = time.time() - t0
     onnx = OnnxDetector(model, OnnxParams(num_threads=1))
     onnx.detect(samples[0].grey)  # first call allocates
@@ -321,6 +440,8 @@ def run(
         "detectors": results,
         "targets": {k: check_targets(v) for k, v in results.items() if k in ("onnx", "classical")},
         "emitter_off_dimming": emitter_off_dimming(samples),
+        "operating_points": operating_points(samples, model),
+        "lamp_cues": lamp_cues(onnx.detect, samples),
         "paper": PAPER,
     }
 
@@ -407,6 +528,21 @@ def markdown(res: dict) -> list[str]:
         lat = t["latency_median_ms"]
         cells.append(f"{lat['value']:.2f}{'' if lat['met'] else ' (short)'}")
         md.append(f"| {name} | " + " | ".join(cells) + f" | {'yes' if all(v['met'] for v in t.values()) else 'no'} |")
+    ops = res.get("operating_points")
+    if ops:
+        md += [
+            "",
+            "The ONNX model at other score thresholds (worst light level; module docstring): no threshold meets"
+            " every target at once.",
+            "",
+            "| threshold | recall | precision | worst recall 0-5 m | worst recall 5-10 m | worst precision | all met |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for o in ops:
+            md.append(
+                f"| {o['threshold']:.2f} | {_f(o['recall'])} | {_f(o['precision'])} | {_f(o['worst_recall_0_5'])} | "
+                f"{_f(o['worst_recall_5_10'])} | {_f(o['worst_precision'])} | {'yes' if o['met'] else 'no'} |"
+            )
     md += [
         "",
         "What the false detections lie on (counts over the held-out frames; module docstring):",
@@ -453,6 +589,27 @@ def markdown(res: dict) -> list[str]:
             f"| all | {_f(o['recall'])} | {_f(a['recall'])} | {_f(o['precision'])} | {_f(a['precision'])} | "
             f"{_ratio(o['recall'], a['recall'])} |"
         )
+    cues = res.get("lamp_cues")
+    if cues:
+        names = {
+            "colour_mean": "colour grey over the disc",
+            "infra_mean": "infrared over the disc",
+            "implied_radius_ratio": "implied radius / true radius (depth)",
+        }
+        md += [
+            "",
+            f"What one frame shows of the ONNX model's {cues['count']['lamp']} false detections on lamps and its"
+            f" {cues['count']['ball']} found balls (module docstring): percentiles 5 / 50 / 95, and how many lamps"
+            " fall within the balls' 1st to 99th percentile on that cue."
+            f" {cues['lamps_inside_every_cue']} lamps fall within it on every cue they have:",
+            "",
+            "| cue | balls | lamps | lamps inside / measured |",
+            "|---|---|---|---|",
+        ]
+        for c, v in cues["cues"].items():
+            b, lp = v["ball"], v["lamp"]
+            cell = [" / ".join(f"{x[q]:.2f}" for q in ("p5", "p50", "p95")) if x else "-" for x in (b, lp)]
+            md.append(f"| {names.get(c, c)} | {cell[0]} | {cell[1]} | {v['lamps_inside']} / {v['lamps_measured']} |")
     dim = res.get("emitter_off_dimming")
     if dim is not None:
         md += [

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 import yaml
 
-from minebl_ros.core.camera_model import project
+from minebl_ros.core.camera_model import CameraIntrinsics, project
 from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
 from minebl_ros.core.sim.scenario import Scenario, ScenarioError
 
@@ -48,7 +48,9 @@ class Sample:
     visible_fraction (K,); others (M, 3): u, v, radius_px of every other ball in front;
     distractors: (kind, u, v, equal-area radius px) of the lamps, strips and lamp reflections in view
     (for telling what false detections lie on; not kept in the training cache); infra_off: the
-    infrared image of the same instant with the projector off, when asked for (emitter_off)."""
+    infrared image of the same instant with the projector off, when asked for (emitter_off);
+    depth_mm and intrinsics: the aligned depth (uint16 mm, 0 = no reading) and the camera, when
+    asked for (depth)."""
 
     grey: np.ndarray  # (H, W) uint8, from the colour image
     infra: np.ndarray | None  # (H, W) uint8 left infrared, aligned to colour
@@ -60,6 +62,8 @@ class Sample:
     scene_seed: int
     distractors: tuple[tuple[str, float, float, float], ...] = ()
     infra_off: np.ndarray | None = None
+    depth_mm: np.ndarray | None = None
+    intrinsics: CameraIntrinsics | None = None
 
 
 @cache
@@ -157,9 +161,10 @@ def labels_of(frame: SimFrame, sim: TunnelSimulator) -> tuple[np.ndarray, np.nda
     return pos, frac, allb
 
 
-def render_scene(split: str, i: int, frames: int = 2, emitter_off: bool = False) -> list[Sample]:
+def render_scene(split: str, i: int, frames: int = 2, emitter_off: bool = False, depth: bool = False) -> list[Sample]:
     """Render `frames` frames of scene i of split (times spread over its 2 s); emitter_off also
-    renders each infrared image with the projector off (``Sample.infra_off``)."""
+    renders each infrared image with the projector off (``Sample.infra_off``), depth keeps the
+    aligned depth and the intrinsics."""
     d, rng = scene_dict(split, i)
     sc = Scenario.from_dict(d)
     probe = TunnelSimulator(sc, [], np.zeros((0, 3)))
@@ -176,15 +181,18 @@ def render_scene(split: str, i: int, frames: int = 2, emitter_off: bool = False)
         seen = tuple((x.kind, x.u, x.v, math.sqrt(x.pixels / math.pi)) for x in f.distractors if math.isfinite(x.u))
         base = d["name"].split("_")[-1]
         off = sim.frame(int(k), projector=False).infra if emitter_off and f.infra is not None else None
-        out.append(Sample(grey, f.infra, pos, frac, others, float(sc.lighting.lux), base, sc.seed, seen, off))
+        z, intr = (f.depth_mm, sim.intrinsics) if depth else (None, None)
+        out.append(Sample(grey, f.infra, pos, frac, others, float(sc.lighting.lux), base, sc.seed, seen, off, z, intr))
     return out
 
 
-def render_split(split: str, scenes: range, frames: int = 2, emitter_off: bool = False) -> list[Sample]:
+def render_split(
+    split: str, scenes: range, frames: int = 2, emitter_off: bool = False, depth: bool = False
+) -> list[Sample]:
     """All samples of scenes of split, in order."""
     if len(scenes) == 0:
         raise DatasetError(f"need at least one scene, got {scenes}")
     out: list[Sample] = []
     for i in scenes:
-        out.extend(render_scene(split, i, frames, emitter_off))
+        out.extend(render_scene(split, i, frames, emitter_off, depth))
     return out
