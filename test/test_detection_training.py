@@ -75,6 +75,34 @@ def test_reorganize_pastes_matched_balls(frames) -> None:
     assert np.array_equal(img[mask], dest.grey[mask])
 
 
+def test_adjacent_pastes_lie_against_bright_things_and_only_lighten(frames) -> None:
+    src = frames[1]
+    dest = np.full((480, 848), 40, np.uint8)
+    dest[100:106, 100:300] = 255  # a safety strip
+    yy, xx = np.mgrid[:480, :848]
+    dest[np.hypot(xx - 500, yy - 300) <= 4.0] = 255  # a ball
+    ball = np.array([[500.0, 300.0, 4.0, 3.0]])
+    params = augment.PasteParams(min_pastes=8, max_pastes=8, adjacent=1.0)
+    src_in = [(src.grey, src.positives, src.visible_fraction)]
+    img, labels = augment.reorganize(dest, ball, np.zeros((0, 3)), src_in, np.random.default_rng(5), params)
+    assert len(labels) >= 6  # a paste that finds no room after 20 tries is skipped
+    assert np.all(img >= dest)  # composited by lightening: no dark rim between two bright things
+    bright = np.argwhere(dest >= 200)[:, ::-1]
+    for k, (u, v, r) in enumerate(labels[1:], start=1):
+        others = np.delete(labels, k, axis=0)
+        gap = np.hypot(others[:, 0] - u, others[:, 1] - v) - others[:, 2] - r
+        assert gap.min() > 0.0  # touching at most, never over another ball
+        near_bright = np.hypot(bright[:, 0] - u, bright[:, 1] - v).min() <= 1.3 * r + 1.0
+        assert near_bright or gap.min() <= 1.5 + 1e-6
+    changed = np.argwhere(img != dest)[:, ::-1]
+    reach = np.min([np.hypot(changed[:, 0] - u, changed[:, 1] - v) - r for u, v, r in labels[1:]], axis=0)
+    assert reach.max() <= 1.0  # only inside each pasted disc and its edge pixel
+    # Without bright spots or balls in the destination every paste goes anywhere, as before.
+    flat = np.full((480, 848), 40, np.uint8)
+    _, labels = augment.reorganize(flat, np.zeros((0, 4)), np.zeros((0, 3)), src_in, np.random.default_rng(5), params)
+    assert len(labels) == 8
+
+
 def test_histogram_matching_moves_the_source_to_the_destination(frames) -> None:
     a, b = frames[0].grey, frames[1].grey
     m = augment.matched_source(a, b)

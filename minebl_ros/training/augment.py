@@ -38,6 +38,7 @@ class PasteParams:
     min_source_visible: float = 0.97
     context: float = 1.8  # crop half-size in ball radii (plus 2 px)
     mask_scale: float = 1.35  # pasted disc radius in ball radii (the soft surround of the ball)
+    adjacent: float = 0.0  # share of pastes set against a bright spot or a ball of the destination
 
 
 def matched_source(source: np.ndarray, dest: np.ndarray) -> np.ndarray:
@@ -48,8 +49,24 @@ def matched_source(source: np.ndarray, dest: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
-def _free(u: float, v: float, r: float, taken: list[tuple[float, float, float]]) -> bool:
-    return all(math.hypot(u - a, v - b) > r + c + 4.0 for a, b, c in taken)
+def _free(u: float, v: float, r: float, taken: list[tuple[float, float, float]], gap: float = 4.0) -> bool:
+    return all(math.hypot(u - a, v - b) > r + c + gap for a, b, c in taken)
+
+
+def _beside(
+    r: float, bright: np.ndarray, taken: list[tuple[float, float, float]], rng: np.random.Generator
+) -> tuple[float, float]:
+    """A centre for a ball of radius r against a bright spot (overlapping it: the ball in front of a
+    lamp or strip) or touching a ball (up to 1.5 px apart)."""
+    n = len(bright) + len(taken)
+    k = int(rng.integers(n))
+    a = rng.uniform(0.0, 2.0 * math.pi)
+    if k < len(bright):
+        (u0, v0), d = bright[k], rng.uniform(0.3, 1.3) * r
+    else:
+        u0, v0, c = taken[k - len(bright)]
+        d = c + r + rng.uniform(0.0, 1.5)
+    return u0 + d * math.cos(a), v0 + d * math.sin(a)
 
 
 def reorganize(
@@ -64,6 +81,10 @@ def reorganize(
     """Paste balls from `sources` [(grey, positives (K, 4), visible_fraction (K,))] into dest.
 
     Returns the new image and its positives (K', 3): u, v, radius_px (pasted balls appended).
+    A share ``params.adjacent`` of the pastes is set against a bright spot of dest (a
+    :func:`hard_negatives` point: lamp, strip, highlight) or touching one of its balls, where the
+    single-frame misses are, and is composited by lightening inside the ball's own disc, so that no
+    dark rim from the source separates two bright things that the camera would see merged.
     """
     h, w = dest.shape
     out = dest.astype(np.float32)
@@ -81,6 +102,9 @@ def reorganize(
         return dest.copy(), np.array(labels, dtype=float).reshape(-1, 3)
     matched: dict[int, np.ndarray] = {}
     yy, xx = np.mgrid[0:h, 0:w]
+    bright = np.zeros((0, 2))
+    if params.adjacent > 0.0:
+        bright = hard_negatives(dest, np.array(taken, dtype=float).reshape(-1, 3), rng=rng)
     for _ in range(n):
         si, u, v, r = pool[int(rng.integers(len(pool)))]
         if si not in matched:
@@ -96,19 +120,28 @@ def reorganize(
         sf = size / (2 * hs + 1)
         crop = cv2.resize(crop, (size, size), interpolation=cv2.INTER_AREA if sf < 1 else cv2.INTER_LINEAR)
         cu, cv_ = (u - (iu - hs) + 0.5) * sf - 0.5, (v - (iv - hs) + 0.5) * sf - 0.5
+        against = params.adjacent > 0.0 and (len(bright) + len(taken)) > 0 and rng.random() < params.adjacent
         for _try in range(20):
-            px, py = int(rng.integers(0, w - size)), int(rng.integers(0, h - size))
+            if against:
+                bu, bv = _beside(r_new, bright, taken, rng)
+                px, py = int(round(bu - cu)), int(round(bv - cv_))
+                if not (0 <= px < w - size and 0 <= py < h - size):
+                    continue
+            else:
+                px, py = int(rng.integers(0, w - size)), int(rng.integers(0, h - size))
             nu, nv = px + cu, py + cv_
-            if _free(nu, nv, r_new, taken):
+            if _free(nu, nv, r_new, taken, 0.0 if against else 4.0):
                 break
         else:
             continue
         gy, gx = yy[py : py + size, px : px + size], xx[py : py + size, px : px + size]
         dist = np.hypot(gx - nu, gy - nv)
-        rm = params.mask_scale * r_new + 0.5
-        alpha = np.clip((rm + 1.0 - dist) / 1.5, 0.0, 1.0)
+        if against:  # the ball's disc alone, its anti-aliased edge a pixel wide
+            alpha = np.clip(r_new + 0.5 - dist, 0.0, 1.0)
+        else:
+            alpha = np.clip((params.mask_scale * r_new + 1.5 - dist) / 1.5, 0.0, 1.0)
         region = out[py : py + size, px : px + size]
-        region[...] = region * (1.0 - alpha) + crop * alpha
+        region[...] = region * (1.0 - alpha) + (np.maximum(region, crop) if against else crop) * alpha
         labels.append((nu, nv, r_new))
         taken.append((nu, nv, r_new))
     return np.clip(np.rint(out), 0, 255).astype(np.uint8), np.array(labels, dtype=float).reshape(-1, 3)

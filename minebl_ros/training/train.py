@@ -49,6 +49,7 @@ class TrainConfig:
     seed: int = 7
     reorganize: bool = True
     histogram_matching: bool = True
+    adjacent: float = 0.0  # share of the pasted balls set against a bright spot or a ball (augment.PasteParams)
     threads: int = 1
     workers: int = 1
 
@@ -121,7 +122,13 @@ def build_items(scenes: list[list[Sample]], cfg: TrainConfig, rng: np.random.Gen
                 picks = rng.choice(len(stream), size=2, replace=False)
                 sources = [(stream[j][0], stream[j][1].positives, stream[j][1].visible_fraction) for j in picks]
                 new, labels = augment.reorganize(
-                    img, s.positives[~hidden], ign, sources, rng, use_histogram_matching=cfg.histogram_matching
+                    img,
+                    s.positives[~hidden],
+                    ign,
+                    sources,
+                    rng,
+                    augment.PasteParams(adjacent=cfg.adjacent),
+                    use_histogram_matching=cfg.histogram_matching,
                 )
                 items.append(Item(new, labels, ign, negs))
     return items
@@ -349,6 +356,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--seed", type=int, default=d.seed)
     ap.add_argument("--no-reorganize", action="store_true", help="ablation: no copy-paste + histogram matching")
+    ap.add_argument(
+        "--adjacent", type=float, default=d.adjacent, help="share of pasted balls set against bright spots or balls"
+    )
     ap.add_argument("--threads", type=int, default=d.threads, help="torch threads (1 keeps a core free)")
     ap.add_argument("--workers", type=int, default=d.workers, help="processes rendering the frames")
     ap.add_argument("--render-only", action="store_true", help="render the training frames into --cache and stop")
@@ -359,6 +369,8 @@ def main(argv: list[str] | None = None) -> int:
             "need scenes > val_scenes, iterations >= 1, width >= 1 and negative_weight >= 0, got "
             f"{a.scenes}, {a.val_scenes}, {a.iterations}, {a.width}, {a.negative_weight}"
         )
+    if not 0.0 <= a.adjacent <= 1.0:
+        raise TrainError(f"adjacent must be in [0, 1], got {a.adjacent}")
     cfg = TrainConfig(
         scenes=a.scenes,
         val_scenes=a.val_scenes,
@@ -369,6 +381,7 @@ def main(argv: list[str] | None = None) -> int:
         negative_weight=a.negative_weight,
         seed=a.seed,
         reorganize=not a.no_reorganize,
+        adjacent=a.adjacent,
         threads=a.threads,
         workers=max(1, min(a.workers, os.cpu_count() or 1)),
     )
