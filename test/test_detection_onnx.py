@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -268,3 +269,33 @@ def test_lamp_cues_measure_brightness_and_implied_size() -> None:
     assert cues["implied_radius_ratio"]["ball"]["p50"] == pytest.approx(1.0, abs=0.05)
     assert 0.08 / 0.035 <= cues["implied_radius_ratio"]["lamp"]["p50"] <= 1.15 * 0.08 / 0.035
     assert cues["implied_radius_ratio"]["lamps_inside"] == 0 and res["lamps_inside_every_cue"] == 0
+
+
+def test_distractor_gap_follows_a_long_strip() -> None:
+    from minebl_ros.benchmarks.detection import distractor_gap, false_kind, missed_kind
+
+    # A strip 60 px long and 4 px high along u (semi-axes 30 and 2), centred at (200, 100).
+    strip = ("strip", 200.0, 100.0, math.sqrt(60 * 4 / math.pi), 30.0, 2.0, 0.0)
+    assert distractor_gap(235.0, 100.0, strip) == pytest.approx(5.0)  # beyond its end
+    assert distractor_gap(200.0, 105.0, strip) == pytest.approx(3.0)  # beside it
+    assert distractor_gap(210.0, 100.0, strip) < 0  # on it
+    turned = strip[:6] + (math.pi / 2,)  # the same strip along v
+    assert distractor_gap(200.0, 135.0, turned) == pytest.approx(5.0)
+    assert distractor_gap(235.0, 100.0, strip[:4]) == pytest.approx(35.0 - strip[3])  # a disc when no ellipse
+    # A detection at the strip's end lies on it; the equal-area disc (8.7 px) would have called it other.
+    assert false_kind(Detection(232.5, 100.0, 2.0, 0.9), (strip,)) == "strip"
+    assert false_kind(Detection(232.5, 100.0, 2.0, 0.9), (strip[:4],)) == "other"
+    pos = np.array([[236.0, 100.0, 3.0, 4.0]])
+    assert missed_kind(0, pos, np.ones(1), np.zeros((0, 3)), (strip,)) == "distractor"
+
+
+def test_simulated_distractors_carry_their_ellipse() -> None:
+    from minebl_ros.training.dataset import render_scene
+
+    s = render_scene("heldout", 7, 1)[0]  # corridor: tube lamps along the roof
+    lamps = [d for d in s.distractors if d[0] == "lamp"]
+    assert lamps
+    for _, _, _, r, a, b, _ in lamps:
+        assert a >= b > 0
+        assert a * b == pytest.approx(r * r, rel=0.35)  # the ellipse's area is about the pixels'
+    assert max(a / b for *_, a, b, _ in lamps) > 3.0  # a tube seen from below is long

@@ -11,13 +11,15 @@ lies within max(3 px, its radius) (one detection per truth, nearest first). A de
 when it lies on no ball at all: not within max(3 px, 1.5 radius) of any ball centre in front of
 the camera (hidden, cut by the border or past 10 m included). Precision per distance bin assigns
 false detections to the bin of the range their radius implies (fx * ball radius / radius).
-False detections are told apart by what they lie on: within the equal-area radius of a lamp, a
-safety strip or a lamp's reflection in a puddle (its mean pixel, from the simulator) plus
-max(3 px, 1.5 detection radii), else "other" (dust motes, rock texture, edges).
+False detections are told apart by what they lie on: within max(3 px, 1.5 detection radii) of the
+outline of a lamp, a safety strip or a lamp's reflection in a puddle (the ellipse of its pixels'
+second moments, from the simulator, so a long strip or tube lamp keeps its length), else "other"
+(dust motes, rock texture, edges).
 Missed balls are told apart by what they lie beside (first that applies): another ball whose disc
-comes within 2 px of theirs ("ball"), a lamp, strip or lamp reflection within 3 px of their disc
-("distractor"), under 80 % of their pixels unhidden ("partly_hidden"), else "isolated"; each
-with the share of all counted balls of that kind that was missed.
+comes within 2 px of theirs ("ball"), a lamp, strip or lamp reflection whose outline (as above)
+comes within 3 px of their disc ("distractor"), under 80 % of their pixels unhidden
+("partly_hidden"), else "isolated"; each with the share of all counted balls of that kind that
+was missed.
 Emitter-off check: each held-out infrared image is rendered again with the projector off (the
 D455's alternate-frame ``emitter_on_off`` mode, same instant); a counted ball or a lamp "dims"
 when the brightest pixel of its disc (1 px margin) falls to at most half of its projector-on
@@ -139,13 +141,28 @@ class _Tally:
 FALSE_KINDS = ("lamp", "strip", "lamp_reflection", "other")
 
 
-def false_kind(det: Detection, distractors: tuple[tuple[str, float, float, float], ...]) -> str:
+def distractor_gap(u: float, v: float, distractor: tuple) -> float:
+    """Distance (px) from (u, v) to a distractor's outline along the ray from its centre, negative
+    inside: its second-moment ellipse (kind, u, v, r, major, minor, angle), or the disc of its
+    equal-area radius r when only (kind, u, v, r) is known."""
+    du, dv = u - distractor[1], v - distractor[2]
+    rho = math.hypot(du, dv)
+    if len(distractor) < 7 or not all(math.isfinite(x) for x in distractor[4:7]):
+        return rho - distractor[3]
+    a, b, ang = distractor[4:7]
+    c, s = math.cos(ang), math.sin(ang)
+    x, y = c * du + s * dv, -s * du + c * dv
+    q = math.hypot(x / max(a, 1e-6), y / max(b, 1e-6))
+    return rho - rho / q if q > 0 else -min(a, b)
+
+
+def false_kind(det: Detection, distractors: tuple[tuple, ...]) -> str:
     """What a false detection lies on (see the module docstring): the nearest distractor in reach, or "other"."""
     best, kind = math.inf, "other"
-    for k, u, v, r in distractors:
-        d = math.hypot(u - det.u, v - det.v)
-        if d <= r + max(3.0, 1.5 * det.radius) and d < best:
-            best, kind = d, k
+    for dist in distractors:
+        g = distractor_gap(det.u, det.v, dist)
+        if g <= max(3.0, 1.5 * det.radius) and g < best:
+            best, kind = g, dist[0]
     return kind if kind in FALSE_KINDS else "other"
 
 
@@ -157,15 +174,15 @@ def missed_kind(
     positives: np.ndarray,
     frac: np.ndarray,
     others: np.ndarray,
-    distractors: tuple[tuple[str, float, float, float], ...],
+    distractors: tuple[tuple, ...],
 ) -> str:
     """What counted truth i lies beside (module docstring): why a miss may be hard, or "isolated"."""
     u, v, r = (float(x) for x in positives[i, :3])
     balls = np.vstack([np.delete(positives[:, :3], i, axis=0), np.asarray(others, float).reshape(-1, 3)])
     if len(balls) and (np.hypot(balls[:, 0] - u, balls[:, 1] - v) <= balls[:, 2] + r + 2.0).any():
         return "ball"
-    for k, du, dv, dr in distractors:
-        if k in FALSE_KINDS and math.hypot(du - u, dv - v) <= dr + r + 3.0:
+    for dist in distractors:
+        if dist[0] in FALSE_KINDS and distractor_gap(u, v, dist) <= r + 3.0:
             return "distractor"
     return "partly_hidden" if frac[i] < 0.8 else "isolated"
 
@@ -270,7 +287,7 @@ def emitter_off_dimming(samples: list[Sample]) -> dict[str, dict[str, float]]:
             if f >= MIN_VISIBLE and rng <= MAX_RANGE_M:
                 on, off = _disc_peak(s.infra, u, v, r), _disc_peak(s.infra_off, u, v, r)
                 rows[_bin(float(rng))].append((off <= DIM_FRACTION * on, off >= 255))
-        for kind, u, v, r in s.distractors:
+        for kind, u, v, r in (d[:4] for d in s.distractors):
             if kind == "lamp" and 0 <= u < s.infra.shape[1] and 0 <= v < s.infra.shape[0]:
                 on, off = _disc_peak(s.infra, u, v, r), _disc_peak(s.infra_off, u, v, r)
                 rows["lamp"].append((off <= DIM_FRACTION * on, off >= 255))

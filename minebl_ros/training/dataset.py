@@ -46,7 +46,8 @@ class DatasetError(ValueError):
 class Sample:
     """One labelled frame. positives (K, 4): u, v, radius_px, range_m of the visible balls;
     visible_fraction (K,); others (M, 3): u, v, radius_px of every other ball in front;
-    distractors: (kind, u, v, equal-area radius px) of the lamps, strips and lamp reflections in view
+    distractors: (kind, u, v, equal-area radius, major and minor semi-axis px, major axis angle rad)
+    of the lamps, strips and lamp reflections in view (``DistractorTruth``)
     (for telling what false detections lie on; not kept in the training cache); infra_off: the
     infrared image of the same instant with the projector off, when asked for (emitter_off);
     depth_mm and intrinsics: the aligned depth (uint16 mm, 0 = no reading) and the camera, when
@@ -60,7 +61,7 @@ class Sample:
     lux: float
     base: str
     scene_seed: int
-    distractors: tuple[tuple[str, float, float, float], ...] = ()
+    distractors: tuple[tuple[str | float, ...], ...] = ()
     infra_off: np.ndarray | None = None
     depth_mm: np.ndarray | None = None
     intrinsics: CameraIntrinsics | None = None
@@ -178,7 +179,11 @@ def render_scene(split: str, i: int, frames: int = 2, emitter_off: bool = False,
         f = sim.frame(int(k))
         pos, frac, others = labels_of(f, sim)
         grey = cv2.cvtColor(f.color, cv2.COLOR_RGB2GRAY)
-        seen = tuple((x.kind, x.u, x.v, math.sqrt(x.pixels / math.pi)) for x in f.distractors if math.isfinite(x.u))
+        seen = tuple(
+            (x.kind, x.u, x.v, math.sqrt(x.pixels / math.pi), x.major, x.minor, x.angle)
+            for x in f.distractors
+            if math.isfinite(x.u)
+        )
         base = d["name"].split("_")[-1]
         off = sim.frame(int(k), projector=False).infra if emitter_off and f.infra is not None else None
         z, intr = (f.depth_mm, sim.intrinsics) if depth else (None, None)

@@ -114,15 +114,20 @@ class TargetTruth(NamedTuple):
 
 
 class DistractorTruth(NamedTuple):
-    """A distractor in view: kind ("lamp", "strip", "lamp_reflection", "dust"), mean pixel, pixel count.
+    """A distractor in view: kind ("lamp", "strip", "lamp_reflection", "dust"), mean pixel, pixel count,
+    and the ellipse of the same second moments as its pixels: semi-axes (px) and the major axis's
+    angle from +u (rad), so that a long strip or tube lamp is not taken for a disc.
 
-    For "dust" u, v are NaN and pixels is the number of motes in front of the scene.
+    For "dust" u, v and the ellipse are NaN and pixels is the number of motes in front of the scene.
     """
 
     kind: str
     u: float
     v: float
     pixels: int
+    major: float = float("nan")
+    minor: float = float("nan")
+    angle: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -678,7 +683,12 @@ class TunnelSimulator:
         n = int(np.count_nonzero(mask))
         if n:
             vv, uu = np.nonzero(mask)
-            dist.append(DistractorTruth(kind, float(uu.mean() + box[1].start), float(vv.mean() + box[0].start), n))
+            # A uniform ellipse of semi-axis a has variance a^2 / 4 along it; each pixel adds 1/12.
+            lam, vec = np.linalg.eigh(np.cov(np.vstack([uu, vv]), bias=True).reshape(2, 2))
+            a, b = (2.0 * math.sqrt(max(x, 0.0) + 1.0 / 12.0) for x in lam[::-1])
+            ang = math.atan2(vec[1, 1], vec[0, 1])
+            u0, v0 = float(uu.mean() + box[1].start), float(vv.mean() + box[0].start)
+            dist.append(DistractorTruth(kind, u0, v0, n, a, b, ang))
 
     def _wet_reflections(self, gb: _GBuffer, wet, o, d, solids, raw, dist: list, cam_inv: Transform) -> None:
         """Puddles mirror the lamps (Fresnel reflectance of water) and, dimly, the ambient-lit roof.
