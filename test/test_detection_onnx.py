@@ -299,3 +299,15 @@ def test_simulated_distractors_carry_their_ellipse() -> None:
         assert a >= b > 0
         assert a * b == pytest.approx(r * r, rel=0.35)  # the ellipse's area is about the pixels'
     assert max(a / b for *_, a, b, _ in lamps) > 3.0  # a tube seen from below is long
+
+
+def test_benchmark_run_gives_every_table_on_a_small_heldout_set() -> None:
+    from minebl_ros.benchmarks.detection import markdown, run
+
+    res = run(scenes=7, frames=1)
+    assert res["heldout"]["frames"] == 7
+    assert [o["threshold"] for o in res["operating_points"]] == sorted(o["threshold"] for o in res["operating_points"])
+    assert res["lamp_cues"]["count"]["ball"] > 50
+    md = "\n".join(markdown(res))
+    for heading in ("| threshold |", "| cue | balls | lamps |", "| in the image | count |", "| detector | lamp |"):
+        assert heading in md
