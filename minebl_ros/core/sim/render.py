@@ -683,12 +683,15 @@ class TunnelSimulator:
         n = int(np.count_nonzero(mask))
         if n:
             vv, uu = np.nonzero(mask)
-            # A uniform ellipse of semi-axis a has variance a^2 / 4 along it; each pixel adds 1/12.
-            lam, vec = np.linalg.eigh(np.cov(np.vstack([uu, vv]), bias=True).reshape(2, 2))
-            a, b = (2.0 * math.sqrt(max(x, 0.0) + 1.0 / 12.0) for x in lam[::-1])
-            ang = math.atan2(vec[1, 1], vec[0, 1])
-            u0, v0 = float(uu.mean() + box[1].start), float(vv.mean() + box[0].start)
-            dist.append(DistractorTruth(kind, u0, v0, n, a, b, ang))
+            mu, mv = float(uu.mean()), float(vv.mean())
+            du, dv = uu - mu, vv - mv
+            suu, svv, suv = float(np.dot(du, du)) / n, float(np.dot(dv, dv)) / n, float(np.dot(du, dv)) / n
+            # Eigenvalues of the 2x2 covariance; a uniform ellipse of semi-axis a has variance a^2 / 4
+            # along it, and each pixel adds its own 1/12.
+            half, root = 0.5 * (suu + svv), math.hypot(0.5 * (suu - svv), suv)
+            a, b = (2.0 * math.sqrt(max(x, 0.0) + 1.0 / 12.0) for x in (half + root, half - root))
+            ang = 0.5 * math.atan2(2.0 * suv, suu - svv)
+            dist.append(DistractorTruth(kind, mu + box[1].start, mv + box[0].start, n, a, b, ang))
 
     def _wet_reflections(self, gb: _GBuffer, wet, o, d, solids, raw, dist: list, cam_inv: Transform) -> None:
         """Puddles mirror the lamps (Fresnel reflectance of water) and, dimly, the ambient-lit roof.
