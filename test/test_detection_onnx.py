@@ -311,3 +311,8 @@ def test_benchmark_run_gives_every_table_on_a_small_heldout_set() -> None:
     md = "\n".join(markdown(res))
     for heading in ("| threshold |", "| cue | balls | lamps |", "| in the image | count |", "| detector | lamp |"):
         assert heading in md
+    for k, o in enumerate(res["operating_points"]):
+        o["met"] = k == 0
+    assert f"thresholds {res['operating_points'][0]['threshold']:.2f} meet every" in "\n".join(markdown(res))
+    res["operating_points"][0]["met"] = False
+    assert "no threshold meets every" in "\n".join(markdown(res))

@@ -547,9 +547,11 @@ def markdown(res: dict) -> list[str]:
         md.append(f"| {name} | " + " | ".join(cells) + f" | {'yes' if all(v['met'] for v in t.values()) else 'no'} |")
     ops = res.get("operating_points")
     if ops:
+        met = [f"{o['threshold']:.2f}" for o in ops if o["met"]]
+        verdict = f"thresholds {', '.join(met)} meet" if met else "no threshold meets"
         md += [
             "",
-            "The ONNX model at other score thresholds (worst light level; module docstring): no threshold meets"
+            f"The ONNX model at other score thresholds (worst light level; module docstring): {verdict}"
             " every target at once.",
             "",
             "| threshold | recall | precision | worst recall 0-5 m | worst recall 5-10 m | worst precision | all met |",
