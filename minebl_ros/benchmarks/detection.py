@@ -267,11 +267,16 @@ def heldout_samples(scenes: int = 70, frames: int = 2, emitter_off: bool = False
 DIM_FRACTION = 0.5
 
 
-def _disc_peak(img: np.ndarray, u: float, v: float, r: float) -> int:
+def _window(img: np.ndarray, u: float, v: float, m: int) -> tuple[np.ndarray, int, int]:
+    """The (2m+1)-pixel square around (u, v), clipped to the image, and its top-left (y0, x0)."""
     h, w = img.shape
-    m = int(math.ceil(max(r, 1.0))) + 1
     ui, vi = int(round(u)), int(round(v))
-    patch = img[max(vi - m, 0) : min(vi + m + 1, h), max(ui - m, 0) : min(ui + m + 1, w)]
+    y0, x0 = max(vi - m, 0), max(ui - m, 0)
+    return img[y0 : min(vi + m + 1, h), x0 : min(ui + m + 1, w)], y0, x0
+
+
+def _disc_peak(img: np.ndarray, u: float, v: float, r: float) -> int:
+    patch, _, _ = _window(img, u, v, int(math.ceil(max(r, 1.0))) + 1)
     return int(patch.max()) if patch.size else 0
 
 
@@ -315,6 +320,7 @@ def operating_points(
         raise BenchmarkError(f"thresholds must be a non-empty sequence in (0, 1), got {thresholds}")
     low = OnnxDetector(model, OnnxParams(num_threads=1, score_threshold=min(thresholds)))
     found = {id(s.grey): low.detect(s.grey) for s in samples}
+    keys = ("recall_0_5", "recall_5_10", "precision")
     out = []
     for thr in sorted(thresholds):
 
@@ -323,7 +329,6 @@ def operating_points(
 
         res = evaluate(detect, samples)
         worst = check_targets(res)
-        keys = ("recall_0_5", "recall_5_10", "precision")
         out.append(
             {
                 "threshold": thr,
@@ -340,11 +345,8 @@ CUES = ("colour_mean", "infra_mean", "implied_radius_ratio")
 
 
 def _disc_mean(img: np.ndarray, u: float, v: float, r: float) -> float:
-    h, w = img.shape
-    m = int(math.ceil(max(r, 1.0)))
-    ui, vi = int(round(u)), int(round(v))
-    y0, x0 = max(vi - m, 0), max(ui - m, 0)
-    patch = img[y0 : min(vi + m + 1, h), x0 : min(ui + m + 1, w)].astype(float)
+    patch, y0, x0 = _window(img, u, v, int(math.ceil(max(r, 1.0))))
+    patch = patch.astype(float)
     yy, xx = np.mgrid[y0 : y0 + patch.shape[0], x0 : x0 + patch.shape[1]]
     inside = (xx - u) ** 2 + (yy - v) ** 2 <= max(r, 1.0) ** 2
     return float(patch[inside].mean()) if inside.any() else float("nan")
@@ -354,8 +356,7 @@ def lamp_cues(detect, samples: list[Sample], ball_radius: float = BALL_RADIUS_M)
     """Single-frame cues of found balls and of false detections on lamps (module docstring):
     percentiles per cue and class, the share of lamps inside the balls' 1-99 % range per cue, and
     how many lamps lie inside on every cue they have."""
-    values: dict[str, dict[str, list[float]]] = {k: {c: [] for c in CUES} for k in ("ball", "lamp")}
-    lamp_rows: list[dict[str, float]] = []
+    rows: dict[str, list[dict[str, float]]] = {"ball": [], "lamp": []}
     params = RangingParams(ball_radius=ball_radius)
     for s in samples:
         if s.depth_mm is None or s.intrinsics is None:
@@ -369,26 +370,26 @@ def lamp_cues(detect, samples: list[Sample], ball_radius: float = BALL_RADIUS_M)
             kind = "ball" if j in hit_det else ("lamp" if not ok and false_kind(d, s.distractors) == "lamp" else None)
             if kind is None:
                 continue
-            row = {
-                "colour_mean": _disc_mean(s.grey, d.u, d.v, d.radius),
-                "infra_mean": _disc_mean(s.infra, d.u, d.v, d.radius) if s.infra is not None else float("nan"),
-                "implied_radius_ratio": (
-                    d.radius * float(np.linalg.norm(nm.position)) / s.intrinsics.fx / ball_radius
-                    if nm is not None
-                    else float("nan")
-                ),
-            }
-            for c in CUES:
-                if math.isfinite(row[c]):
-                    values[kind][c].append(row[c])
-            if kind == "lamp":
-                lamp_rows.append(row)
-    out: dict = {"count": {k: len(values[k]["colour_mean"]) for k in values}, "cues": {}}
+            rows[kind].append(
+                {
+                    "colour_mean": _disc_mean(s.grey, d.u, d.v, d.radius),
+                    "infra_mean": _disc_mean(s.infra, d.u, d.v, d.radius) if s.infra is not None else math.nan,
+                    "implied_radius_ratio": (
+                        d.radius * float(np.linalg.norm(nm.position)) / s.intrinsics.fx / ball_radius
+                        if nm is not None
+                        else math.nan
+                    ),
+                }
+            )
+
+    def finite(kind: str, cue: str) -> np.ndarray:
+        return np.array([x for r in rows[kind] if math.isfinite(x := r[cue])])
+
+    pct = (1, 5, 50, 95, 99)
+    out: dict = {"count": {k: len(v) for k, v in rows.items()}, "cues": {}}
     bounds = {}
     for c in CUES:
-        b = np.array(values["ball"][c])
-        lamps = np.array(values["lamp"][c])
-        pct = (1, 5, 50, 95, 99)
+        b, lamps = finite("ball", c), finite("lamp", c)
         lo, hi = np.percentile(b, [1, 99]) if len(b) else (math.nan, math.nan)
         bounds[c] = (lo, hi)
         out["cues"][c] = {
@@ -399,11 +400,9 @@ def lamp_cues(detect, samples: list[Sample], ball_radius: float = BALL_RADIUS_M)
             "lamps_measured": len(lamps),
             "lamps_inside": int(((lamps >= lo) & (lamps <= hi)).sum()) if len(lamps) else 0,
         }
-    inside_all = 0
-    for row in lamp_rows:
-        have = [c for c in CUES if math.isfinite(row[c])]
-        inside_all += all(bounds[c][0] <= row[c] <= bounds[c][1] for c in have)
-    out["lamps_inside_every_cue"] = inside_all
+    out["lamps_inside_every_cue"] = sum(
+        all(bounds[c][0] <= r[c] <= bounds[c][1] for c in CUES if math.isfinite(r[c])) for r in rows["lamp"]
+    )
     return out
 
 
