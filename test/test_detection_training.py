@@ -148,3 +148,11 @@ def test_match_frame_counts_hits_false_and_ignored() -> None:
     # centre errors of found balls only
     np.testing.assert_array_equal(m.centre_error[0], [1.0, -0.5])
     assert np.isnan(m.centre_error[1:]).all()
+
+
+def test_crop_hard_negatives_are_bright_spots_away_from_balls() -> None:
+    img = np.full((224, 320), 40, np.uint8)
+    img[100, 200] = 250  # a dust mote
+    img[50:53, 60:63] = 255  # a ball
+    pts = augment.hard_negatives(img, np.array([[61.0, 51.0, 1.5]]))
+    assert pts.tolist() == [[200.0, 100.0]]

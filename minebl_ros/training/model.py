@@ -12,8 +12,6 @@ import torch
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
 
-STRIDE = 4
-
 
 def _cbr(cin: int, cout: int, k: int = 3, s: int = 1) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(cin, cout, k, s, k // 2, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))

@@ -25,7 +25,8 @@ import torch
 
 from minebl_ros.training import augment
 from minebl_ros.training.dataset import Sample, render_scene
-from minebl_ros.training.model import STRIDE, BallNet
+from minebl_ros.training.model import BallNet
+from minebl_ros.training.targets import STRIDE, make_targets
 
 CROP_HW = (224, 320)
 
@@ -134,47 +135,6 @@ def build_items(scenes: list[list[Sample]], cfg: TrainConfig, rng: np.random.Gen
     return items
 
 
-def make_targets(
-    pos: np.ndarray,
-    ign: np.ndarray,
-    hc: int,
-    wc: int,
-    negatives: np.ndarray | None = None,
-    negative_weight: float = 1.0,
-) -> tuple[np.ndarray, ...]:
-    """Heatmap (hc, wc), regression (3, hc, wc), regression mask and loss weight (hc, wc).
-
-    negatives (K, 2): bright non-ball spots (u, v); the background cells round each (3 x 3, unless
-    ignored) weigh negative_weight in the loss instead of 1.
-    """
-    heat = np.zeros((hc, wc), np.float32)
-    reg = np.zeros((3, hc, wc), np.float32)
-    mask = np.zeros((hc, wc), np.float32)
-    weight = np.ones((hc, wc), np.float32)
-    gy, gx = np.mgrid[0:hc, 0:wc].astype(np.float32)
-    for u, v, r in ign:
-        cx, cy = (u - 1.5) / STRIDE, (v - 1.5) / STRIDE
-        weight[np.hypot(gx - cx, gy - cy) <= r / STRIDE + 1.0] = 0.0
-    if negatives is not None and negative_weight != 1.0:
-        for u, v in np.asarray(negatives, dtype=float).reshape(-1, 2):
-            ix, iy = int(round((u - 1.5) / STRIDE)), int(round((v - 1.5) / STRIDE))
-            if 0 <= ix < wc and 0 <= iy < hc:
-                cell = weight[max(iy - 1, 0) : iy + 2, max(ix - 1, 0) : ix + 2]
-                cell[cell > 0.0] = negative_weight
-    for u, v, r in pos:
-        cx, cy = (u - 1.5) / STRIDE, (v - 1.5) / STRIDE
-        ix, iy = int(round(cx)), int(round(cy))
-        if not (0 <= ix < wc and 0 <= iy < hc):
-            continue
-        sig = max(0.5, 0.1 * r)
-        heat = np.maximum(heat, np.exp(-((gx - cx) ** 2 + (gy - cy) ** 2) / (2.0 * sig * sig)))
-        heat[iy, ix] = 1.0
-        weight[max(iy - 1, 0) : iy + 2, max(ix - 1, 0) : ix + 2] = 1.0
-        reg[:, iy, ix] = (cx - ix, cy - iy, math.log(max(r, 0.5)))
-        mask[iy, ix] = 1.0
-    return heat, reg, mask, weight
-
-
 def batch_of(items: list[Item], cfg: TrainConfig, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
     hc, wc = CROP_HW[0] // STRIDE, CROP_HW[1] // STRIDE
     xs, hs, rs, ms, ws = [], [], [], [], []
@@ -190,7 +150,7 @@ def batch_of(items: list[Item], cfg: TrainConfig, rng: np.random.Generator) -> t
         ms.append(m)
         ws.append(w)
     t = [torch.from_numpy(np.stack(a)) for a in (xs, hs, rs, ms, ws)]
-    return t[0][:, None], t[1], t[2], t[3], t[4]
+    return t[0][:, None].contiguous(memory_format=torch.channels_last), t[1], t[2], t[3], t[4]
 
 
 def loss_fn(out: torch.Tensor, heat: torch.Tensor, reg: torch.Tensor, mask: torch.Tensor, weight: torch.Tensor):
@@ -305,7 +265,8 @@ def train(cfg: TrainConfig, out: Path, cache: Path) -> dict:
     train_scenes, val_scenes = scenes[: cfg.scenes - cfg.val_scenes], scenes[cfg.scenes - cfg.val_scenes :]
     items = build_items(train_scenes, cfg, rng)
     print(f"{len(items)} training images ({time.time() - t0:.0f} s)", flush=True)
-    net = BallNet(cfg.width)
+    # Channels-last convolutions train about 1.4 times faster on one CPU thread than NCHW.
+    net = BallNet(cfg.width).to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.iterations, pct_start=0.05)
     net.train()
@@ -322,7 +283,7 @@ def train(cfg: TrainConfig, out: Path, cache: Path) -> dict:
         avg = value if avg is None else 0.98 * avg + 0.02 * value
         if it % 100 == 0 or it == cfg.iterations - 1:
             print(f"it {it} loss {avg:.3f} {time.time() - t1:.0f} s", flush=True)
-    net.eval()
+    net = net.to(memory_format=torch.contiguous_format).eval()
     out.parent.mkdir(parents=True, exist_ok=True)
     export(net, out, {"score_threshold": "0.5"})
     thr, val = choose_threshold(out, val_scenes)
