@@ -95,11 +95,12 @@ bench: build
 
 # Training extras (torch CPU wheel from the machine's disk, onnx) go into .venv only here; see
 # requirements-train.txt and models/MODEL_CARD.md. Frames are rendered on all cores into
-# build/minebl_train, then the shipped model (10000 iterations) and, beside it, the ablation pair
-# (2000 iterations with and without copy-paste + histogram matching) train, one torch thread each
-# (deterministic, as in the model card).
+# build/minebl_train, then the shipped model and, beside it, the ablation (2000 iterations with and
+# without copy-paste + histogram matching, seeds 7 and 8, as minebl_ros.benchmarks.detection expects)
+# train, one torch thread each (deterministic, as in the model card).
 TORCH_WHEEL ?= /opt/wheels/torch-2.13.0+cpu-cp311-cp311-manylinux_2_28_x86_64.whl
 TRAIN_ARGS ?=
+ABLATION_SEEDS := 7 8
 TRAIN := MINEBL_ENV_NO_INSTALL=1 $(ENV) python -m minebl_ros.training.train --threads 1 $(TRAIN_ARGS)
 
 train: $(VENV_STAMP)
@@ -108,8 +109,10 @@ train: $(VENV_STAMP)
 	mkdir -p build
 	$(TRAIN) --workers $$(nproc) --render-only
 	$(TRAIN) --out models/ballnet.onnx > build/train_ballnet.log 2>&1 & a=$$!; \
-	( $(TRAIN) --iterations 2000 --negative-weight 2 --out models/ballnet_ablation_reorg.onnx && \
-	  $(TRAIN) --iterations 2000 --negative-weight 2 --no-reorganize --out models/ballnet_ablation_no_reorg.onnx ) \
+	( for s in $(ABLATION_SEEDS); do sfx=$$(test $$s = 7 || echo _seed$$s); \
+	  $(TRAIN) --iterations 2000 --negative-weight 2 --seed $$s --out models/ballnet_ablation_reorg$$sfx.onnx && \
+	  $(TRAIN) --iterations 2000 --negative-weight 2 --seed $$s --no-reorganize \
+	    --out models/ballnet_ablation_no_reorg$$sfx.onnx || exit 1; done ) \
 	  > build/train_ballnet_ablation.log 2>&1 & b=$$!; \
 	wait $$a; ra=$$?; wait $$b; rb=$$?; tail -n 12 build/train_ballnet.log build/train_ballnet_ablation.log; \
 	test $$ra -eq 0 -a $$rb -eq 0

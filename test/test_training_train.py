@@ -11,7 +11,7 @@ from minebl_ros.training.train import TrainConfig, TrainError, main  # noqa: E40
 
 def test_recipe_defaults_and_bad_settings() -> None:
     d = TrainConfig()
-    assert d.width == 24 and d.negative_weight == 4.0 and d.iterations == 10000 and d.threads == 1
+    assert d.width == 24 and d.negative_weight == 4.0 and d.iterations == 14000 and d.threads == 1
     assert d.adjacent == 0.0 and d.reorganize and d.histogram_matching
     with pytest.raises(TrainError, match="width"):
         main(["--width", "0", "--render-only"])

@@ -58,17 +58,28 @@ MAX_RANGE_M = 10.0
 MIN_VISIBLE = 0.5
 TARGETS = {"recall_0_5": 0.99, "recall_5_10": 0.95, "precision": 0.99, "latency_median_ms": 10.0}
 PAPER = {"recall_0_5": 0.90, "recall_5_10": 0.80, "across_light": 0.97}
-# The ablation pair: one recipe (hard-negative weight 2), 2000 iterations, with and without reorganization.
-ABLATION_MODELS = (
-    DEFAULT_MODEL.with_name("ballnet_ablation_reorg.onnx"),
-    DEFAULT_MODEL.with_name("ballnet_ablation_no_reorg.onnx"),
-)
+# The ablation: one recipe (hard-negative weight 2, 2000 iterations), with and without reorganization,
+# each arm trained with every seed, so that its effect can be set against the spread from seed to seed.
+ABLATION_SEEDS = (7, 8)
+ABLATION_ARMS = ("with", "without")
+
 FX_848 = 424.0  # D455 at 848 px and 90 degrees
 BALL_RADIUS_M = 0.035
 
 
 class BenchmarkError(ValueError):
     """Bad held-out set size or detector name."""
+
+
+def ablation_model(arm: str, seed: int) -> Path:
+    """models/ballnet_ablation_{reorg,no_reorg}[_seed<seed>].onnx (seed 7, the recipe's, has no suffix)."""
+    if arm not in ABLATION_ARMS:
+        raise BenchmarkError(f"ablation arm must be one of {ABLATION_ARMS}, got {arm!r}")
+    name = "ballnet_ablation_" + ("reorg" if arm == "with" else "no_reorg") + ("" if seed == 7 else f"_seed{seed}")
+    return DEFAULT_MODEL.with_name(name + ".onnx")
+
+
+ABLATION_MODELS = {arm: tuple(ablation_model(arm, seed) for seed in ABLATION_SEEDS) for arm in ABLATION_ARMS}
 
 
 class FrameMatch(NamedTuple):
@@ -406,6 +417,33 @@ def lamp_cues(detect, samples: list[Sample], ball_radius: float = BALL_RADIUS_M)
     return out
 
 
+def ablation_summary(runs: dict[str, list[dict]]) -> dict:
+    """Recall and precision per distance bin of each ablation arm and seed, and the effect against the spread.
+
+    effect: the mean over seeds of the arm with reorganization minus the one without, in recall at
+    8-10 m; spread: the largest difference between two seeds of one arm there. An effect inside the
+    spread is one these runs cannot show.
+    """
+    bins = [*runs["with"][0]["by_distance"], "all"]
+
+    def pick(res: dict, b: str) -> dict:
+        return res["overall"] if b == "all" else res["by_distance"][b]
+
+    table = {
+        b: {arm: {k: [pick(r, b)[k] for r in runs[arm]] for k in ("recall", "precision")} for arm in runs} for b in bins
+    }
+    far = table["8-10"]
+    effect = float(np.mean(far["with"]["recall"]) - np.mean(far["without"]["recall"]))
+    spread = max(float(np.ptp(far[arm]["recall"])) for arm in runs)
+    return {
+        "seeds": list(ABLATION_SEEDS),
+        "by_distance": table,
+        "effect_recall_8_10": effect,
+        "seed_spread_recall_8_10": spread,
+        "runs": runs,
+    }
+
+
 def check_targets(res: dict) -> dict[str, dict[str, float | bool]]:
     """Worst light level against the issue's targets: {target: {value, target, met}}."""
     worst = {"recall_0_5": 1.0, "recall_5_10": 1.0, "precision": 1.0}
@@ -422,7 +460,10 @@ def check_targets(res: dict) -> dict[str, dict[str, float | bool]]:
 
 
 def run(
-    scenes: int = 70, frames: int = 2, model: Path | None = None, ablation_models: tuple[Path, Path] | None = None
+    scenes: int = 70,
+    frames: int = 2,
+    model: Path | None = None,
+    ablation_models: dict[str, tuple[Path, ...]] | None = None,
 ) -> dict:
     """Held-out figures of the ONNX model (colour and infrared), the classical baseline and the ablation."""
     t0 = time.time()
@@ -435,13 +476,12 @@ def run(
         "classical": evaluate(detect_nodes, samples, "color"),
         "onnx_infra1": evaluate(onnx.detect, samples, "infra1"),
     }
-    with_path, without_path = ablation_models or ABLATION_MODELS
-    if Path(with_path).is_file() and Path(without_path).is_file():
-        for key, path in (
-            ("ablation_with_reorganization", with_path),
-            ("ablation_without_reorganization", without_path),
-        ):
-            results[key] = evaluate(OnnxDetector(path, OnnxParams(num_threads=1)).detect, samples, "color")
+    arms = ablation_models or ABLATION_MODELS
+    ablation = {
+        arm: [evaluate(OnnxDetector(p, OnnxParams(num_threads=1)).detect, samples, "color") for p in arms[arm]]
+        for arm in ABLATION_ARMS
+        if all(Path(p).is_file() for p in arms.get(arm, ()))
+    }
     return {
         "heldout": {
             "split": "heldout",
@@ -458,6 +498,7 @@ def run(
         "emitter_off_dimming": emitter_off_dimming(samples),
         "operating_points": operating_points(samples, model),
         "lamp_cues": lamp_cues(onnx.detect, samples),
+        "ablation": ablation_summary(ablation) if len(ablation) == len(ABLATION_ARMS) else None,
         "paper": PAPER,
     }
 
@@ -478,6 +519,44 @@ def _f(x: float, pct: bool = True) -> str:
 
 def _ratio(a: float, b: float) -> str:
     return "-" if not b or np.isnan(a) or np.isnan(b) else f"{a / b:.3f}"
+
+
+def markdown_ablation(res: dict) -> list[str]:
+    """The ablation's table and verdict (empty when the ablation models were not there)."""
+    md: list[str] = []
+    abl = res.get("ablation")
+    if abl:
+        seeds = " / ".join(str(k) for k in abl["seeds"])
+        effect, spread = abl["effect_recall_8_10"], abl["seed_spread_recall_8_10"]
+        verdict = (
+            "larger than the seeds' spread"
+            if abs(effect) > spread
+            else "inside the seeds' spread, so these runs cannot show an effect either way"
+        )
+        md += [
+            "",
+            "Ablation: the shipped recipe with hard-negative weight 2 (the model before) at 2000 iterations, with"
+            " (`models/ballnet_ablation_reorg*.onnx`) and without (`models/ballnet_ablation_no_reorg*.onnx`)"
+            f" small-target reorganization (copy-paste + histogram matching), each trained with seeds {seeds}"
+            " and run at its own validation-chosen threshold. Cells: one figure per seed; ratio = mean with /"
+            " mean without.",
+            "",
+            "| distance (m) | recall with | recall without | precision with | precision without | recall ratio |",
+            "|---|---|---|---|---|---|",
+        ]
+        for b, arms in abl["by_distance"].items():
+            w, o = arms["with"], arms["without"]
+            md.append(
+                f"| {b} | {' / '.join(_f(x) for x in w['recall'])} | {' / '.join(_f(x) for x in o['recall'])} | "
+                f"{' / '.join(_f(x) for x in w['precision'])} | {' / '.join(_f(x) for x in o['precision'])} | "
+                f"{_ratio(float(np.mean(w['recall'])), float(np.mean(o['recall'])))} |"
+            )
+        md += [
+            "",
+            f"At 8-10 m the reorganization changes recall by {100 * effect:+.1f} points (mean of the seeds); two seeds"
+            f" of one arm differ by up to {100 * spread:.1f} points there: the effect is {verdict}.",
+        ]
+    return md
 
 
 def markdown(res: dict) -> list[str]:
@@ -583,30 +662,7 @@ def markdown(res: dict) -> list[str]:
         cells = [f"{mb[k]['missed']} / {mb[k]['balls']}" if k in mb else "-" for k in MISSED_KINDS]
         tot = sum(v["missed"] for v in mb.values()), sum(v["balls"] for v in mb.values())
         md.append(f"| {name} | " + " | ".join(cells) + f" | {tot[0]} / {tot[1]} |")
-    abl = det.get("ablation_without_reorganization")
-    if abl is not None:
-        withr = det["ablation_with_reorganization"]
-        md += [
-            "",
-            "Ablation: the shipped recipe with hard-negative weight 2 (the model before) at 2000 iterations, with"
-            " (`models/ballnet_ablation_reorg.onnx`) and without (`models/ballnet_ablation_no_reorg.onnx`)"
-            " small-target reorganization (copy-paste + histogram matching),"
-            " each at its own validation-chosen threshold:",
-            "",
-            "| distance (m) | recall with | recall without | precision with | precision without | recall ratio |",
-            "|---|---|---|---|---|---|",
-        ]
-        for b, o in withr["by_distance"].items():
-            a = abl["by_distance"][b]
-            md.append(
-                f"| {b} | {_f(o['recall'])} | {_f(a['recall'])} | {_f(o['precision'])} | {_f(a['precision'])} | "
-                f"{_ratio(o['recall'], a['recall'])} |"
-            )
-        o, a = withr["overall"], abl["overall"]
-        md.append(
-            f"| all | {_f(o['recall'])} | {_f(a['recall'])} | {_f(o['precision'])} | {_f(a['precision'])} | "
-            f"{_ratio(o['recall'], a['recall'])} |"
-        )
+    md += markdown_ablation(res)
     cues = res.get("lamp_cues")
     if cues:
         names = {

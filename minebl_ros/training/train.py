@@ -42,7 +42,7 @@ class TrainConfig:
     scenes: int = 560
     val_scenes: int = 40
     frames_per_scene: int = 2
-    iterations: int = 10000
+    iterations: int = 14000
     batch: int = 16
     lr: float = 3e-3
     width: int = 24
