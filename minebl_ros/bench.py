@@ -35,6 +35,10 @@ from minebl_ros.resources import params_dir, scenario_path
 PAPER_LOCALIZATION_MS = 85.0
 
 
+class BenchError(ValueError):
+    """A section to rerun that does not exist, or no earlier results to put it into."""
+
+
 def _machine() -> dict[str, str]:
     cpu = platform.processor() or platform.machine()
     try:
@@ -472,6 +476,15 @@ def _table(rows: dict[str, dict[str, float]], cols: list[str]) -> str:
     return head + body
 
 
+def _commit(root: Path) -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root, check=False
+        ).stdout.strip()
+    except OSError:
+        return ""
+
+
 def run(out_root: Path) -> int:
     cv2.setNumThreads(1)
     started = datetime.now(UTC)
@@ -486,12 +499,7 @@ def run(out_root: Path) -> int:
     ranging = ranging_benchmark.bench()
     transport_soak = live_benchmark.run()
     machine = _machine()
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=out_root, check=False
-        ).stdout.strip()
-    except OSError:
-        commit = ""
+    commit = _commit(out_root)
     results = {
         "meta": {
             "date": started.isoformat(timespec="seconds"),
@@ -536,6 +544,11 @@ def write_markdown(results: dict, out_root: Path) -> None:
         f"Written by `make bench` on {started:%Y-%m-%d %H:%M} UTC, commit `{commit}`; "
         f"{machine['cpu']}, {machine['cores']} cores, Python {machine['python']}. "
         "Medians; single-threaded OpenCV. Figures also in `bench/results.json`.",
+        *[
+            f"Measured again alone since: `{k}` on {datetime.fromisoformat(v['date']):%Y-%m-%d %H:%M} UTC, commit "
+            f"`{v['commit']}` (`{v['command']}`)."
+            for k, v in meta.get("reruns", {}).items()
+        ],
         "",
         "## Multilateration solvers (`minebl_ros.core.solver.locate`)",
         "",
@@ -594,6 +607,36 @@ def write_markdown(results: dict, out_root: Path) -> None:
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
+
+
+# Sections that one call measures, so that one can be measured again alone after a change that only it
+# sees (a new detector model: ``detection_heldout``) and merged into an existing bench/results.json.
+RERUNNABLE = {
+    "detection_heldout": lambda: detection_benchmark.run(),
+    "ranging_denoise": lambda: ranging_benchmark.bench(),
+    "transport_soak_dds": lambda: live_benchmark.run(),
+}
+
+
+def rerun(out_root: Path, section: str) -> int:
+    """Measure one section again into the existing bench/results.json; meta.reruns records when and where."""
+    if section not in RERUNNABLE:
+        raise BenchError(f"section {section!r} cannot be rerun alone; one of {sorted(RERUNNABLE)}")
+    path = out_root / "bench" / "results.json"
+    if not path.is_file():
+        raise BenchError(f"{path} does not exist: run the whole of make bench first")
+    results = json.loads(path.read_text())
+    cv2.setNumThreads(1)
+    started = datetime.now(UTC)
+    results[section] = RERUNNABLE[section]()
+    results["meta"].setdefault("reruns", {})[section] = {
+        "date": started.isoformat(timespec="seconds"),
+        "commit": _commit(out_root),
+        "command": f"make bench BENCH_ARGS='--only {section}'",
+    }
+    path.write_text(json.dumps(results, indent=2) + "\n")
+    write_markdown(results, out_root)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

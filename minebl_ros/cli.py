@@ -358,9 +358,9 @@ def _eval_live(args: argparse.Namespace, bag: Path, out: Path, data) -> float:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from minebl_ros.bench import run
+    from minebl_ros.bench import rerun, run
 
-    return run(Path(args.out))
+    return rerun(Path(args.out), args.only) if args.only else run(Path(args.out))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -428,6 +428,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="benchmarks -> BENCHMARKS.md and bench/results.json")
     bench.add_argument("--out", default=".", help="directory to write BENCHMARKS.md and bench/ into")
+    bench.add_argument(
+        "--only",
+        default=None,
+        metavar="SECTION",
+        help="measure one section again (detection_heldout, ranging_denoise, transport_soak_dds) into the"
+        " existing bench/results.json",
+    )
     bench.set_defaults(func=cmd_bench)
     return p
 
