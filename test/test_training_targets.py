@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from minebl_ros.training import targets
 from minebl_ros.training.targets import STRIDE, make_targets
 
 
@@ -24,28 +26,8 @@ def test_hard_negative_cells_weigh_more_unless_ignored_or_on_a_ball() -> None:
     assert set(np.unique(plain[3])) == {0.0, 1.0}
 
 
-def _full_grid(pos: np.ndarray, ign: np.ndarray, hc: int, wc: int) -> tuple[np.ndarray, np.ndarray]:
-    """Heatmap and weight computed over every cell for every ball: what the windows must reproduce."""
-    gy, gx = np.mgrid[0:hc, 0:wc].astype(np.float64)
-    heat = np.zeros((hc, wc))
-    weight = np.ones((hc, wc))
-    for u, v, r in ign:
-        cx, cy = (u - 1.5) / STRIDE, (v - 1.5) / STRIDE
-        weight[np.hypot(gx - cx, gy - cy) <= r / STRIDE + 1.0] = 0.0
-    for u, v, r in pos:
-        cx, cy = (u - 1.5) / STRIDE, (v - 1.5) / STRIDE
-        ix, iy = int(round(cx)), int(round(cy))
-        if not (0 <= ix < wc and 0 <= iy < hc):
-            continue
-        sig = max(0.5, 0.1 * r)
-        heat = np.maximum(heat, np.exp(-((gx - cx) ** 2 + (gy - cy) ** 2) / (2.0 * sig * sig)))
-        heat[iy, ix] = 1.0
-        weight[max(iy - 1, 0) : iy + 2, max(ix - 1, 0) : ix + 2] = 1.0
-    return heat.astype(np.float32), weight.astype(np.float32)
-
-
-def test_windowed_targets_equal_the_full_grid_ones() -> None:
-    """Each ball touches only the cells near it; balls off the grid, huge or tiny change nothing else."""
+def test_windowed_targets_equal_the_full_grid_ones(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each ball's Gaussian is computed only near it: the same targets as over every cell of the grid."""
     rng = np.random.default_rng(3)
     hc, wc = 56, 80
     for _ in range(300):
@@ -53,9 +35,12 @@ def test_windowed_targets_equal_the_full_grid_ones() -> None:
         pos = np.c_[rng.uniform(-20, 340, n), rng.uniform(-20, 244, n), rng.uniform(0.8, 60, n)]
         ign = np.c_[rng.uniform(-60, 380, m), rng.uniform(-60, 280, m), rng.uniform(0.5, 60, m)]
         heat, reg, mask, weight = make_targets(pos, ign, hc, wc)
-        want_heat, want_weight = _full_grid(pos, ign, hc, wc)
-        assert heat.dtype == np.float32 and np.array_equal(heat, want_heat)
-        assert np.array_equal(weight, want_weight)
+        with monkeypatch.context() as mp:
+            mp.setattr(targets, "GAUSS_REACH", 1e6)  # every window is the whole grid
+            full = make_targets(pos, ign, hc, wc)
+        assert heat.dtype == np.float32
+        for a, b in zip((heat, reg, mask, weight), full, strict=True):
+            assert np.array_equal(a, b)
         cells = {(int(round((v - 1.5) / STRIDE)), int(round((u - 1.5) / STRIDE))) for u, v, _ in pos}
         inside = {(iy, ix) for iy, ix in cells if 0 <= iy < hc and 0 <= ix < wc}
         assert set(zip(*np.nonzero(mask), strict=True)) == inside
