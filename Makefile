@@ -6,7 +6,7 @@
 #   make test    build, lint, then pytest -q test   (ROS_DOMAIN_ID=42 unless given)
 #   make demo    python -m minebl_ros.cli demo --duration 20   (ROS_DOMAIN_ID=43)
 #   make bench   python -m minebl_ros.cli bench                (ROS_DOMAIN_ID=44)
-#   make train   retrain models/ballnet.onnx (+ the ablation pair) from simulated frames (CPU, ~70 min)
+#   make train   retrain models/ballnet.onnx (+ the ablation pair) from simulated frames (CPU, about 52 min from a fresh clone)
 #   make clean   remove build/ install/ log/
 #
 # Every ROS-touching recipe runs under scripts/env.sh (venv, LD_LIBRARY_PATH and

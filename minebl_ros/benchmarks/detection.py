@@ -535,7 +535,7 @@ def markdown_ablation(res: dict) -> list[str]:
         )
         md += [
             "",
-            "Ablation: the shipped recipe with hard-negative weight 2 (the model before) at 2000 iterations, with"
+            "Ablation: the shipped recipe with hard-negative weight 2 instead of 4, at 2000 iterations, with"
             " (`models/ballnet_ablation_reorg*.onnx`) and without (`models/ballnet_ablation_no_reorg*.onnx`)"
             f" small-target reorganization (copy-paste + histogram matching), each trained with seeds {seeds}"
             " and run at its own validation-chosen threshold. Cells: one figure per seed; ratio = mean with /"
