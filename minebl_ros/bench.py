@@ -612,9 +612,9 @@ def write_markdown(results: dict, out_root: Path) -> None:
 # Sections that one call measures, so that one can be measured again alone after a change that only it
 # sees (a new detector model: ``detection_heldout``) and merged into an existing bench/results.json.
 RERUNNABLE = {
-    "detection_heldout": lambda: detection_benchmark.run(),
-    "ranging_denoise": lambda: ranging_benchmark.bench(),
-    "transport_soak_dds": lambda: live_benchmark.run(),
+    "detection_heldout": detection_benchmark.run,
+    "ranging_denoise": ranging_benchmark.bench,
+    "transport_soak_dds": live_benchmark.run,
 }
 
 
