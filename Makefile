@@ -1,7 +1,7 @@
 # minebl_ros workspace: ROS 2 Jazzy from PyPI wheels in a repo-local venv.
 #
 #   make venv    create/update .venv from requirements.txt + constraints.txt
-#   make build   colcon build of minebl_msgs + minebl_ros into install/
+#   make build   colcon build of minebl_msgs + minebl_ros (+ compat/tf2_msgs without an apt Jazzy) into install/
 #   make lint    ruff check + ruff format --check
 #   make test    build, lint, then pytest -q test   (ROS_DOMAIN_ID=42 unless given)
 #   make demo    python -m minebl_ros.cli demo --duration 20   (ROS_DOMAIN_ID=43)
@@ -51,7 +51,16 @@ LDCONFIG := $(shell command -v ldconfig || echo /sbin/ldconfig)
 # entry points or messages do.
 BUILD_INPUTS := $(wildcard minebl_msgs/msg/*.msg) minebl_msgs/CMakeLists.txt minebl_msgs/package.xml \
 	$(wildcard minebl_msgs/cmake/*.cmake) setup.py setup.cfg package.xml resource/minebl_ros \
-	$(wildcard params/*.yaml params/*.xml params/*.json params/scenarios/*.yaml) $(wildcard params params/scenarios)
+	$(wildcard params/*.yaml params/*.xml params/*.json params/scenarios/*.yaml) $(wildcard params params/scenarios) \
+	$(wildcard compat/tf2_msgs/msg/*.msg) compat/tf2_msgs/CMakeLists.txt compat/tf2_msgs/package.xml
+
+# compat/tf2_msgs (TFMessage for /tf and /tf_static) joins the build only when no prefix on
+# AMENT_PREFIX_PATH other than this workspace's install/ already has tf2_msgs in its ament index:
+# the PyPI wheels lack it, an apt Jazzy (ros-jazzy-tf2-msgs) has it and must keep its own.
+# Evaluated in the recipe, after scripts/env.sh has set AMENT_PREFIX_PATH.
+COMPAT_TF2_MSGS = $$(tf2=compat/tf2_msgs; IFS=:; for p in $${AMENT_PREFIX_PATH:-}; do \
+	  case "$$p" in "$(CURDIR)/install"*) continue ;; esac; \
+	  test -e "$$p/share/ament_index/resource_index/packages/tf2_msgs" && tf2=; done; echo $$tf2)
 
 .PHONY: venv build lint test demo bench clean train
 
@@ -76,7 +85,7 @@ $(VENV_STAMP): requirements.txt constraints.txt
 build: $(BUILD_STAMP)
 
 $(BUILD_STAMP): $(VENV_STAMP) $(BUILD_INPUTS)
-	MINEBL_ENV_NO_INSTALL=1 $(ENV) colcon build --base-paths . minebl_msgs --symlink-install \
+	MINEBL_ENV_NO_INSTALL=1 $(ENV) colcon build --base-paths . minebl_msgs $(COMPAT_TF2_MSGS) --symlink-install \
 	  --event-handlers console_direct- $(COLCON_ARGS)
 	touch $@
 
