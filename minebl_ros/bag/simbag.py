@@ -18,12 +18,20 @@ topic                                              type                         
 /minebl/ground_truth/targets                       minebl_msgs/TargetArray         map       reliable
 /minebl/ground_truth/detections                    minebl_msgs/NodeDetectionArray  camera    reliable
 /minebl/anchors (one message, at the start)        minebl_msgs/AnchorMap           map       reliable, latched
+/tf_static (one message, at the start) [2]         tf2_msgs/TFMessage              base      reliable, latched
+/odom (odometry.rate_hz, 50 Hz) [2]                nav_msgs/Odometry               odom      reliable
+/tf (odom -> base_link, with /odom) [2]            tf2_msgs/TFMessage              odom      reliable, depth 100
+/camera/camera/imu (imu.rate_hz, 200 Hz) [2]       sensor_msgs/Imu                 imu       best effort
 =================================================  ==============================  ========  =================
 
 "camera" is camera_color_optical_frame. [1] only when the simulator's frames have an ``infra``
-image. Ground-truth detections are every visible ball (the simulator's ``visible``): u, v,
-radius_px, score 1 and label ``anchor:<anchor id>`` or ``target:<target id>`` (as camera_node's
-truth_label). Header stamps are ``start_time_ns`` plus the frame's time since the bag's first
+image. [2] only for scenarios with ``odometry`` / ``imu`` sections (or ``robot_data=True``,
+``--robot-data``): wheel odometry and the camera IMU of minebl_ros.core.sim.odometry, the mount
+base_link -> camera_link -> camera_color_frame -> camera_color_optical_frame (and camera_link ->
+camera_gyro_frame -> camera_imu_optical_frame, "imu") as realsense-ros names it; stamped on the
+frames' clock, one sample before the first and after the last frame included. Ground-truth
+detections are every visible ball (the simulator's ``visible``): u, v, radius_px, score 1 and
+label ``anchor:<anchor id>`` or ``target:<target id>`` (as camera_node's truth_label). Header stamps are ``start_time_ns`` plus the frame's time since the bag's first
 frame, and each message's log time equals its header stamp, so the same arguments give
 byte-identical message payloads and timestamps. MCAP chunks are zstd-compressed. The scenario
 and the generation arguments are stored in the bag's ``custom_data`` (keys ``minebl.*``).
@@ -48,8 +56,10 @@ from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlu
 from minebl_ros.bag import topics as T
 from minebl_ros.bag.convert import MessageFactory
 from minebl_ros.bag.reader import BagSummary, bag_info
+from minebl_ros.bag.robot import robot_messages
 from minebl_ros.bag.types import BagError, typestore
 from minebl_ros.core.anchors import AnchorMap, AnchorMapError
+from minebl_ros.core.sim.odometry import SimRobotData
 from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
 from minebl_ros.core.sim.scenario import Scenario
 from minebl_ros.resources import params_dir, scenario_path
@@ -101,7 +111,11 @@ def scenario_anchor_file(raw: Mapping[str, Any], scenario_file: Path) -> Path:
 
 
 def _scenario_dict(
-    scenario: str | Path, seed: int | None, rate_hz: float | None, overrides: Mapping[str, Any] | None
+    scenario: str | Path,
+    seed: int | None,
+    rate_hz: float | None,
+    overrides: Mapping[str, Any] | None,
+    robot_data: bool | None = None,
 ) -> tuple[dict[str, Any], Path]:
     path = scenario_path(str(scenario))
     try:
@@ -116,6 +130,12 @@ def _scenario_dict(
         raw["seed"] = seed
     if rate_hz is not None:
         raw["rate_hz"] = rate_hz
+    if robot_data is True:  # the scenario's sections, else the defaults
+        raw["odometry"] = raw.get("odometry") or {}
+        raw["imu"] = raw.get("imu") or {}
+    elif robot_data is False:
+        raw.pop("odometry", None)
+        raw.pop("imu", None)
     return raw, path
 
 
@@ -136,6 +156,21 @@ class SimSetup:
     def frame_indices(self) -> range:
         return range(self.first_frame, self.first_frame + self.frames)
 
+    def robot_data(self) -> SimRobotData | None:
+        """The odometry and IMU of the run (None when the scenario has neither)."""
+        sc = self.simulator.scenario
+        if sc.odometry is None and sc.imu is None:
+            return None
+        return SimRobotData(sc, camera_in_base=self.simulator.camera_in_base)
+
+    def robot_messages(self, store: Any, start_time_ns: int) -> list[tuple[int, str, Any]]:
+        """(stamp, topic, message) of the robot topics the bag holds (empty without robot data)."""
+        data = self.robot_data()
+        if data is None:
+            return []
+        first, last = self.first_frame / self.rate_hz, (self.first_frame + self.frames - 1) / self.rate_hz
+        return robot_messages(store, data, first, last, int(start_time_ns))
+
 
 def sim_setup(
     scenario: str | Path,
@@ -146,6 +181,7 @@ def sim_setup(
     rate_hz: float | None = None,
     start_s: float = 0.0,
     overrides: Mapping[str, Any] | None = None,
+    robot_data: bool | None = None,
 ) -> SimSetup:
     """The simulator and frame range :func:`write_sim_bag` renders for these arguments."""
     if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
@@ -154,7 +190,9 @@ def sim_setup(
         raise ValueError(f"start_s must be a non-negative number, got {start_s!r}")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
         raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
-    raw, scenario_file = _scenario_dict(scenario, seed, rate_hz, overrides)
+    if robot_data not in (None, True, False):
+        raise ValueError(f"robot_data must be None, True or False, got {robot_data!r}")
+    raw, scenario_file = _scenario_dict(scenario, seed, rate_hz, overrides, robot_data)
     anchors_path = Path(anchors_file) if anchors_file is not None else scenario_anchor_file(raw, scenario_file)
     amap = load_anchor_map(anchors_path)
     if overrides is None or "ball_radius" not in overrides:
@@ -186,6 +224,7 @@ def write_sim_bag(
     storage: str = "mcap",
     compression_level: int | None = None,
     infra: bool | None = None,
+    robot_data: bool | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> BagSummary:
     """Render ``seconds`` of ``scenario`` and write it as a rosbag2 bag directory ``out``.
@@ -203,6 +242,9 @@ def write_sim_bag(
       10 % smaller bags at 0.4 s per 848x480 frame).
     - infra: write /camera/camera/infra1/image_rect_raw (None: when the simulator renders it;
       False: never; True: required).
+    - robot_data: write /odom, /tf, /tf_static and /camera/camera/imu (None: when the scenario
+      has ``odometry`` / ``imu`` sections; True: with the default sections where it has none;
+      False: never).
     - progress: called with (frames written, total) after each frame.
 
     Returns the written bag's :class:`BagSummary`. Raises BagError when ``out`` exists or cannot
@@ -219,11 +261,21 @@ def write_sim_bag(
     if int(start_time_ns) < 0:
         raise ValueError(f"start_time_ns must be >= 0, got {start_time_ns!r}")
 
-    setup = sim_setup(scenario, seconds, seed, anchors_file, rate_hz=rate_hz, start_s=start_s, overrides=overrides)
+    setup = sim_setup(
+        scenario,
+        seconds,
+        seed,
+        anchors_file,
+        rate_hz=rate_hz,
+        start_s=start_s,
+        overrides=overrides,
+        robot_data=robot_data,
+    )
     sim, amap, k0, n, rate = setup.simulator, setup.anchors, setup.first_frame, setup.frames, setup.rate_hz
 
     store = typestore()
     fac = MessageFactory(store)
+    robot = setup.robot_messages(store, start_time_ns)
     first = sim.frame(k0)
     has_infra = getattr(first, "infra", None) is not None
     if infra is True and not has_infra:
@@ -249,20 +301,29 @@ def write_sim_bag(
             if topic == T.INFRA_IMAGE and not has_infra:
                 continue
             conns[topic] = writer.add_connection(topic, msgtype, typestore=store, offered_qos_profiles=[qos])
+        for topic in dict.fromkeys(topic for _, topic, _ in robot):
+            msgtype, qos = T.ROBOT_TOPICS[topic]
+            conns[topic] = writer.add_connection(topic, msgtype, typestore=store, offered_qos_profiles=[qos])
 
         def put(topic: str, msg: Any, ts: int) -> None:
-            msgtype = T.SIM_TOPICS[topic][0]
+            msgtype = (T.SIM_TOPICS.get(topic) or T.ROBOT_TOPICS[topic])[0]
             writer.write(conns[topic], ts, fac.serialize(msg, msgtype))
 
         put(T.ANCHORS, fac.anchor_map(amap, fac.header(start_time_ns, T.MAP_FRAME)), start_time_ns)
         intr = sim.intrinsics
+        j = 0  # robot messages go in stamp order between the frames
         for i in range(n):
             frame = first if i == 0 else sim.frame(k0 + i)
             ts = int(start_time_ns) + int(round(i * 1e9 / rate))
+            while j < len(robot) and robot[j][0] <= ts:
+                put(robot[j][1], robot[j][2], robot[j][0])
+                j += 1
             for topic, msg in frame_messages(fac, frame, intr, ts, has_infra):
                 put(topic, msg, ts)
             if progress is not None:
                 progress(i + 1, n)
+        for ts_r, topic, msg in robot[j:]:
+            put(topic, msg, ts_r)
         writer.close()
     except BaseException:
         try:
@@ -304,13 +365,19 @@ def verify_sim_bag(path: Path | str, anchors_file: Path | None = None) -> str | 
         ts = start + int(round(i * 1e9 / sim.scenario.rate_hz))
         frame = sim.frame(k0 + i)
         expected.extend((topic, ts, msg) for topic, msg in frame_messages(fac, frame, sim.intrinsics, ts, has_infra))
+    sc = sim.scenario
+    if sc.odometry is not None or sc.imu is not None:
+        rate = sim.scenario.rate_hz
+        data = SimRobotData(sc, camera_in_base=sim.camera_in_base)
+        robot = robot_messages(store, data, k0 / rate, (k0 + n - 1) / rate, start)
+        expected.extend((topic, ts, msg) for ts, topic, msg in robot)
     keys = set()
     for topic, ts, msg in expected:
         keys.add((topic, ts))
         got = recorded.get((topic, ts))
         if got is None:
             return f"{path}: no {topic} message at t={ts} ns"
-        if got != fac.serialize(msg, T.SIM_TOPICS[topic][0]):
+        if got != fac.serialize(msg, (T.SIM_TOPICS.get(topic) or T.ROBOT_TOPICS[topic])[0]):
             return f"{path}: {topic} at t={ts} ns differs from a fresh rendering (the bag is stale)"
     extra = sorted(set(recorded) - keys)
     if extra:
@@ -385,7 +452,8 @@ def _custom_data(setup: SimSetup, scenario: str | Path, start_time_ns: int) -> d
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="python -m minebl_ros.bag.simbag",
-        description="Write a simulated scenario as a rosbag2 MCAP bag (camera, ground truth, anchor map).",
+        description="Write a simulated scenario as a rosbag2 MCAP bag (camera, ground truth, anchor map;"
+        " odometry, TF and IMU for scenarios that have them).",
     )
     ap.add_argument("out", type=Path, help="bag directory to create (must not exist)")
     ap.add_argument("--scenario", default="default", help="name in params/scenarios or a YAML path")
@@ -402,6 +470,15 @@ def build_parser() -> argparse.ArgumentParser:
     ir = ap.add_mutually_exclusive_group()
     ir.add_argument("--infra", dest="infra", action="store_true", default=None, help="require the infrared image")
     ir.add_argument("--no-infra", dest="infra", action="store_false", help="leave the infrared image out")
+    rd = ap.add_mutually_exclusive_group()
+    rd.add_argument(
+        "--robot-data",
+        dest="robot_data",
+        action="store_true",
+        default=None,
+        help="write /odom, /tf, /tf_static and the camera IMU (default: when the scenario has odometry/imu)",
+    )
+    rd.add_argument("--no-robot-data", dest="robot_data", action="store_false", help="leave them out")
     ap.add_argument("--quiet", action="store_true", help="print only the summary")
     return ap
 
@@ -452,6 +529,7 @@ def main(argv: list[str] | None = None) -> int:
             storage=args.storage,
             compression_level=args.zstd_level,
             infra=args.infra,
+            robot_data=args.robot_data,
             progress=progress,
         )
     except (ValueError, OSError) as exc:

@@ -28,6 +28,10 @@ GT_POSE = "/minebl/ground_truth/pose"
 GT_TARGETS = "/minebl/ground_truth/targets"
 GT_DETECTIONS = "/minebl/ground_truth/detections"
 ANCHORS = "/minebl/anchors"
+ODOM = "/odom"
+TF = "/tf"
+TF_STATIC = "/tf_static"
+IMU = "/camera/camera/imu"
 
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
@@ -35,11 +39,17 @@ POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 TARGET_ARRAY = "minebl_msgs/msg/TargetArray"
 DETECTION_ARRAY = "minebl_msgs/msg/NodeDetectionArray"
 ANCHOR_MAP = "minebl_msgs/msg/AnchorMap"
+ODOMETRY = "nav_msgs/msg/Odometry"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+IMU_MSG = "sensor_msgs/msg/Imu"
 
 # camera_node stamps colour, aligned depth, their camera_info, infrared and the ground-truth
 # detections (pixel coordinates) with the colour optical frame; pose and targets with map.
 COLOR_FRAME = "camera_color_optical_frame"
 MAP_FRAME = "map"
+ODOM_FRAME = "odom"
+BASE_FRAME = "base_link"
+IMU_FRAME = "camera_imu_optical_frame"  # realsense-ros' united IMU (unite_imu_method)
 
 COLOR_ENCODING = "rgb8"
 DEPTH_ENCODING = "16UC1"  # millimetres, 0 = no reading
@@ -87,3 +97,19 @@ SIM_TOPICS: dict[str, tuple[str, Qos]] = {
 }
 CAMERA_TOPICS = (COLOR_IMAGE, COLOR_INFO, DEPTH_IMAGE, DEPTH_INFO)
 GROUND_TRUTH_TOPICS = (GT_POSE, GT_TARGETS, GT_DETECTIONS)
+
+TF_QOS = _qos(100, QosReliability.RELIABLE, QosDurability.VOLATILE)
+"""tf2_ros' /tf profile (minebl_ros.ros.tf.TF_QOS)."""
+TF_STATIC_QOS = _qos(1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL)
+"""tf2_ros' static broadcaster profile (minebl_ros.ros.tf.TF_STATIC_BROADCASTER_QOS)."""
+IMU_QOS = _qos(100, QosReliability.BEST_EFFORT, QosDurability.VOLATILE)
+"""The camera IMU at 200 Hz: best effort as the camera streams, deeper so a burst is not lost."""
+
+# topic -> (message type, QoS) of what a robot records besides the camera (simulated bags of
+# scenarios with ``odometry`` / ``imu``; minebl_ros.core.sim.odometry).
+ROBOT_TOPICS: dict[str, tuple[str, Qos]] = {
+    TF_STATIC: (TF_MESSAGE, TF_STATIC_QOS),
+    ODOM: (ODOMETRY, RELIABLE_QOS),
+    TF: (TF_MESSAGE, TF_QOS),
+    IMU: (IMU_MSG, IMU_QOS),
+}

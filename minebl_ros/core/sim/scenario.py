@@ -266,13 +266,85 @@ class TunnelSpec:
 
 
 @dataclass(frozen=True)
+class TurnSpec:
+    """The robot stops, turns on the spot by yaw_deg (positive: to the left), holds, turns back.
+
+    Timeline: it slows down over ramp_s before at_s (cosine speed profile, so nothing jumps),
+    stands still while it turns out over turn_s (cosine yaw profile), holds for hold_s, turns back
+    over turn_s, then speeds up again over ramp_s. With yaw_deg about 90 the camera faces a wall.
+    """
+
+    at_s: float
+    yaw_deg: float = 90.0
+    turn_s: float = 2.0
+    hold_s: float = 2.0
+    ramp_s: float = 1.0
+
+    @property
+    def stopped_s(self) -> float:
+        return 2.0 * self.turn_s + self.hold_s
+
+    @property
+    def end_s(self) -> float:
+        """Time the robot is back at full speed."""
+        return self.at_s + self.stopped_s + self.ramp_s
+
+    def lost_time(self, t: float) -> float:
+        """Drive time lost to this turn up to time t (the integral of 1 - speed factor)."""
+        r = self.ramp_s
+        u = t - (self.at_s - r)
+        if u <= 0.0:
+            return 0.0
+        if u < r:
+            return u / 2.0 - r / (2.0 * math.pi) * math.sin(math.pi * u / r)
+        lost = r / 2.0
+        u -= r
+        if u < self.stopped_s:
+            return lost + u
+        lost += self.stopped_s
+        u -= self.stopped_s
+        if u < r:
+            return lost + u / 2.0 + r / (2.0 * math.pi) * math.sin(math.pi * u / r)
+        return lost + r / 2.0
+
+    def yaw_at(self, t: float) -> float:
+        """Yaw (rad) added to the heading at time t."""
+        u = t - self.at_s
+        if u <= 0.0 or u >= self.stopped_s:
+            return 0.0
+        y = math.radians(self.yaw_deg)
+        if u < self.turn_s:
+            return y * (1.0 - math.cos(math.pi * u / self.turn_s)) / 2.0
+        u -= self.turn_s
+        if u < self.hold_s:
+            return y
+        u -= self.hold_s
+        return y * (1.0 + math.cos(math.pi * u / self.turn_s)) / 2.0
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], where: str) -> TurnSpec:
+        _check_keys(d, {"at_s", "yaw_deg", "turn_s", "hold_s", "ramp_s"}, where)
+        if "at_s" not in d:
+            raise ScenarioError(f"{where}.at_s is required")
+        return cls(
+            at_s=_num(d, "at_s", 0.0, where, lo=0.0),
+            yaw_deg=_num(d, "yaw_deg", cls.yaw_deg, where, lo=-180.0, hi=180.0),
+            turn_s=_num(d, "turn_s", cls.turn_s, where, lo=0.1),
+            hold_s=_num(d, "hold_s", cls.hold_s, where, lo=0.0),
+            ramp_s=_num(d, "ramp_s", cls.ramp_s, where, lo=0.1),
+        )
+
+
+@dataclass(frozen=True)
 class RobotTrajectory:
     """Robot drives along +x on the floor, weaving gently: heading yaw(t) = atan(tan(A) cos(wt)).
 
     The lateral offset y(t) = start_y + (speed tan(A) / w) sin(wt) is the matching path, so the
     heading is always tangent to the path (a unicycle could drive it). On a rough floor the body
     also rolls and pitches (bump_deg amplitude, two incommensurate sines with bump_period_s) while
-    it drives; it stands still, level, at its start for dwell_s first.
+    it drives; it stands still, level, at its start for dwell_s first. ``turns`` stop it for a turn
+    on the spot and back (:class:`TurnSpec`); the path is driven in "drive time", which pauses
+    while it stands, so without turns nothing changes.
     """
 
     start_x: float = 1.0
@@ -283,20 +355,34 @@ class RobotTrajectory:
     dwell_s: float = 0.0
     bump_deg: float = 0.0
     bump_period_s: float = 1.3
+    turns: tuple[TurnSpec, ...] = ()
+
+    def drive_time(self, t: float) -> float:
+        """Time spent driving the path by time t (negative while dwelling at the start)."""
+        tau = t - self.dwell_s
+        for turn in self.turns:
+            tau -= turn.lost_time(t)
+        return tau
 
     def pose_at(self, t: float) -> tuple[float, float, float]:
         """(x, y, yaw) of base_link in map at time t (s); standing at the start for dwell_s first."""
-        t = max(0.0, t - self.dwell_s)
+        turn_yaw = sum(turn.yaw_at(t) for turn in self.turns) if self.turns else 0.0
+        t = max(0.0, self.drive_time(t)) if self.turns else max(0.0, t - self.dwell_s)
         amp = math.radians(self.yaw_amplitude_deg)
         w = 2.0 * math.pi / self.yaw_period_s
         x = self.start_x + self.speed * t
         y = self.start_y + self.speed * math.tan(amp) / w * math.sin(w * t)
         yaw = math.atan(math.tan(amp) * math.cos(w * t))
+        if self.turns:
+            yaw = math.atan2(math.sin(yaw + turn_yaw), math.cos(yaw + turn_yaw))
         return x, y, yaw
 
     def attitude_at(self, t: float) -> tuple[float, float]:
-        """(roll, pitch) in rad of base_link at time t: floor bumps while driving, level while standing."""
-        t = t - self.dwell_s
+        """(roll, pitch) in rad of base_link at time t: floor bumps while driving, level while standing.
+
+        While the robot stands for a turn the attitude holds where it stopped (drive time pauses).
+        """
+        t = self.drive_time(t) if self.turns else t - self.dwell_s
         if t <= 0.0 or self.bump_deg == 0.0 or self.speed == 0.0:
             return 0.0, 0.0
         a = math.radians(self.bump_deg)
@@ -318,17 +404,29 @@ class RobotTrajectory:
             "dwell_s",
             "bump_deg",
             "bump_period_s",
+            "turns",
         }
         _check_keys(d, keys, w)
+        dwell = _num(d, "dwell_s", cls.dwell_s, w, lo=0.0)
+        turns = tuple(TurnSpec.from_dict(x, f"{w}.turns[{i}]") for i, x in enumerate(_list(d, "turns", w)))
+        prev_end = dwell
+        for i, turn in enumerate(turns):
+            if turn.at_s - turn.ramp_s < prev_end - 1e-9:
+                raise ScenarioError(
+                    f"{w}.turns[{i}]: its slow-down starts at {turn.at_s - turn.ramp_s:.2f} s, before"
+                    f" {prev_end:.2f} s (the end of the dwell or of the previous turn); turns must be in order"
+                )
+            prev_end = turn.end_s
         return cls(
             start_x=_num(d, "start_x", cls.start_x, w),
             start_y=_num(d, "start_y", cls.start_y, w),
             speed=_num(d, "speed", cls.speed, w, lo=0.0, hi=5.0),
             yaw_amplitude_deg=_num(d, "yaw_amplitude_deg", cls.yaw_amplitude_deg, w, lo=0.0, hi=45.0),
             yaw_period_s=_num(d, "yaw_period_s", cls.yaw_period_s, w, lo=0.1, lo_open=True),
-            dwell_s=_num(d, "dwell_s", cls.dwell_s, w, lo=0.0),
+            dwell_s=dwell,
             bump_deg=_num(d, "bump_deg", cls.bump_deg, w, lo=0.0, hi=10.0),
             bump_period_s=_num(d, "bump_period_s", cls.bump_period_s, w, lo=0.05),
+            turns=turns,
         )
 
 
@@ -772,6 +870,80 @@ class DistractorSpec:
 
 
 # ---------------------------------------------------------------------------------------------
+# What the robot records besides the camera: wheel odometry and the camera's IMU (core/sim/odometry).
+
+
+@dataclass(frozen=True)
+class OdometrySpec:
+    """Planar wheel odometry (nav_msgs/Odometry on /odom and odom->base_link on /tf) at rate_hz.
+
+    Its errors are what real ones are: the travelled distance off by scale_error (a fraction; the
+    sign is drawn from the seed, the magnitude is this), a constant yaw-rate bias of
+    yaw_rate_bias_deg_s (sign from the seed; a gyro-aided odometry drifts standing still too),
+    white speed noise of speed_noise (a fraction of the speed) and yaw-rate noise of
+    yaw_rate_noise_deg_s per sample. Its reported covariance propagates exactly those (so it is
+    honest): ``covariance_scale`` multiplies it, 1 for an honest report.
+    """
+
+    rate_hz: float = 50.0
+    scale_error: float = 0.03
+    yaw_rate_bias_deg_s: float = 0.5
+    speed_noise: float = 0.02
+    yaw_rate_noise_deg_s: float = 0.3
+    covariance_scale: float = 1.0
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> OdometrySpec:
+        w = "odometry"
+        keys = {"rate_hz", "scale_error", "yaw_rate_bias_deg_s", "speed_noise", "yaw_rate_noise_deg_s"}
+        _check_keys(d, {*keys, "covariance_scale"}, w)
+        return cls(
+            rate_hz=_num(d, "rate_hz", cls.rate_hz, w, lo=1.0, hi=1000.0),
+            scale_error=_num(d, "scale_error", cls.scale_error, w, lo=0.0, hi=0.5),
+            yaw_rate_bias_deg_s=_num(d, "yaw_rate_bias_deg_s", cls.yaw_rate_bias_deg_s, w, lo=0.0, hi=20.0),
+            speed_noise=_num(d, "speed_noise", cls.speed_noise, w, lo=0.0, hi=1.0),
+            yaw_rate_noise_deg_s=_num(d, "yaw_rate_noise_deg_s", cls.yaw_rate_noise_deg_s, w, lo=0.0, hi=50.0),
+            covariance_scale=_num(d, "covariance_scale", cls.covariance_scale, w, lo=0.0, lo_open=True, hi=1e4),
+        )
+
+
+@dataclass(frozen=True)
+class ImuSpec:
+    """The camera's IMU (BMI055 in a D455) as realsense-ros publishes it united (sensor_msgs/Imu).
+
+    rate_hz samples of angular velocity and specific force in camera_imu_optical_frame, each axis
+    with a constant bias drawn from the seed (normal, std gyro_bias_deg_s and accel_bias) and white
+    noise of gyro_noise_deg_s and accel_noise per sample. No orientation (covariance[0] = -1).
+    """
+
+    rate_hz: float = 200.0
+    gyro_bias_deg_s: float = 0.2
+    gyro_noise_deg_s: float = 0.15
+    accel_bias: float = 0.05
+    accel_noise: float = 0.02
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ImuSpec:
+        w = "imu"
+        _check_keys(d, {"rate_hz", "gyro_bias_deg_s", "gyro_noise_deg_s", "accel_bias", "accel_noise"}, w)
+        return cls(
+            rate_hz=_num(d, "rate_hz", cls.rate_hz, w, lo=1.0, hi=2000.0),
+            gyro_bias_deg_s=_num(d, "gyro_bias_deg_s", cls.gyro_bias_deg_s, w, lo=0.0, hi=10.0),
+            gyro_noise_deg_s=_num(d, "gyro_noise_deg_s", cls.gyro_noise_deg_s, w, lo=0.0, hi=10.0),
+            accel_bias=_num(d, "accel_bias", cls.accel_bias, w, lo=0.0, hi=2.0),
+            accel_noise=_num(d, "accel_noise", cls.accel_noise, w, lo=0.0, hi=2.0),
+        )
+
+
+def _optional(d: Mapping[str, Any], key: str, parse):
+    """A section that is off when absent, null or false, on with defaults for true or {}."""
+    value = d.get(key)
+    if value is None or value is False:
+        return None
+    return parse({} if value is True else value)
+
+
+# ---------------------------------------------------------------------------------------------
 
 
 _TOP_KEYS = {
@@ -795,6 +967,9 @@ _TOP_KEYS = {
     "noise",
     "materials",
     "distractors",
+    "odometry",
+    "imu",
+    "held_out",
 }
 
 BALL_RADIUS_RANGE = (0.02, 0.05)
@@ -805,7 +980,9 @@ class Scenario:
     """Everything the simulator needs except the anchor map (which comes from the caller).
 
     anchor_map names the params/ file holding the anchor map the scene was laid out for
-    (informational: the simulator takes whatever map it is given).
+    (informational: the simulator takes whatever map it is given). odometry and imu: what the
+    robot records besides the camera (None: the scenario has none; ``minebl sim-bag`` writes them
+    when present). held_out: the scenario is kept out of tuning (benchmarks report it apart).
     """
 
     name: str = "default"
@@ -828,6 +1005,9 @@ class Scenario:
     noise: NoiseSpec = field(default_factory=NoiseSpec)
     materials: MaterialSpec = field(default_factory=MaterialSpec)
     distractors: DistractorSpec = field(default_factory=DistractorSpec)
+    odometry: OdometrySpec | None = None
+    imu: ImuSpec | None = None
+    held_out: bool = False
 
     @property
     def num_frames(self) -> int:
@@ -887,6 +1067,9 @@ class Scenario:
             noise=NoiseSpec.from_dict(noise_d),
             materials=MaterialSpec.from_dict(_section(d, "materials")),
             distractors=DistractorSpec.from_dict(_section(d, "distractors")),
+            odometry=_optional(d, "odometry", OdometrySpec.from_dict),
+            imu=_optional(d, "imu", ImuSpec.from_dict),
+            held_out=_bool(d, "held_out", cls.held_out, ""),
         )
         sc._check_geometry()
         return sc
@@ -895,7 +1078,9 @@ class Scenario:
         """The robot's camera, every target and every pipe must stay inside the tunnel."""
         tun = self.tunnel
         cam_xyz = np.array(self.camera_in_base[:3])
-        for t in (0.0, self.duration_s):
+        times = [0.0, self.duration_s]
+        times += [tn.at_s + tn.turn_s + 0.5 * tn.hold_s for tn in self.robot.turns if tn.at_s < self.duration_s]
+        for t in times:
             x, y, yaw = self.robot.pose_at(t)
             cam = np.array([x, y, 0.0]) + yaw_to_rotation(yaw) @ cam_xyz
             if not tun.contains(cam, 0.05) or cam[2] >= tun.springing:
