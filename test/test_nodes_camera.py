@@ -85,3 +85,57 @@ def test_realsense_source_without_device_reports_error_and_stays_up(ros) -> None
     assert "000000000000" in err.message
     res = node.set_parameters([Parameter("realsense.fps", value=7)])[0]
     assert not res.successful and "fps" in res.reason
+
+
+def test_simulator_publishes_odometry_imu_and_tf(ros) -> None:
+    """robot_data: on: /odom and odom->base_link on /tf, the IMU at 200 Hz, the mount on /tf_static."""
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import Imu
+
+    from minebl_ros.core.transforms import Transform
+    from minebl_ros.nodes.camera_node import IMU_QOS
+    from minebl_ros.ros.convert import stamp_to_ns, stamp_to_sec
+    from minebl_ros.ros.tf import TFListener
+
+    node = make_camera(ros, robot_data="on")
+    probe = ros.add(Node("probe_cam_robot", context=ros.context))
+    odom: list = []
+    imu: list = []
+    images: list = []
+    probe.create_subscription(Odometry, "/odom", odom.append, qos.RELIABLE)
+    probe.create_subscription(Imu, "/camera/camera/imu", imu.append, IMU_QOS)
+    probe.create_subscription(Image, "/camera/camera/color/image_raw", images.append, qos.SENSOR)
+    listener = TFListener(probe)
+    buf = listener.buffer
+
+    def ready() -> bool:  # enough IMU, and an image (after the subscriptions matched) inside the odometry
+        if len(imu) < 100 or not odom:
+            return False
+        return any(buf.can_transform("odom", m.header.frame_id, stamp_to_sec(m.header.stamp)) for m in images)
+
+    assert ros.spin_until(ready, timeout=20.0)
+    # The mount composes to the camera_in_base the node renders with (the image's frame, exactly).
+    mount = buf.lookup("base_link", "camera_color_optical_frame", 0.0)
+    cib = Transform.from_xyzquat(node.get_parameter("camera_in_base").value)
+    np.testing.assert_allclose(mount.translation, cib.translation, atol=1e-9)
+    np.testing.assert_allclose(mount.rotation, cib.rotation, atol=1e-9)
+    assert buf.can_transform("base_link", "camera_imu_optical_frame")
+    # IMU: realsense-ros' united frame, 200 Hz stamps, no orientation, gravity while standing.
+    assert {m.header.frame_id for m in imu} == {"camera_imu_optical_frame"}
+    stamps = np.array([stamp_to_ns(m.header.stamp) for m in imu])
+    steps = np.diff(stamps) / 5e6  # best effort may drop a sample under load, never shift one
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)
+    assert np.all(np.round(steps) >= 1) and np.median(np.round(steps)) == 1
+    assert imu[0].orientation_covariance[0] == -1.0
+    g = np.linalg.norm(
+        [[m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z] for m in imu], axis=1
+    )
+    assert abs(np.median(g) - 9.81) < 0.2
+    # Odometry: odom -> base_link with a covariance, the same pose on /tf at the same stamp.
+    o = odom[-1]
+    assert (o.header.frame_id, o.child_frame_id) == ("odom", "base_link")
+    cov = np.array(o.pose.covariance).reshape(6, 6)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    at = buf.lookup("odom", "base_link", stamp_to_sec(o.header.stamp))
+    np.testing.assert_allclose(at.translation[:2], [o.pose.pose.position.x, o.pose.pose.position.y], atol=1e-9)
+    assert node.robot_published["imu"] >= len(imu)

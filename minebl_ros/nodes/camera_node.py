@@ -5,6 +5,13 @@ optionally the left infrared image (mono8); with the simulator also the ground t
 /minebl/ground_truth/{pose,targets,detections}. Frames come from a FrameSource read on a thread
 of its own, so a slow renderer or a blocking device never stalls the executor; /diagnostics says
 whether the configured rate is met.
+
+With the simulator and a scenario that has ``odometry`` / ``imu`` (or ``robot_data: on``), a
+second thread publishes what the robot records, on the frames' clock: /odom (nav_msgs/Odometry)
+and odom->base_link on /tf at the odometry's rate, the camera IMU on /camera/camera/imu
+(sensor_msgs/Imu, 200 Hz), and the mount on /tf_static once (latched), base_link ->
+camera_link -> camera_color_frame -> ``frame_id`` as realsense-ros and a URDF would. A loop of
+the scenario starts the odometry over (odom->base_link back to the identity).
 """
 
 from __future__ import annotations
@@ -19,15 +26,27 @@ import numpy as np
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import CameraInfo, Image
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, Image, Imu
 from std_msgs.msg import Header
 
 from minebl_msgs.msg import NodeDetectionArray, TargetArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
+from minebl_ros.core.sim.odometry import (
+    BASE_FRAME,
+    IMU_OPTICAL_FRAME,
+    ODOM_FRAME,
+    ImuSample,
+    OdomSample,
+    SimRobotData,
+    mount_transforms,
+)
 from minebl_ros.core.sim.render import TunnelSimulator
-from minebl_ros.core.sim.scenario import Scenario
+from minebl_ros.core.sim.scenario import ImuSpec, OdometrySpec, Scenario
+from minebl_ros.core.tf_buffer import StampedTransform
 from minebl_ros.core.transforms import Transform
 from minebl_ros.resources import scenario_path
 from minebl_ros.ros import diagnostics as diag
@@ -39,17 +58,24 @@ from minebl_ros.ros.convert import (
     pose_stamped,
     target_array,
     target_msg,
+    transform_to_pose,
     truth_detections_msg,
 )
 from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty
 from minebl_ros.ros.runtime import spin_node
+from minebl_ros.ros.tf import StaticTFBroadcaster, TFBroadcaster
 from minebl_ros.sources.base import CameraFrame, FrameSource, SourceError
 from minebl_ros.sources.sim import SimSource
 
 COLOR_NS = "/camera/camera/color"
 DEPTH_NS = "/camera/camera/aligned_depth_to_color"
 INFRA_TOPIC = "/camera/camera/infra1/image_rect_raw"
+IMU_TOPIC = "/camera/camera/imu"
+ODOM_TOPIC = "/odom"
 SOURCES = ("sim", "realsense")
+ROBOT_DATA = ("auto", "on", "off")
+IMU_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+"""The camera IMU: best effort as the camera streams, deep enough for 200 Hz."""
 
 SPECS = [
     ParamSpec("source", "sim", f"Frame source: {', '.join(SOURCES)}."),
@@ -73,6 +99,12 @@ SPECS = [
     ParamSpec("realsense.wait_for_device", True, "Keep trying when no device is attached instead of failing."),
     ParamSpec("frame_id", "camera_color_optical_frame", "Frame of the images and camera_info."),
     ParamSpec("map_frame", "map", "Frame of the ground truth."),
+    ParamSpec(
+        "robot_data",
+        "auto",
+        "Simulator only: publish /odom, odom->base_link on /tf, the mount on /tf_static and the camera IMU:"
+        " auto (when the scenario has odometry/imu sections), on (their defaults otherwise), off.",
+    ),
 ]
 
 
@@ -85,15 +117,32 @@ class CameraConfig:
     publish_infra: bool
     frame_id: str
     map_frame: str
+    robot: SimRobotData | None = None
 
     @classmethod
     def build(cls, v: dict[str, Any]) -> CameraConfig:
         if v["source"] not in SOURCES:
             raise ValueError(f"source '{v['source']}' is unknown (known: {', '.join(SOURCES)})")
+        if v["robot_data"] not in ROBOT_DATA:
+            raise ValueError(f"robot_data '{v['robot_data']}' is unknown (known: {', '.join(ROBOT_DATA)})")
+        if not v["frame_id"] or v["frame_id"] in (BASE_FRAME, ODOM_FRAME):
+            raise ValueError(f"frame_id '{v['frame_id']}' must be the camera's frame, not empty, base or odom")
         Transform.from_xyzquat(v["camera_in_base"])
         sim = _simulator(v) if v["source"] == "sim" else None
         rs = _realsense_config(v) if v["source"] == "realsense" else None
-        return cls(v["source"], sim, rs, bool(v["loop"]), bool(v["publish_infra"]), v["frame_id"], v["map_frame"])
+        robot = _robot_data(sim, v["robot_data"]) if sim is not None else None
+        return cls(
+            v["source"], sim, rs, bool(v["loop"]), bool(v["publish_infra"]), v["frame_id"], v["map_frame"], robot
+        )
+
+
+def _robot_data(sim: TunnelSimulator, mode: str) -> SimRobotData | None:
+    sc = sim.scenario
+    if mode == "off" or (mode == "auto" and sc.odometry is None and sc.imu is None):
+        return None
+    if mode == "on":
+        return SimRobotData(sc, sc.odometry or OdometrySpec(), sc.imu or ImuSpec(), camera_in_base=sim.camera_in_base)
+    return SimRobotData(sc, camera_in_base=sim.camera_in_base)
 
 
 def _realsense_config(v: dict[str, Any]):
@@ -142,6 +191,12 @@ class CameraNode(Node):
         self._gt_targets_pub = self.create_publisher(TargetArray, "/minebl/ground_truth/targets", qos.RELIABLE)
         self._gt_det_pub = self.create_publisher(NodeDetectionArray, "/minebl/ground_truth/detections", qos.RELIABLE)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
+        self._odom_pub = self.create_publisher(Odometry, ODOM_TOPIC, qos.RELIABLE)
+        self._imu_pub = self.create_publisher(Imu, IMU_TOPIC, IMU_QOS)
+        self._tf = TFBroadcaster(self)
+        self._tf_static = StaticTFBroadcaster(self)
+        self._robot_thread: threading.Thread | None = None
+        self.robot_published = {"odom": 0, "imu": 0}
         self._rate = diag.RateMeter()
         self._read_times: list[float] = []
         self._error = ""
@@ -166,12 +221,20 @@ class CameraNode(Node):
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, args=(self._source, cfg), daemon=True)
         self._thread.start()
+        if cfg.robot is not None and isinstance(self._source, SimSource):
+            self._robot_thread = threading.Thread(
+                target=self._run_robot, args=(self._source, cfg.robot, cfg), daemon=True
+            )
+            self._robot_thread.start()
 
     def _stop_worker(self) -> None:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
+        if self._robot_thread is not None:
+            self._robot_thread.join(timeout=5.0)
+            self._robot_thread = None
         if self._source is not None:
             self._source.stop()
 
@@ -223,6 +286,68 @@ class CameraNode(Node):
         targets = [target_msg(str(t.id), t.position, [0.0] * 9, 0.0, 0) for t in truth.targets]
         self._gt_targets_pub.publish(target_array(targets, gt_header))
         self._gt_det_pub.publish(truth_detections_msg(truth.visible, header))
+
+    def _run_robot(self, source: SimSource, data: SimRobotData, cfg: CameraConfig) -> None:
+        """Publish the simulated odometry and IMU when their stamps come due on the source's clock."""
+        mount = mount_transforms(data.camera_in_base, BASE_FRAME, cfg.frame_id)
+        static_sent = False
+        epoch: int | None = None
+        done = -1.0  # scenario time published up to, in this pass
+        rates = [s.rate_hz for s in (data.odometry_spec, data.imu_spec) if s is not None]
+        period = 1.0 / max(rates)
+        while not self._stop.is_set():
+            now_epoch = source.epoch_ns
+            if now_epoch is None:
+                self._stop.wait(period)
+                continue
+            if not self.context.ok():
+                return
+            if not static_sent:
+                stamp = now_epoch * 1e-9
+                self._tf_static.send([StampedTransform(e.parent, e.child, stamp, e.transform) for e in mount])
+                static_sent = True
+            if now_epoch != epoch:  # the first pass, or the scenario looped: start over
+                epoch, done = now_epoch, -1.0
+            s_now = min((source.now_ns() - epoch) * 1e-9, data.duration_s)
+            try:
+                for o in data.odometry_between(done + 1e-9, s_now):
+                    self._publish_odom(epoch, o)
+                for m in data.imu_between(done + 1e-9, s_now):
+                    self._publish_imu(epoch, m)
+            except Exception:  # noqa: BLE001 - publishers fail once SIGINT has shut the context
+                if not self.context.ok():
+                    return
+                raise
+            done = max(done, s_now)
+            self._stop.wait(period)
+
+    def _publish_odom(self, epoch_ns: int, o: OdomSample) -> None:
+        stamp = ns_to_stamp(epoch_ns + int(round(o.t * 1e9)))
+        msg = Odometry()
+        msg.header = Header(frame_id=ODOM_FRAME, stamp=stamp)
+        msg.child_frame_id = BASE_FRAME
+        msg.pose.pose = transform_to_pose(o.pose)
+        msg.pose.covariance = [float(x) for x in o.pose_covariance.reshape(36)]
+        lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+        lin.x, lin.y, lin.z = (float(x) for x in o.twist_linear)
+        ang.x, ang.y, ang.z = (float(x) for x in o.twist_angular)
+        msg.twist.covariance = [float(x) for x in o.twist_covariance.reshape(36)]
+        self._odom_pub.publish(msg)
+        self._tf.send(StampedTransform(ODOM_FRAME, BASE_FRAME, epoch_ns * 1e-9 + o.t, o.pose))
+        self.robot_published["odom"] += 1
+
+    def _publish_imu(self, epoch_ns: int, m: ImuSample) -> None:
+        msg = Imu()
+        msg.header = Header(frame_id=IMU_OPTICAL_FRAME, stamp=ns_to_stamp(epoch_ns + int(round(m.t * 1e9))))
+        msg.orientation.w = 1.0
+        msg.orientation_covariance[0] = -1.0  # no orientation, as realsense-ros
+        w, a = msg.angular_velocity, msg.linear_acceleration
+        w.x, w.y, w.z = (float(x) for x in m.angular_velocity)
+        a.x, a.y, a.z = (float(x) for x in m.linear_acceleration)
+        msg.angular_velocity_covariance = [float(x) for x in m.angular_velocity_covariance.reshape(9)]
+        msg.linear_acceleration_covariance = [float(x) for x in m.linear_acceleration_covariance.reshape(9)]
+        self._imu_pub.publish(msg)
+        self.robot_published["imu"] += 1
 
     def _publish_diagnostics(self) -> None:
         src = self._source

@@ -38,6 +38,19 @@ class SimSource:
     def rate_hz(self) -> float:
         return self.simulator.scenario.rate_hz
 
+    @property
+    def epoch_ns(self) -> int | None:
+        """Clock time (ns) of scenario time 0 of the current pass (None before start()).
+
+        Frame k is stamped ``epoch_ns + k * period``; a loop starts a new pass with a new epoch, so
+        whatever follows the scenario's clock (the simulated odometry and IMU) starts over with it.
+        """
+        return self._t0
+
+    def now_ns(self) -> int:
+        """The clock the frames are paced and stamped by."""
+        return self._clock_ns()
+
     def start(self) -> None:
         self._t0 = self._clock_ns()
         self._last = -1
