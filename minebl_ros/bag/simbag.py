@@ -31,8 +31,9 @@ base_link -> camera_link -> camera_color_frame -> camera_color_optical_frame (an
 camera_gyro_frame -> camera_imu_optical_frame, "imu") as realsense-ros names it; stamped on the
 frames' clock, one sample before the first and after the last frame included. Ground-truth
 detections are every visible ball (the simulator's ``visible``): u, v, radius_px, score 1 and
-label ``anchor:<anchor id>`` or ``target:<target id>`` (as camera_node's truth_label). Header stamps are ``start_time_ns`` plus the frame's time since the bag's first
-frame, and each message's log time equals its header stamp, so the same arguments give
+label ``anchor:<anchor id>`` or ``target:<target id>`` (as camera_node's truth_label). Header
+stamps are ``start_time_ns`` plus the frame's time since the bag's first frame, and each
+message's log time equals its header stamp, so the same arguments give
 byte-identical message payloads and timestamps. MCAP chunks are zstd-compressed. The scenario
 and the generation arguments are stored in the bag's ``custom_data`` (keys ``minebl.*``).
 """
