@@ -132,6 +132,11 @@ class Drift(NamedTuple):
     max_yaw_deg: float
 
 
+def _rot_z(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def _wrap(a: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
@@ -171,7 +176,7 @@ class SimRobotData:
         accel_bias = rng_i.normal(0.0, i.accel_bias, 3)
         self.errors = OdometryErrors(scale, bias, gyro_bias, accel_bias)
         p0 = scenario.robot.pose_at(0.0)
-        self.odom_in_map = Transform(Rotation.from_euler("z", p0[2]).as_matrix(), np.array([p0[0], p0[1], 0.0]))
+        self.odom_in_map = Transform(_rot_z(p0[2]), np.array([p0[0], p0[1], 0.0]))
         """True pose of the odom frame in map: the robot's (planar) start pose."""
         self._odom: list[OdomSample] = self._make_odometry(o, rng_o) if self.odometry_spec is not None else []
         self._imu: list[ImuSample] = self._make_imu(i, rng_i) if self.imu_spec is not None else []
@@ -271,7 +276,7 @@ class SimRobotData:
             pose_cov[0, 0] += _SMALL_VAR
             pose_cov[1, 1] += _SMALL_VAR
             pose_cov[5, 5] += _SMALL_VAR
-            pose = Transform(Rotation.from_euler("z", x[2]).as_matrix(), np.array([x[0], x[1], 0.0]))
+            pose = Transform(_rot_z(x[2]), np.array([x[0], x[1], 0.0]))
             out.append(OdomSample(float(t[k]), pose, lin.copy(), ang.copy(), c2 * pose_cov, c2 * twist_cov))
         return out
 
