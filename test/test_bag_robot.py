@@ -10,7 +10,7 @@ from rosbags.interfaces import QosDurability, QosReliability
 
 from minebl_ros.bag import topics as T
 from minebl_ros.bag.convert import BagConversionError
-from minebl_ros.bag.reader import bag_info, read_bag
+from minebl_ros.bag.reader import bag_info, iter_frames, read_bag
 from minebl_ros.bag.robot import (
     imu_from_msg,
     odometry_from_msg,
@@ -56,6 +56,9 @@ def test_topics_types_qos_and_counts(sparse_bag):
     (q,) = summary.topics[T.IMU].qos
     assert q.reliability == QosReliability.BEST_EFFORT
     assert summary.custom_data["minebl.scenario_name"] == "sparse"
+    # The camera side reads as before (the robot topics do not get in the way).
+    frames = list(iter_frames(path))
+    assert len(frames) == 7 and all(f.truth is not None for f in frames)
 
 
 def test_stamps_are_the_frames_clock_and_in_order(sparse_bag):

@@ -98,3 +98,31 @@ def test_broadcaster_refuses_garbage(ros):
         b.send(rtf.make_stamped("odom", "odom", 1.0, _odom(1.0)))
     with pytest.raises(TFError, match="NaN"):
         b.send(rtf.make_stamped("odom", "base_link", float("nan"), _odom(1.0)))
+
+
+def test_minebl_record_carries_tf_and_tf_static(ros, tmp_path):
+    """`minebl record` (BagRecorder, every topic) keeps both; the bag feeds the same TFBuffer back."""
+    from minebl_ros.bag.robot import tf_buffer_from_bag
+    from minebl_ros.ros.recorder import BagRecorder
+
+    pub_node = ros.add(Node("tf_pub_rec", context=ros.context))
+    static = rtf.StaticTFBroadcaster(pub_node)
+    static.send(rtf.make_stamped("base_link", "camera_link", 0.0, MOUNT))
+    dyn = rtf.TFBroadcaster(pub_node)
+    out = tmp_path / "rec"
+    recorder = ros.add(BagRecorder(out, context=ros.context, discover_period=0.05))
+    sent = 0
+
+    def recorded() -> bool:
+        nonlocal sent
+        if recorder.matched(["/tf", "/tf_static"]) and sent < 5:
+            dyn.send(rtf.make_stamped("odom", "base_link", 20.0 + 0.5 * sent, _odom(0.5 * sent)))
+            sent += 1
+        return recorder.counts.get("/tf_static", 0) >= 1 and recorder.counts.get("/tf", 0) >= 5
+
+    assert ros.spin_until(recorded, timeout=15.0)
+    recorder.close()
+    buf = tf_buffer_from_bag(out)
+    got = buf.lookup("odom", "camera_link", 21.25)
+    want = _odom(1.25) @ MOUNT
+    np.testing.assert_allclose(got.translation, want.translation, atol=1e-9)
