@@ -74,6 +74,7 @@ IMU_TOPIC = "/camera/camera/imu"
 ODOM_TOPIC = "/odom"
 SOURCES = ("sim", "realsense")
 ROBOT_DATA = ("auto", "on", "off")
+ROBOT_PERIOD_S = 0.01
 IMU_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
 """The camera IMU: best effort as the camera streams, deep enough for 200 Hz."""
 
@@ -294,7 +295,9 @@ class CameraNode(Node):
         epoch: int | None = None
         done = -1.0  # scenario time published up to, in this pass
         rates = [s.rate_hz for s in (data.odometry_spec, data.imu_spec) if s is not None]
-        period = 1.0 / max(rates)
+        # Wake at most every 10 ms and send what came due (IMU samples in pairs, as a USB IMU
+        # delivers them): each wake-up takes the GIL from the renderer.
+        period = max(1.0 / max(rates), ROBOT_PERIOD_S)
         while not self._stop.is_set():
             now_epoch = source.epoch_ns
             if now_epoch is None:
