@@ -100,25 +100,44 @@ def test_broadcaster_refuses_garbage(ros):
         b.send(rtf.make_stamped("odom", "base_link", float("nan"), _odom(1.0)))
 
 
-def test_minebl_record_carries_tf_and_tf_static(ros, tmp_path):
-    """`minebl record` (BagRecorder, every topic) keeps both; the bag feeds the same TFBuffer back."""
-    from minebl_ros.bag.robot import tf_buffer_from_bag
+def test_minebl_record_carries_tf_tf_static_odom_and_imu(ros, tmp_path):
+    """`minebl record` (BagRecorder, every topic) keeps them; the bag feeds the same TFBuffer back."""
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import Imu
+
+    from minebl_ros.bag.reader import read_bag
+    from minebl_ros.bag.robot import imu_from_msg, odometry_from_msg, tf_buffer_from_bag
+    from minebl_ros.nodes.camera_node import IMU_QOS
+    from minebl_ros.ros import qos
     from minebl_ros.ros.recorder import BagRecorder
 
     pub_node = ros.add(Node("tf_pub_rec", context=ros.context))
     static = rtf.StaticTFBroadcaster(pub_node)
     static.send(rtf.make_stamped("base_link", "camera_link", 0.0, MOUNT))
     dyn = rtf.TFBroadcaster(pub_node)
+    odom_pub = pub_node.create_publisher(Odometry, "/odom", qos.RELIABLE)
+    imu_pub = pub_node.create_publisher(Imu, "/camera/camera/imu", IMU_QOS)
     out = tmp_path / "rec"
     recorder = ros.add(BagRecorder(out, context=ros.context, discover_period=0.05))
+    topics = ["/tf", "/tf_static", "/odom", "/camera/camera/imu"]
     sent = 0
 
     def recorded() -> bool:
         nonlocal sent
-        if recorder.matched(["/tf", "/tf_static"]) and sent < 5:
+        if recorder.matched(topics) and sent < 5:
             dyn.send(rtf.make_stamped("odom", "base_link", 20.0 + 0.5 * sent, _odom(0.5 * sent)))
+            o = Odometry(child_frame_id="base_link")
+            o.header.frame_id = "odom"
+            o.pose.pose.position.x = float(sent)
+            o.pose.pose.orientation.w = 1.0
+            odom_pub.publish(o)
+            m = Imu()
+            m.header.frame_id = "camera_imu_optical_frame"
+            m.linear_acceleration.y = -9.81
+            imu_pub.publish(m)
             sent += 1
-        return recorder.counts.get("/tf_static", 0) >= 1 and recorder.counts.get("/tf", 0) >= 5
+        need = {"/tf_static": 1, "/tf": 5, "/odom": 5, "/camera/camera/imu": 1}  # the IMU is best effort
+        return all(recorder.counts.get(t, 0) >= n for t, n in need.items())
 
     assert ros.spin_until(recorded, timeout=15.0)
     recorder.close()
@@ -126,3 +145,7 @@ def test_minebl_record_carries_tf_and_tf_static(ros, tmp_path):
     got = buf.lookup("odom", "camera_link", 21.25)
     want = _odom(1.25) @ MOUNT
     np.testing.assert_allclose(got.translation, want.translation, atol=1e-9)
+    odom = [odometry_from_msg(m.msg) for m in read_bag(out, ["/odom"])]
+    assert odom[0].child == "base_link" and odom[-1].pose.translation[0] >= 2.0
+    imu = [imu_from_msg(m.msg) for m in read_bag(out, ["/camera/camera/imu"])]
+    assert imu[0].frame == "camera_imu_optical_frame" and imu[0].linear_acceleration[1] == -9.81
