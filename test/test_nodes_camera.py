@@ -132,7 +132,8 @@ def test_simulator_publishes_odometry_imu_and_tf(ros) -> None:
     )
     assert abs(np.median(g) - 9.81) < 0.2
     # Odometry: odom -> base_link with a covariance, the same pose on /tf at the same stamp.
-    o = odom[-1]
+    newest_tf = buf.latest_common_time("odom", "base_link")  # /odom and /tf arrive independently
+    o = [m for m in odom if stamp_to_sec(m.header.stamp) <= newest_tf][-1]
     assert (o.header.frame_id, o.child_frame_id) == ("odom", "base_link")
     cov = np.array(o.pose.covariance).reshape(6, 6)
     assert np.all(np.linalg.eigvalsh(cov) > 0)
