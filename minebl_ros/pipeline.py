@@ -14,6 +14,8 @@ from pathlib import Path
 from minebl_ros.resources import params_dir
 
 NODES = ("camera_node", "detector_node", "ranging_node", "pose_solver_node")
+MANAGED_NODES = ("pose_solver_node",)
+"""Lifecycle nodes: the pipeline has no lifecycle manager, so it starts them with autostart:=true."""
 
 
 def default_param_files() -> list[Path]:
@@ -68,6 +70,8 @@ def node_command(node: str, param_files: Sequence[Path], overrides: dict[str, st
     cmd = [sys.executable, "-m", f"minebl_ros.nodes.{node}", "--ros-args"]
     for f in param_files:
         cmd += ["--params-file", str(f)]
+    if node in MANAGED_NODES:
+        cmd += ["-p", f"{node}:autostart:=true"]
     # Node-qualified: rcl ranks a node's own section of a parameter file above wildcard overrides.
     for k, v in (overrides or {}).items():
         cmd += ["-p", f"{node}:{k}:={v}"]

@@ -31,6 +31,7 @@ def make_node(ros):
         Parameter("anchor_ids", value=IDS),
         Parameter("anchor_positions", value=[float(x) for x in POS]),
         Parameter("camera_in_base", value=CAMERA_IN_BASE),
+        Parameter("autostart", value=True),
     ]
     return ros.add(PoseSolverNode(context=ros.context, parameter_overrides=overrides))
 

@@ -6,6 +6,11 @@ The camera pose comes from a covariance-weighted rigid alignment of the anchors'
 onto the map (pose_method "rigid"), or its position from multilateration of the camera-to-anchor
 ranges and its orientation from that alignment ("multilateration"); base_link follows through the
 fixed camera_in_base extrinsic. Targets are located by multilateration of their anchor ranges.
+
+A managed (lifecycle) node, so nav2_lifecycle_manager can bring it up: configure creates the
+publishers and the ranges subscription, activate enables the publishers (and latches the anchor
+map), deactivate disables them, cleanup destroys them. ``autostart: true`` (what ``minebl run``
+passes) configures and activates it at start. /diagnostics is published in every state.
 """
 
 from __future__ import annotations
@@ -16,7 +21,9 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from rclpy.node import Node
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
@@ -94,22 +101,82 @@ class SolverConfig:
         )
 
 
-class PoseSolverNode(Node):
+class PoseSolverNode(LifecycleNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("pose_solver_node", **kwargs)
-        self._anchor_pub = self.create_publisher(AnchorMap, "/minebl/anchors", qos.LATCHED)
-        self._pose_pub = self.create_publisher(PoseWithCovarianceStamped, "/minebl/pose", qos.RELIABLE)
-        self._target_pub = self.create_publisher(TargetArray, "/minebl/targets", qos.RELIABLE)
-        self._marker_pub = self.create_publisher(MarkerArray, "/minebl/markers", qos.RELIABLE)
-        self._anchor_marker_pub = self.create_publisher(MarkerArray, "/minebl/markers/anchors", qos.LATCHED)
+        self._anchor_pub = self._pose_pub = self._target_pub = self._marker_pub = self._anchor_marker_pub = None
+        self._ranges_sub = None
+        self._active = False
+        self._guard_change_state()
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
         self.health = diag.NodeHealth(f"{self.get_name()}: pose", self.get_logger(), ("/minebl/ranges",))
         self._map_state = "none"
+        autostart = self.declare_parameter(
+            "autostart",
+            False,
+            ParameterDescriptor(description="Configure and activate at start (no lifecycle manager).", read_only=True),
+        ).value
         self._params = ParamBinding(self, SPECS, SolverConfig.build, self._on_config)
         self._on_config(self._params.snapshot)
-        self.create_subscription(RangeArray, "/minebl/ranges", self._on_ranges, qos.RELIABLE)
         # 4 Hz, so STALE shows within stale_after + 0.25 s of the last input.
         self.create_timer(0.25, self._publish_diagnostics)
+        if autostart:
+            self.trigger_configure()
+            self.trigger_activate()
+
+    def _guard_change_state(self) -> None:
+        """An invalid transition (activate while unconfigured) is answered success=false: rclpy's own
+        handler raises it out of the executor and the node would die."""
+        for srv in self.services:
+            if srv.srv_name.endswith("/change_state"):
+                inner = srv.callback
+
+                def guarded(req: Any, resp: Any, inner: Any = inner) -> Any:
+                    try:
+                        return inner(req, resp)
+                    except RCLError as exc:
+                        self.get_logger().warning(f"lifecycle transition {req.transition.id} refused: {exc}")
+                        resp.success = False
+                        return resp
+
+                srv.callback = guarded
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._anchor_pub = self.create_lifecycle_publisher(AnchorMap, "/minebl/anchors", qos.LATCHED)
+        self._pose_pub = self.create_lifecycle_publisher(PoseWithCovarianceStamped, "/minebl/pose", qos.RELIABLE)
+        self._target_pub = self.create_lifecycle_publisher(TargetArray, "/minebl/targets", qos.RELIABLE)
+        self._marker_pub = self.create_lifecycle_publisher(MarkerArray, "/minebl/markers", qos.RELIABLE)
+        self._anchor_marker_pub = self.create_lifecycle_publisher(MarkerArray, "/minebl/markers/anchors", qos.LATCHED)
+        self._ranges_sub = self.create_subscription(RangeArray, "/minebl/ranges", self._on_ranges, qos.RELIABLE)
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        result = super().on_activate(state)
+        self._active = True
+        self._on_config(self._params.snapshot)  # latch the anchor map now that the publishers are enabled
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._destroy_entities()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        self._destroy_entities()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _destroy_entities(self) -> None:
+        for pub in (self._anchor_pub, self._pose_pub, self._target_pub, self._marker_pub, self._anchor_marker_pub):
+            if pub is not None:
+                self.destroy_lifecycle_publisher(pub)
+        if self._ranges_sub is not None:
+            self.destroy_subscription(self._ranges_sub)
+        self._anchor_pub = self._pose_pub = self._target_pub = self._marker_pub = self._anchor_marker_pub = None
+        self._ranges_sub = None
 
     def _publish_diagnostics(self) -> None:
         self.health.values["anchor map"] = self._map_state
@@ -126,6 +193,8 @@ class PoseSolverNode(Node):
         self._map_state = f"{len(cfg.anchors)} anchors, {deg.kind}"
         if deg.kind != "ok":
             self.get_logger().warning(f"anchor map is {deg.kind}: {deg.message}")
+        if not self._active:
+            return
         header = Header(frame_id=cfg.map_frame, stamp=self.get_clock().now().to_msg())
         self._anchor_pub.publish(anchor_map_msg(cfg.anchors, header))
         self._anchor_marker_pub.publish(anchor_markers(cfg.anchors, header))
@@ -134,6 +203,9 @@ class PoseSolverNode(Node):
     def _on_ranges(self, msg: RangeArray) -> None:
         t0 = time.perf_counter()
         self.health.input("/minebl/ranges")
+        if not self._active:
+            self.health.no_output("no pose: inactive (lifecycle state), activate to publish")
+            return
         cfg = self._params.snapshot
         if cfg.anchors is None:
             self.health.fault("no_anchor_map", "no pose: no anchor map is set", diag.ERROR)
