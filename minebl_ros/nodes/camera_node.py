@@ -133,14 +133,16 @@ def _simulator(v: dict[str, Any]) -> TunnelSimulator:
 class CameraNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("camera_node", **kwargs)
-        self._color_pub = self.create_publisher(Image, f"{COLOR_NS}/image_raw", qos.SENSOR)
-        self._color_info_pub = self.create_publisher(CameraInfo, f"{COLOR_NS}/camera_info", qos.SENSOR)
-        self._depth_pub = self.create_publisher(Image, f"{DEPTH_NS}/image_raw", qos.SENSOR)
-        self._depth_info_pub = self.create_publisher(CameraInfo, f"{DEPTH_NS}/camera_info", qos.SENSOR)
-        self._infra_pub = self.create_publisher(Image, INFRA_TOPIC, qos.SENSOR)
-        self._gt_pose_pub = self.create_publisher(PoseStamped, "/minebl/ground_truth/pose", qos.RELIABLE)
-        self._gt_targets_pub = self.create_publisher(TargetArray, "/minebl/ground_truth/targets", qos.RELIABLE)
-        self._gt_det_pub = self.create_publisher(NodeDetectionArray, "/minebl/ground_truth/detections", qos.RELIABLE)
+        # Relative names (the constants are what they resolve to in namespace "/"), so __ns moves them.
+        color, depth = COLOR_NS.lstrip("/"), DEPTH_NS.lstrip("/")
+        self._color_pub = self.create_publisher(Image, f"{color}/image_raw", qos.SENSOR)
+        self._color_info_pub = self.create_publisher(CameraInfo, f"{color}/camera_info", qos.SENSOR)
+        self._depth_pub = self.create_publisher(Image, f"{depth}/image_raw", qos.SENSOR)
+        self._depth_info_pub = self.create_publisher(CameraInfo, f"{depth}/camera_info", qos.SENSOR)
+        self._infra_pub = self.create_publisher(Image, INFRA_TOPIC.lstrip("/"), qos.SENSOR)
+        self._gt_pose_pub = self.create_publisher(PoseStamped, "minebl/ground_truth/pose", qos.RELIABLE)
+        self._gt_targets_pub = self.create_publisher(TargetArray, "minebl/ground_truth/targets", qos.RELIABLE)
+        self._gt_det_pub = self.create_publisher(NodeDetectionArray, "minebl/ground_truth/detections", qos.RELIABLE)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
         self._rate = diag.RateMeter()
         self._read_times: list[float] = []

@@ -26,7 +26,7 @@ from minebl_ros.ros.params import ParamBinding, ParamSpec
 from minebl_ros.ros.runtime import spin_node
 
 DETECTORS = ("onnx", "classical")
-STREAMS = {"color": "/camera/camera/color/image_raw", "infra1": "/camera/camera/infra1/image_rect_raw"}
+STREAMS = {"color": "camera/camera/color/image_raw", "infra1": "camera/camera/infra1/image_rect_raw"}
 
 SPECS = [
     ParamSpec("detector", "classical", "Detector backend: 'onnx' (BallNet model) or 'classical' (bright round blobs)."),
@@ -88,7 +88,7 @@ class DetectorNode(Node):
         self._onnx_key: tuple | None = None
         self._sub = None
         self._stream: str | None = None
-        self._pub = self.create_publisher(NodeDetectionArray, "/minebl/detections", qos.RELIABLE)
+        self._pub = self.create_publisher(NodeDetectionArray, "minebl/detections", qos.RELIABLE)
         self.health = diag.NodeHealth(f"{self.get_name()}: detector", self.get_logger(), ("image",))
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
         self._params = ParamBinding(self, SPECS, self._build, self._configure)

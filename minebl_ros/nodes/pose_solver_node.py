@@ -142,12 +142,12 @@ class PoseSolverNode(LifecycleNode):
                 srv.callback = guarded
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._anchor_pub = self.create_lifecycle_publisher(AnchorMap, "/minebl/anchors", qos.LATCHED)
-        self._pose_pub = self.create_lifecycle_publisher(PoseWithCovarianceStamped, "/minebl/pose", qos.RELIABLE)
-        self._target_pub = self.create_lifecycle_publisher(TargetArray, "/minebl/targets", qos.RELIABLE)
-        self._marker_pub = self.create_lifecycle_publisher(MarkerArray, "/minebl/markers", qos.RELIABLE)
-        self._anchor_marker_pub = self.create_lifecycle_publisher(MarkerArray, "/minebl/markers/anchors", qos.LATCHED)
-        self._ranges_sub = self.create_subscription(RangeArray, "/minebl/ranges", self._on_ranges, qos.RELIABLE)
+        self._anchor_pub = self.create_lifecycle_publisher(AnchorMap, "minebl/anchors", qos.LATCHED)
+        self._pose_pub = self.create_lifecycle_publisher(PoseWithCovarianceStamped, "minebl/pose", qos.RELIABLE)
+        self._target_pub = self.create_lifecycle_publisher(TargetArray, "minebl/targets", qos.RELIABLE)
+        self._marker_pub = self.create_lifecycle_publisher(MarkerArray, "minebl/markers", qos.RELIABLE)
+        self._anchor_marker_pub = self.create_lifecycle_publisher(MarkerArray, "minebl/markers/anchors", qos.LATCHED)
+        self._ranges_sub = self.create_subscription(RangeArray, "minebl/ranges", self._on_ranges, qos.RELIABLE)
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:

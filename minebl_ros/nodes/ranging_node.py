@@ -177,16 +177,16 @@ class RangingNode(Node):
         self._color_size: tuple[int, int] | None = None
         self._params = ParamBinding(self, SPECS, RangingConfig.build, self._on_config)
         self._on_config(self._params.snapshot)
-        self._pub = self.create_publisher(RangeArray, "/minebl/ranges", qos.RELIABLE)
-        self._pub_denoised = self.create_publisher(Image, "/minebl/depth/denoised", qos.SENSOR)
-        self.create_subscription(NodeDetectionArray, "/minebl/detections", self._on_det, qos.RELIABLE)
-        depth_ns = "/camera/camera/aligned_depth_to_color"
+        self._pub = self.create_publisher(RangeArray, "minebl/ranges", qos.RELIABLE)
+        self._pub_denoised = self.create_publisher(Image, "minebl/depth/denoised", qos.SENSOR)
+        self.create_subscription(NodeDetectionArray, "minebl/detections", self._on_det, qos.RELIABLE)
+        depth_ns = "camera/camera/aligned_depth_to_color"
         self.create_subscription(Image, f"{depth_ns}/image_raw", self._on_serialized_depth, qos.SENSOR, raw=True)
         self.create_subscription(CameraInfo, f"{depth_ns}/camera_info", self._on_info, qos.SENSOR)
-        self.create_subscription(PoseWithCovarianceStamped, "/minebl/pose", self._on_pose, qos.RELIABLE)
-        self.create_subscription(AnchorMap, "/minebl/anchors", self._on_anchors, qos.LATCHED)
+        self.create_subscription(PoseWithCovarianceStamped, "minebl/pose", self._on_pose, qos.RELIABLE)
+        self.create_subscription(AnchorMap, "minebl/anchors", self._on_anchors, qos.LATCHED)
         # Input validation and diagnostics (ros.inputs, ros.diagnostics): colour size for the alignment check.
-        self.create_subscription(CameraInfo, "/camera/camera/color/camera_info", self._on_color_info, qos.SENSOR)
+        self.create_subscription(CameraInfo, "camera/camera/color/camera_info", self._on_color_info, qos.SENSOR)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
         self.create_timer(0.5, self._publish_diagnostics)
 

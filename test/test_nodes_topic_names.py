@@ -1,0 +1,69 @@
+"""The nodes' topic names are relative: in namespace "/" they resolve to the documented names (the
+realsense-ros camera topics, /minebl/...), and a namespace moves all of them except /diagnostics."""
+
+from __future__ import annotations
+
+import pytest
+from rclpy.parameter import Parameter
+
+from minebl_ros.nodes.detector_node import DetectorNode
+from minebl_ros.nodes.pose_solver_node import PoseSolverNode
+from minebl_ros.nodes.ranging_node import RangingNode
+
+EXPECTED = {
+    DetectorNode: (
+        {"/camera/camera/color/image_raw"},
+        {"/minebl/detections", "/diagnostics"},
+    ),
+    RangingNode: (
+        {
+            "/minebl/detections",
+            "/camera/camera/aligned_depth_to_color/image_raw",
+            "/camera/camera/aligned_depth_to_color/camera_info",
+            "/camera/camera/color/camera_info",
+            "/minebl/pose",
+            "/minebl/anchors",
+        },
+        {"/minebl/ranges", "/minebl/depth/denoised", "/diagnostics"},
+    ),
+    PoseSolverNode: (
+        {"/minebl/ranges"},
+        {
+            "/minebl/anchors",
+            "/minebl/pose",
+            "/minebl/targets",
+            "/minebl/markers",
+            "/minebl/markers/anchors",
+            "/diagnostics",
+        },
+    ),
+}
+
+
+def _names(ros, node, kind: str) -> set[str]:
+    get = node.get_subscriber_names_and_types_by_node if kind == "sub" else node.get_publisher_names_and_types_by_node
+    names: set[str] = set()
+
+    def seen() -> bool:
+        names.clear()
+        names.update(n for n, _ in get(node.get_name(), node.get_namespace()))
+        return bool(names)
+
+    assert ros.spin_until(seen)
+    own = node.get_fully_qualified_name() + "/"  # the lifecycle node's transition_event
+    return {n for n in names if n not in ("/parameter_events", "/rosout") and not n.startswith(own)}
+
+
+@pytest.mark.parametrize("cls", list(EXPECTED), ids=lambda c: c.__name__)
+@pytest.mark.parametrize("namespace", ["/", "/robot1"])
+def test_topics_resolve_relative_to_the_namespace(ros, cls, namespace) -> None:
+    overrides = [Parameter("autostart", value=True)] if cls is PoseSolverNode else []
+    node = ros.add(cls(context=ros.context, namespace=namespace, parameter_overrides=overrides))
+    subs, pubs = EXPECTED[cls]
+
+    def moved(topics: set[str]) -> set[str]:
+        prefix = "" if namespace == "/" else namespace
+        return {t if t == "/diagnostics" else prefix + t for t in topics}
+
+    assert _names(ros, node, "sub") == moved(subs)
+    assert _names(ros, node, "pub") == moved(pubs)
