@@ -53,54 +53,73 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bag_pipeline(args: argparse.Namespace) -> tuple[Pipeline, float, object]:
-    """The pipeline without camera_node, parameterised from what the bag recorded, and its player."""
-    import yaml
+def _replay_inputs(args: argparse.Namespace, bag: Path):
+    """What a replay of this bag uses: its summary, the topic remaps and the anchor map (with a note).
 
+    The anchor map comes from --anchors, else --params, else the bag's /minebl/anchors; the bag
+    must hold colour and aligned depth once remapped (--camera-ns, --remap).
+    """
+    from minebl_ros import replay
     from minebl_ros.bag.reader import BagError, bag_info, read_anchor_map
+
+    if not bag.exists():
+        raise CliError(f"bag '{bag}' does not exist")
+    try:
+        info = bag_info(bag)
+        remap = replay.topic_map(info.topics, getattr(args, "camera_ns", None), getattr(args, "remap", None))
+        replay.require_camera(bag, info.topics, remap)
+        params = [Path(p) for p in args.params] if args.params else None
+        anchor_file = Path(args.anchors) if getattr(args, "anchors", None) else None
+        source = replay.choose_anchors(anchor_file, params, lambda: read_anchor_map(bag))
+    except (BagError, replay.ReplayInputError) as exc:
+        raise CliError(str(exc)) from exc
+    print(f"{args.command}: {source.note()}", flush=True)
+    return info, remap, source
+
+
+def _dock_setup(args: argparse.Namespace, bag: Path, info) -> tuple[list[Path], dict[str, dict[str, str]]]:
+    """Parameter files and overrides: --params (else the bundled minebl.yaml), and the scenario's
+    dock pose as the ranging node's initial_pose when the bag (or --scenario) names a scenario."""
+    scenario = args.scenario or info.custom_data.get("minebl.scenario")
+    _, overrides = scenario_setup(scenario) if scenario else ([], {})
+    overrides.pop("camera_node", None)
+    files = [Path(p) for p in args.params] if args.params else [default_param_files()[1]]
+    if "ranging_node" not in overrides and _param_value(files, "ranging_node", "initial_pose") is None:
+        raise CliError(
+            f"bag '{bag}' names no scenario and the parameter files set no ranging_node initial_pose;"
+            " pass --scenario for its dock pose or --params with initial_pose"
+        )
+    return files, overrides
+
+
+def _bag_pipeline(args: argparse.Namespace, inputs: tuple | None = None) -> tuple[Pipeline, float, object]:
+    """The pipeline without camera_node, parameterised for the bag, and its player."""
+    from minebl_ros import replay
     from minebl_ros.ros.player import BagPlayer
 
     bag = Path(args.bag)
-    try:
-        info = bag_info(bag)
-        amap = read_anchor_map(bag)
-    except BagError as exc:
-        raise CliError(str(exc)) from exc
-    if amap is None:
-        raise CliError(f"bag '{bag}' records no anchor map on /minebl/anchors; pass --params with one")
+    info, remap, source = inputs if inputs is not None else _replay_inputs(args, bag)
+    files, overrides = _dock_setup(args, bag, info)
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
-    anchors_file = log_dir / "bag_anchors.yaml"
-    if not bag.exists():
-        raise CliError(f"bag '{bag}' does not exist")
-    anchors_file.write_text(
-        yaml.safe_dump(
-            {
-                "/**": {
-                    "ros__parameters": {
-                        "anchor_ids": list(amap.ids),
-                        "anchor_positions": [float(x) for x in amap.positions.reshape(-1)],
-                        "anchor_radius": float(amap.radius),
-                    }
-                }
-            }
-        )
-    )
-    scenario = args.scenario or info.custom_data.get("minebl.scenario")
-    files, overrides = scenario_setup(scenario) if scenario else ([], {})
-    overrides.pop("camera_node", None)
-    # The bag's anchor map first, so a --params file with a map of its own overrides it.
-    files = [anchors_file, *([default_param_files()[1]] if not args.params else [Path(p) for p in args.params])]
-    if "ranging_node" not in overrides and not args.params:
-        raise CliError(f"bag '{bag}' names no scenario; pass --scenario for its dock pose (or --params)")
-    clock = bool(getattr(args, "clock", False))
+    anchors_file = log_dir / "anchors.yaml"
+    anchors_file.write_text(replay.anchor_map_yaml(source.anchors))
+    # The chosen anchor map last, so it is the one in force whatever the other files say.
+    files = [*files, anchors_file]
+    # Off 1x the nodes must run on the bag's time: their lateness gates measure against the clock.
+    clock = bool(getattr(args, "clock", False)) or args.rate != 1.0
     if clock:
         for node in NODES[1:]:
             overrides.setdefault(node, {})["use_sim_time"] = "true"
     pipe = Pipeline(param_files=files, overrides=overrides, nodes=NODES[1:], log_dir=log_dir)
+    notes: list[str] = []
 
     def player(ctx):
-        return BagPlayer(bag, rate=args.rate, exclude=["/minebl/anchors"], clock=clock, context=ctx)
+        p = BagPlayer(bag, rate=args.rate, clock=clock, remap=remap, context=ctx)
+        if p.skipped and not notes:
+            notes.append(p.skipped_note())
+            print(f"{args.command}: {notes[0]}", flush=True)
+        return p
 
     duration = info.duration_ns * 1e-9 / args.rate + 60.0
     return pipe, duration, player
@@ -168,15 +187,26 @@ def _close_context(ctx, executor, nodes) -> None:
 
 
 def cmd_play(args: argparse.Namespace) -> int:
+    from minebl_ros import replay
+    from minebl_ros.bag.reader import bag_info
     from minebl_ros.bag.types import BagError
     from minebl_ros.ros.player import BagPlayer, PlayerError
 
+    if not Path(args.bag).exists():
+        raise CliError(f"bag '{args.bag}' does not exist")
+
+    try:
+        remap = replay.topic_map(bag_info(Path(args.bag)).topics, args.camera_ns, args.remap)
+    except (replay.ReplayInputError, BagError) as exc:
+        raise CliError(str(exc)) from exc
     ctx, executor = _ros_context()
     player = None
     try:
         try:
             player = BagPlayer(
                 Path(args.bag),
+                remap=remap,
+                with_anchors=args.with_anchors,
                 rate=args.rate,
                 loop=args.loop,
                 topics=args.topics,
@@ -189,6 +219,8 @@ def cmd_play(args: argparse.Namespace) -> int:
         except (PlayerError, BagError) as exc:
             raise CliError(str(exc)) from exc
         executor.add_node(player)
+        if player.skipped:
+            print(f"play: {player.skipped_note()}", flush=True)
         print(
             f"play: {args.bag}, {len(player.qos)} topics at {args.rate:g}x"
             f"{' with /clock' if args.clock else ''}{' (looping)' if args.loop else ''}; Ctrl-C stops",
@@ -248,35 +280,48 @@ def _param_value(files: list[Path], node: str, key: str):
     return value
 
 
-def _offline_setup(args: argparse.Namespace, bag: Path):
+def _offline_setup(args: argparse.Namespace, bag: Path, info, source):
     import ast
 
-    from minebl_ros.bag.reader import bag_info, read_anchor_map
     from minebl_ros.core.transforms import Transform
     from minebl_ros.evaluate import OfflineSetup
 
-    info = bag_info(bag)
-    amap = read_anchor_map(bag)
-    if amap is None:
-        raise CliError(f"bag '{bag}' records no anchor map on /minebl/anchors")
-    scenario = args.scenario or info.custom_data.get("minebl.scenario")
-    files, overrides = scenario_setup(scenario) if scenario else ([], {})
-    files = [default_param_files()[1]] if not args.params else [Path(p) for p in args.params]
+    files, overrides = _dock_setup(args, bag, info)
     initial = _param_value(files, "ranging_node", "initial_pose")
     if "ranging_node" in overrides:
         initial = ast.literal_eval(overrides["ranging_node"]["initial_pose"])
-    if initial is None:
-        raise CliError(f"bag '{bag}' names no scenario; pass --scenario for its dock pose (or --params)")
     cib = _param_value(files, "ranging_node", "camera_in_base")
     if cib is None and "minebl.camera_in_base" in info.custom_data:
         cib = [float(x) for x in info.custom_data["minebl.camera_in_base"].split()]
+    if cib is None:
+        from minebl_ros.ros.params import DEFAULT_CAMERA_IN_BASE
+
+        cib = DEFAULT_CAMERA_IN_BASE
     min_score = _param_value(files, "detector_node", "min_score")
     return OfflineSetup(
-        anchors=amap,
+        anchors=source.anchors,
         initial_pose=Transform.from_xyzquat([float(x) for x in initial]),
         camera_in_base=Transform.from_xyzquat([float(x) for x in cib]),
         min_score=0.2 if min_score is None else float(min_score),
     )
+
+
+def _truth(args: argparse.Namespace, bag: Path):
+    """(label, samples) from --truth-topic / --truth-file, or None for the bag's /minebl/ground_truth/pose."""
+    from minebl_ros import replay
+
+    if args.truth_topic and args.truth_file:
+        raise CliError("give --truth-topic or --truth-file, not both")
+    try:
+        if args.truth_file:
+            return f"file {args.truth_file}", replay.truth_from_csv(Path(args.truth_file))
+        topic = args.truth_topic or ("/tf" if args.truth_frame else None)
+        if topic:
+            label = f"{topic}{f' ({args.truth_frame} in map)' if args.truth_frame else ''}"
+            return label, replay.truth_from_topic(bag, topic, args.truth_frame)
+    except replay.ReplayInputError as exc:
+        raise CliError(str(exc)) from exc
+    return None
 
 
 EVAL_EXIT_BOUND = 3
@@ -284,32 +329,74 @@ EVAL_EXIT_BOUND = 3
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from minebl_ros import evaluate as ev
-    from minebl_ros.bag.types import BagError
+    """Evaluate into a fresh directory beside --out, moved into place only once complete: a failed
+    run leaves an existing output directory as it was (its logs go to <out>.failed)."""
+    import shutil
+    import tempfile
 
     bag = Path(args.bag)
     if not bag.exists():
         raise CliError(f"bag '{bag}' does not exist")
+    if not 0.1 <= args.rate <= 10.0:
+        raise CliError(f"--rate must be within 0.1 and 10, got {args.rate:g}")
     out = Path(args.out) if args.out else Path("eval") / bag.name
-    out.mkdir(parents=True, exist_ok=True)
-    mode = "offline" if args.offline else "live"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    work.chmod(0o777 & ~umask)  # mkdtemp's 0700 would otherwise become the output directory's mode
     try:
-        data = ev.bag_ground_truth(bag)
+        code = _eval_into(args, bag, work, out)
+    except BaseException as exc:
+        if not any(work.iterdir()):
+            work.rmdir()
+            raise
+        failed = out.with_name(out.name + ".failed")
+        shutil.rmtree(failed, ignore_errors=True)
+        work.rename(failed)
+        if isinstance(exc, CliError):
+            kept = f"{out} is as it was" if out.exists() else f"nothing written to {out}"
+            raise CliError(f"{exc} ({kept}; this run's files are in {failed})") from exc
+        raise
+    old = out.with_name(f".{out.name}.old")
+    shutil.rmtree(old, ignore_errors=True)
+    if out.exists():
+        out.rename(old)
+    work.rename(out)
+    shutil.rmtree(old, ignore_errors=True)
+    shutil.rmtree(out.with_name(out.name + ".failed"), ignore_errors=True)
+    return code
+
+
+def _eval_into(args: argparse.Namespace, bag: Path, work: Path, out: Path) -> int:
+    """The evaluation with every file written under work (summary paths name out, where it lands)."""
+    from minebl_ros import evaluate as ev
+    from minebl_ros.bag.types import BagError
+
+    mode = "offline" if args.offline else "live"
+    info, remap, source = _replay_inputs(args, bag)
+    truth = _truth(args, bag)
+    try:
+        data = ev.bag_ground_truth(bag, remap, truth)
+        data.truth_max_gap_ns = int(args.truth_max_gap * 1e9)
         if not data.frames:
             raise CliError(f"bag '{bag}' has no camera frames to replay")
         if args.offline:
             t0 = time.monotonic()
-            data.poses, data.targets, data.range_frames = ev.run_offline_bag(bag, _offline_setup(args, bag))
+            data.poses, data.targets, data.range_frames = ev.run_offline_bag(
+                bag, _offline_setup(args, bag, info, source), remap=remap
+            )
             wall = time.monotonic() - t0
         else:
-            wall = _eval_live(args, bag, out, data)
+            wall = _eval_live(args, bag, work, data, (info, remap, source))
     except BagError as exc:
         raise CliError(str(exc)) from exc
     summary = ev.evaluate(data, name=bag.name, mode=mode)
     summary["wall_time_s"] = wall
+    summary["anchor_map"] = source.note()
     if not args.offline:
         summary["recorded"] = str(out / "recorded")
-    ev.write_report(summary, out)
+    ev.write_report(summary, work)
     print(f"eval ({mode}) of {bag}: " + ev.format_summary(summary).replace("\n", "\n  "))
     print(f"wrote {out / 'summary.json'}, {out / 'error_cdf.png'}, {out / 'error_over_time.png'}")
     failures = ev.check_bounds(summary, args.max_median, args.max_p95)
@@ -319,23 +406,19 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _eval_live(args: argparse.Namespace, bag: Path, out: Path, data) -> float:
-    import shutil
-
+def _eval_live(args: argparse.Namespace, bag: Path, out: Path, data, inputs: tuple) -> float:
     from minebl_ros import evaluate as ev
     from minebl_ros.bag.reader import bag_info
     from minebl_ros.ros.player import PlayerError
     from minebl_ros.ros.recorder import RecorderError, ReplayError, replay_and_record
 
     args.log_dir = str(out / "logs")
-    pipe, timeout, player_factory = _bag_pipeline(args)
+    pipe, timeout, player_factory = _bag_pipeline(args, inputs)
     if getattr(args, "domain_id", None) is not None:
         from minebl_ros.pipeline import ros_env
 
         pipe.env = ros_env(args.domain_id)
     recorded = out / "recorded"
-    if recorded.exists():
-        shutil.rmtree(recorded)
     t0 = time.monotonic()
     try:
         player, recorder, codes = replay_and_record(
@@ -367,6 +450,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="minebl", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
 
+    def bag_topics(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument(
+            "--camera-ns", default=None, help="the bag's camera namespace, e.g. /d455 (played as /camera/camera)"
+        )
+        sp.add_argument(
+            "--remap", action="append", default=None, metavar="FROM:=TO", help="play bag topic FROM as TO (repeatable)"
+        )
+
     def common(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--params", action="append", help="parameter file (repeatable; default: the bundled ones)")
         sp.add_argument("--scenario", default=None, help="simulator scenario name or YAML path")
@@ -393,6 +484,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--duration", type=float, default=20.0, help="seconds to run (live simulator)")
     demo.add_argument("--bag", default=None, help="play this bag in place of camera_node (e.g. bags/tunnel)")
     demo.add_argument("--rate", type=float, default=1.0, help="bag playback speed factor")
+    demo.add_argument("--anchors", default=None, help="anchor map file: parameter YAML or CSV id,x,y,z[,sigma]")
+    bag_topics(demo)
     demo.set_defaults(func=cmd_demo)
 
     play = sub.add_parser("play", help="publish a rosbag2 bag on its topics, paced by its recorded times")
@@ -403,6 +496,10 @@ def build_parser() -> argparse.ArgumentParser:
     play.add_argument("--topics", nargs="+", default=None, help="play only these topics")
     play.add_argument("--start", type=float, default=0.0, help="skip this many seconds of the bag")
     play.add_argument("--duration", type=float, default=None, help="play this many seconds of the bag")
+    play.add_argument(
+        "--with-anchors", action="store_true", help="also play /minebl/anchors (left out unless named in --topics)"
+    )
+    bag_topics(play)
     play.set_defaults(func=cmd_play)
 
     record = sub.add_parser("record", help="record live topics to a rosbag2 MCAP bag")
@@ -422,6 +519,21 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--rate", type=float, default=1.0, help="playback speed factor (live)")
     ev.add_argument("--clock", action="store_true", help="publish /clock from the bag (live)")
     ev.add_argument("--domain-id", type=int, default=None, help="ROS domain id for the run (default: environment)")
+    ev.add_argument("--anchors", default=None, help="anchor map file: parameter YAML or CSV id,x,y,z[,sigma]")
+    bag_topics(ev)
+    ev.add_argument(
+        "--truth-topic",
+        default=None,
+        help="ground truth topic: PoseStamped, PoseWithCovarianceStamped, Odometry, or TF with --truth-frame",
+    )
+    ev.add_argument("--truth-frame", default=None, help="the robot's TF child frame (of map) on --truth-topic (/tf)")
+    ev.add_argument("--truth-file", default=None, help="ground truth CSV: stamp_ns,x,y,z[,qx,qy,qz,qw]")
+    ev.add_argument(
+        "--truth-max-gap",
+        type=float,
+        default=0.2,
+        help="interpolate truth between samples at most this far apart (s); else pair within 1 ms",
+    )
     ev.set_defaults(func=cmd_eval)
 
     sub.add_parser("sim-bag", help="write a simulator scenario to a rosbag2 MCAP bag (minebl sim-bag --help)")

@@ -27,6 +27,9 @@ PAPER_REFERENCES = {
 PAIR_TOLERANCE_NS = 1_000_000
 """Estimates and truths pair when their header stamps agree within 1 ms (the pipeline keeps stamps)."""
 
+TRUTH_MAX_GAP_NS = 200_000_000
+"""An estimate between two truth samples at most this far apart is scored against their interpolation."""
+
 TARGET_GATE_M = 1.0
 """An estimated target further than this from every true target at its stamp is a false target."""
 
@@ -59,6 +62,8 @@ class EvalInput:
     latencies: Sequence[float] = ()  # s, camera frame published -> pose received (live only)
     range_frames: int = 0
     duration_s: float = 0.0  # bag duration
+    truth_source: str = "/minebl/ground_truth/pose"
+    truth_max_gap_ns: int = TRUTH_MAX_GAP_NS
 
 
 def stats(values: Sequence[float] | np.ndarray) -> dict[str, float | int | None]:
@@ -89,8 +94,44 @@ def pair_poses(
     return pairs
 
 
-def pose_errors(poses: Sequence[PoseSample], truths: Sequence[PoseSample]) -> dict[str, np.ndarray]:
-    """Per paired pose: stamp, position error (m), absolute yaw error (rad), position NEES (NaN without cov)."""
+def truth_at(
+    truths: Sequence[PoseSample],
+    stamps: Sequence[int],
+    max_gap_ns: int = TRUTH_MAX_GAP_NS,
+    tolerance_ns: int = PAIR_TOLERANCE_NS,
+) -> list[PoseSample]:
+    """Truth at each stamp: the sample within tolerance_ns, else the linear interpolation (position,
+    shortest-way yaw) of the two samples around it when they are at most max_gap_ns apart; stamps
+    with neither get no truth. A sample within tolerance comes back unchanged (once)."""
+    ordered = sorted(truths, key=lambda t: t.stamp_ns)
+    ts = np.array([t.stamp_ns for t in ordered], dtype=np.int64)
+    out, used = [], set()
+    for s in sorted(set(int(x) for x in stamps)):
+        if ts.size == 0:
+            break
+        k = int(np.searchsorted(ts, s))
+        near = min((c for c in (k - 1, k) if 0 <= c < ts.size), key=lambda c: abs(int(ts[c]) - s))
+        if abs(int(ts[near]) - s) <= tolerance_ns:
+            if near not in used:  # the sample itself, so pair_poses still uses each truth once
+                used.add(near)
+                out.append(ordered[near])
+            continue
+        if 0 < k < ts.size and ts[k] - ts[k - 1] <= max_gap_ns:
+            a, b = ordered[k - 1], ordered[k]
+            w = (s - int(ts[k - 1])) / float(ts[k] - ts[k - 1])
+            yaw = a.yaw + w * float(wrap_angle([b.yaw - a.yaw])[0])
+            out.append(PoseSample(s, (1 - w) * a.position + w * b.position, float(wrap_angle([yaw])[0])))
+    return out
+
+
+def pose_errors(
+    poses: Sequence[PoseSample], truths: Sequence[PoseSample], max_gap_ns: int = TRUTH_MAX_GAP_NS
+) -> dict[str, np.ndarray]:
+    """Per paired pose: stamp, position error (m), absolute yaw error (rad), position NEES (NaN without cov).
+
+    Poses pair with the truth at their header stamp (:func:`truth_at`: interpolated between truth
+    samples for truth recorded at another rate)."""
+    truths = truth_at(truths, [p.stamp_ns for p in poses], max_gap_ns)
     pairs = pair_poses(poses, truths)
     stamps = np.array([poses[i].stamp_ns for i, _ in pairs], dtype=np.int64)
     diffs = np.array([poses[i].position - truths[j].position for i, j in pairs]).reshape(-1, 3)
@@ -173,9 +214,10 @@ def evaluate(data: EvalInput, name: str = "", mode: str = "") -> dict[str, Any]:
             summary["availability_4_anchors"] = sum(_has(pose_stamps, s) for s in seen4) / len(seen4)
         summary["frames_4_anchors"] = len(seen4)
     if not data.truths:
-        summary["note"] = "the bag has no ground truth (/minebl/ground_truth/pose): no error can be computed"
+        summary["note"] = f"the bag has no ground truth ({data.truth_source}): no error can be computed"
         return summary
-    pe = pose_errors(data.poses, data.truths)
+    summary["truth_source"] = data.truth_source
+    pe = pose_errors(data.poses, data.truths, data.truth_max_gap_ns)
     summary["position_error_m"] = stats(pe["errors"])
     summary["yaw_error_deg"] = stats(np.degrees(pe["yaw"]))
     finite = pe["nees"][np.isfinite(pe["nees"])]
@@ -335,19 +377,29 @@ def _pose_sample(stamp: int, transform: Any, cov: np.ndarray | None = None) -> P
     return PoseSample(stamp, np.asarray(transform.translation, dtype=float), float(transform.yaw()), cov)
 
 
-def bag_ground_truth(bag: Path) -> EvalInput:
-    """Frame stamps (colour images) and ground truth of a bag, as an EvalInput without estimates."""
+def bag_ground_truth(bag: Path, remap: dict[str, str] | None = None, truth: Any = None) -> EvalInput:
+    """Frame stamps (colour images) and ground truth of a bag, as an EvalInput without estimates.
+
+    ``remap`` maps bag topics onto the pipeline's (the colour topic is read under its bag name);
+    ``truth`` is ``(source label, [replay.TruthSample])`` from --truth-topic / --truth-file, else
+    the bag's /minebl/ground_truth/pose is the truth (and targets, detections where recorded).
+    """
     from minebl_ros.bag import topics as T
     from minebl_ros.bag.convert import detections_from_msg, pose_to_transform, stamp_ns, targets_from_msg
     from minebl_ros.bag.reader import BagError, bag_info, read_bag
+    from minebl_ros.core.transforms import Transform
+    from minebl_ros.replay import bag_topic_for
 
+    remap = remap or {}
     info = bag_info(bag)
-    if T.COLOR_IMAGE not in info.topics or T.DEPTH_IMAGE not in info.topics:
-        raise BagError(f"bag '{bag}' has no {T.COLOR_IMAGE} and {T.DEPTH_IMAGE}: nothing to replay")
+    color = bag_topic_for(remap, T.COLOR_IMAGE)
+    depth = bag_topic_for(remap, T.DEPTH_IMAGE)
+    if color not in info.topics or depth not in info.topics:
+        raise BagError(f"bag '{bag}' has no {color} and {depth}: nothing to replay")
     data = EvalInput(frames=[], poses=[], truths=[], duration_s=info.duration_s)
     frames, truths, target_truths = [], [], []
-    wanted = [t for t in (T.GT_POSE, T.GT_TARGETS, T.GT_DETECTIONS) if t in info.topics]
-    for m in read_bag(bag, wanted):
+    gt = [T.GT_TARGETS, T.GT_DETECTIONS] + ([T.GT_POSE] if truth is None else [])
+    for m in read_bag(bag, [t for t in gt if t in info.topics]):
         s = stamp_ns(m.msg.header)
         if m.topic == T.GT_POSE:
             truths.append(_pose_sample(s, pose_to_transform(m.msg)))
@@ -355,11 +407,13 @@ def bag_ground_truth(bag: Path) -> EvalInput:
             target_truths += [TargetSample(s, t.id, t.position) for t in targets_from_msg(m.msg)]
         else:
             data.visible_anchors[s] = sum(1 for n in detections_from_msg(m.msg) if n.kind == "anchor")
+    if truth is not None:
+        data.truth_source, samples = truth
+        truths = [_pose_sample(t.stamp_ns, Transform.from_xyzquat(t.xyzquat)) for t in samples]
     # Colour stamps only: the headers are what pair, so skip deserialising the images.
-    for m in read_bag(bag, [T.COLOR_IMAGE], raw=True):
+    for m in read_bag(bag, [color], raw=True):
         frames.append(cdr_header_stamp(m.msg))
     data.frames, data.truths, data.target_truths = frames, truths, target_truths
-    # Ground-truth detections are stamped like the frames; key them by the frame stamp they pair with.
     return data
 
 
@@ -403,7 +457,7 @@ class OfflineSetup:
 
 
 def run_offline_bag(
-    bag: Path, setup: OfflineSetup, config: Any = None
+    bag: Path, setup: OfflineSetup, config: Any = None, remap: dict[str, str] | None = None
 ) -> tuple[list[PoseSample], list[TargetSample], int]:
     """The nodes' core pipeline in this process on a bag's frames (detector -> ranging -> solver).
 
@@ -418,7 +472,7 @@ def run_offline_bag(
     cfg = config if config is not None else offline.OfflineConfig()
     pipe = None
     poses, targets, ranges_count = [], [], 0
-    for f in iter_frames(bag):
+    for f in iter_frames(bag, remap=remap):
         dets = [d for d in detect_nodes(f.color, cfg.detector) if d.score >= setup.min_score]
         dets = sorted(dets, key=lambda d: -d.score)[: setup.max_detections]
         uvr = np.array([(d.u, d.v, d.radius) for d in dets], dtype=float).reshape(-1, 3)

@@ -37,6 +37,19 @@ def test_pairing_by_stamp_within_tolerance_and_once_per_truth() -> None:
     assert pe["nees"][0] == pytest.approx(1.0)
 
 
+def test_truth_at_another_rate_is_interpolated_within_the_gap() -> None:
+    truths = [pose(1.0, 0.0, yaw=0.0), pose(1.1, 1.0, yaw=0.2), pose(2.0, 5.0)]
+    at = ev.truth_at(truths, [int(1.025 * S), int(1.1 * S), int(1.5 * S)], max_gap_ns=int(0.2 * S))
+    # 1.025 s: a quarter of the way from the first sample; 1.1 s: the sample itself; 1.5 s: a 0.9 s gap, none.
+    assert [t.stamp_ns for t in at] == [int(1.025 * S), int(1.1 * S)]
+    assert at[0].position[0] == pytest.approx(0.25) and at[0].yaw == pytest.approx(0.05)
+    pe = ev.pose_errors([pose(1.025, 0.35), pose(1.5, 3.0)], truths, max_gap_ns=int(0.2 * S))
+    np.testing.assert_allclose(pe["errors"], [0.1])
+    # Yaw interpolates the short way round +-pi.
+    wrap = ev.truth_at([pose(0, 0, yaw=np.pi - 0.1), pose(0.1, 0, yaw=-np.pi + 0.1)], [int(0.05 * S)])
+    assert abs(abs(wrap[0].yaw) - np.pi) < 1e-9
+
+
 def test_yaw_error_wraps() -> None:
     pe = ev.pose_errors([pose(1, 0, yaw=np.pi - 0.01)], [pose(1, 0, yaw=-np.pi + 0.01)])
     assert pe["yaw"][0] == pytest.approx(0.02)

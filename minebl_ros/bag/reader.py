@@ -342,21 +342,27 @@ def iter_frames(
     slop_ns: int = 5_000_000,
     window_ns: int = 500_000_000,
     store: Typestore | None = None,
+    remap: dict[str, str] | None = None,
 ) -> Iterator[CameraFrame]:
     """Colour + aligned depth frames of a bag as CameraFrame (stamp_ns = colour header stamp).
 
     Messages whose header stamps lie within ``slop_ns`` of a colour image's are grouped with it
-    (aligned depth, infrared, camera_info, ground truth); a group is emitted once the bag's log
-    time is ``window_ns`` past it. A colour image without depth is dropped. camera_info falls back
+    (aligned depth, infrared, camera_info, ground truth); a group is emitted once a header stamp
+    ``window_ns`` past it has been read (header stamps only, never log time: a bag re-recorded
+    later has log times far from its stamps). A colour image without depth is dropped. camera_info falls back
     to the latest seen. ``truth`` is a :class:`BagTruth` when the bag has ground truth at that
-    stamp, else None. Raises BagError when the bag lacks the colour or depth topic.
+    stamp, else None. ``remap`` maps bag topics onto the names above (``--camera-ns``, ``--remap``).
+    Raises BagError when the bag lacks the colour or depth topic.
     """
+    remap = remap or {}
     with open_reader(path) as reader:
-        have = {c.topic for c in reader.connections}
+        have = {remap.get(c.topic, c.topic): c.topic for c in reader.connections}
     for needed in (T.COLOR_IMAGE, T.DEPTH_IMAGE):
         if needed not in have:
             raise BagError(f"bag '{path}' has no {needed} topic, so it holds no camera frames")
-    wanted = [t for t in _FRAME_SLOTS if t in have]
+    wanted = [have[t] for t in _FRAME_SLOTS if t in have]
+    as_slot = {have[t]: t for t in _FRAME_SLOTS if t in have}
+    newest = None
     pending: dict[int, _Pending] = {}
     last_info: dict[str, Any] = {}
     last_emitted = -1
@@ -382,11 +388,12 @@ def iter_frames(
     for m in read_bag(path, wanted, store=store):
         stamp = stamp_ns(m.msg.header)
         slot = slot_for(stamp)
-        name = _FRAME_SLOTS[m.topic]
+        name = _FRAME_SLOTS[as_slot[m.topic]]
         setattr(slot, name, m.msg)
         if name.endswith("_info"):
             last_info[name] = m.msg
-        yield from flush(m.timestamp_ns - window_ns)
+        newest = stamp if newest is None else max(newest, stamp)
+        yield from flush(newest - window_ns)
     yield from flush(None)
 
 

@@ -4,6 +4,13 @@ Messages go out as the recorded CDR bytes (rclpy publishes serialized data), so 
 happens on the way; each topic's message class comes from its recorded type name and its QoS from
 what the bag recorded the publisher offering (our defaults where the bag has none). With
 ``clock=True`` the bag's time goes out on /clock for nodes running with use_sim_time.
+
+A topic whose type this install has no message class for (tf2_msgs has no wheel here; vendors'
+types such as realsense2_camera_msgs) is skipped and named in ``skipped``, never refusing the bag:
+rclpy needs generated type support to publish, which a recorded definition does not give.
+``remap`` publishes bag topics under other names (``--camera-ns``, ``--remap``). /minebl/anchors
+is played only when asked (``with_anchors`` or named in ``topics``): the running pose solver's map
+is the one in force, and a second latched map would contradict it.
 """
 
 from __future__ import annotations
@@ -92,6 +99,8 @@ class BagPlayer(Node):
         start: float = 0.0,
         duration: float | None = None,
         progress: bool = False,
+        remap: dict[str, str] | None = None,
+        with_anchors: bool = False,
         **kwargs: Any,
     ) -> None:
         if rate <= 0:
@@ -113,25 +122,39 @@ class BagPlayer(Node):
             raise PlayerError(f"cannot read bag '{self.bag}': {exc}") from exc
         wanted = set(topics) if topics else None
         skip = set(exclude)
+        if wanted is None and not with_anchors:
+            skip |= set(LATCHED_TOPICS)
+        self.remap = dict(remap or {})
         self._connections = [
             c for c in self._reader.connections if (wanted is None or c.topic in wanted) and c.topic not in skip
         ]
         if not self._connections:
             raise PlayerError(f"bag '{self.bag}' has none of the requested topics")
+        self.skipped: dict[str, str] = {}
+        """Bag topic -> message type, for the topics left out because this install lacks the type."""
+        classes = {}
         for c in self._connections:
             try:
                 check_connection(c)
             except MessageDefinitionError as exc:
                 raise PlayerError(str(exc)) from exc
+            try:
+                classes[c.topic] = message_class(c.msgtype)
+            except PlayerError:
+                self.skipped[c.topic] = c.msgtype
+        self._connections = [c for c in self._connections if c.topic not in self.skipped]
+        if not self._connections:
+            raise PlayerError(f"bag '{self.bag}': no topic to play ({self.skipped_note()})")
+        self._out = {c.topic: self.remap.get(c.topic, c.topic) for c in self._connections}
         from minebl_ros.bag.reader import BagError, bag_info
 
         try:
             recorded = {t.name: recorded_qos(t.qos) for t in bag_info(self.bag).topics.values()}
         except BagError:
             recorded = {}
-        self.qos = {c.topic: recorded.get(c.topic) or topic_qos(c.topic) for c in self._connections}
+        self.qos = {c.topic: recorded.get(c.topic) or topic_qos(self._out[c.topic]) for c in self._connections}
         self._pubs = {
-            c.topic: self.create_publisher(message_class(c.msgtype), c.topic, self.qos[c.topic])
+            c.topic: self.create_publisher(classes[c.topic], self._out[c.topic], self.qos[c.topic])
             for c in self._connections
         }
         self._clock_pub = None
@@ -160,9 +183,16 @@ class BagPlayer(Node):
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
+    def skipped_note(self) -> str:
+        """One line naming the topics left out for want of their message type ('' when none)."""
+        if not self.skipped:
+            return ""
+        names = ", ".join(f"{t} ({m})" for t, m in sorted(self.skipped.items()))
+        return f"not played, this install has no message type for: {names}"
+
     def subscribed(self) -> bool:
         """True once every camera topic being played has a subscriber (the pipeline is up)."""
-        cams = [p for t, p in self._pubs.items() if t in PIPELINE_INPUTS]
+        cams = [p for t, p in self._pubs.items() if self._out[t] in PIPELINE_INPUTS]
         return all(p.get_subscription_count() > 0 for p in cams)
 
     def start(self) -> None:
@@ -205,7 +235,7 @@ class BagPlayer(Node):
             for conn, t_ns, raw in self._reader.messages(connections=self._connections):
                 if self._stop.is_set() or not self.context.ok():
                     return
-                latched = conn.topic in LATCHED_TOPICS
+                latched = self._out[conn.topic] in LATCHED_TOPICS
                 if not latched and (t_ns < lo or (hi is not None and t_ns >= hi)):
                     if hi is not None and t_ns >= hi:
                         break
@@ -223,7 +253,7 @@ class BagPlayer(Node):
                     if not self.context.ok():
                         return
                     raise
-                if conn.topic == COLOR_TOPIC:
+                if self._out[conn.topic] == COLOR_TOPIC:
                     stamp = header_stamp_ns(data)
                     if stamp is not None:
                         self.frame_times[stamp] = time.monotonic()
