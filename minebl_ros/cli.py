@@ -106,16 +106,15 @@ def _bag_pipeline(args: argparse.Namespace, inputs: tuple | None = None) -> tupl
     anchors_file.write_text(replay.anchor_map_yaml(source.anchors))
     # The chosen anchor map last, so it is the one in force whatever the other files say.
     files = [*files, anchors_file]
-    # Off 1x the nodes must run on the bag's time: their lateness gates measure against the clock.
-    clock = bool(getattr(args, "clock", False)) or args.rate != 1.0
-    if clock:
-        for node in NODES[1:]:
-            overrides.setdefault(node, {})["use_sim_time"] = "true"
+    # The nodes run on the bag's clock and the player waits for each frame's ranges before the next
+    # (BagPlayer wait_for): lateness is judged in bag time, so any rate and any load give the same poses.
+    for node in NODES[1:]:
+        overrides.setdefault(node, {})["use_sim_time"] = "true"
     pipe = Pipeline(param_files=files, overrides=overrides, nodes=NODES[1:], log_dir=log_dir)
     notes: list[str] = []
 
     def player(ctx):
-        p = BagPlayer(bag, rate=args.rate, clock=clock, remap=remap, context=ctx)
+        p = BagPlayer(bag, rate=args.rate, clock=True, remap=remap, wait_for="/minebl/ranges", context=ctx)
         if p.skipped and not notes:
             notes.append(p.skipped_note())
             print(f"{args.command}: {notes[0]}", flush=True)
@@ -517,7 +516,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--max-p95", type=float, default=None, help="fail when the p95 position error (m) exceeds")
     ev.add_argument("--offline", action="store_true", help="run the core pipeline in-process, without DDS")
     ev.add_argument("--rate", type=float, default=1.0, help="playback speed factor (live)")
-    ev.add_argument("--clock", action="store_true", help="publish /clock from the bag (live)")
+    ev.add_argument(
+        "--clock", action="store_true", help="accepted for compatibility: live eval always runs on the bag clock"
+    )
     ev.add_argument("--domain-id", type=int, default=None, help="ROS domain id for the run (default: environment)")
     ev.add_argument("--anchors", default=None, help="anchor map file: parameter YAML or CSV id,x,y,z[,sigma]")
     bag_topics(ev)

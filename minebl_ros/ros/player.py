@@ -11,6 +11,11 @@ rclpy needs generated type support to publish, which a recorded definition does 
 ``remap`` publishes bag topics under other names (``--camera-ns``, ``--remap``). /minebl/anchors
 is played only when asked (``with_anchors`` or named in ``topics``): the running pose solver's map
 is the one in force, and a second latched map would contradict it.
+
+``wait_for="/minebl/ranges"`` (what ``minebl eval`` and ``demo --bag`` use) never lets the player
+run ahead of the pipeline: before the next colour frame it waits (up to ``wait_s``) for the
+ranging node's output stamped with the previous one, with /clock held still meanwhile, so on the
+bag's clock a replay at any rate, on any load, gives every frame the same treatment as at 1x.
 """
 
 from __future__ import annotations
@@ -101,6 +106,8 @@ class BagPlayer(Node):
         progress: bool = False,
         remap: dict[str, str] | None = None,
         with_anchors: bool = False,
+        wait_for: str | None = None,
+        wait_s: float = 2.0,
         **kwargs: Any,
     ) -> None:
         if rate <= 0:
@@ -179,6 +186,16 @@ class BagPlayer(Node):
         self.frame_times: dict[int, float] = {}
         """Header stamp (ns) of each colour image played -> monotonic time it was published."""
         self.bag_time_ns: int | None = None
+        self.waited_out = 0
+        """Frames whose output did not come within wait_s (wait_for only)."""
+        self._wait_s = wait_s
+        self._answered = threading.Condition()
+        self._answered_ns = -(2**62)
+        if wait_for is not None:
+            from minebl_msgs.msg import RangeArray
+
+            self.create_subscription(RangeArray, wait_for, self._on_answer, qos.RELIABLE, raw=True)
+        self._waiting = wait_for is not None
         self.done = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -197,6 +214,24 @@ class BagPlayer(Node):
 
     def start(self) -> None:
         self._thread.start()
+
+    def _on_answer(self, raw: bytes) -> None:
+        stamp = header_stamp_ns(bytes(raw))
+        if stamp is not None:
+            with self._answered:
+                self._answered_ns = max(self._answered_ns, stamp)
+                self._answered.notify_all()
+
+    def _wait_answer(self, stamp: int) -> float:
+        """Wait until the pipeline's output for the frame stamped ``stamp`` arrived; the seconds waited."""
+        t0 = time.monotonic()
+        with self._answered:
+            ok = self._answered.wait_for(
+                lambda: self._answered_ns >= stamp or self._stop.is_set() or not self.context.ok(), self._wait_s
+            )
+        if not ok:
+            self.waited_out += 1
+        return time.monotonic() - t0
 
     def _run(self) -> None:
         try:
@@ -231,6 +266,7 @@ class BagPlayer(Node):
         t_wall0 = time.monotonic()
         lo, hi = self._window
         bar = _Progress(self.total, self.progress)
+        last_frame = None
         try:
             for conn, t_ns, raw in self._reader.messages(connections=self._connections):
                 if self._stop.is_set() or not self.context.ok():
@@ -242,6 +278,10 @@ class BagPlayer(Node):
                     continue
                 if t_bag0 is None:
                     t_bag0 = max(t_ns, lo)
+                is_frame = self._out[conn.topic] == COLOR_TOPIC
+                if self._waiting and is_frame and last_frame is not None:
+                    # The clock stays at the previous message meanwhile; the schedule moves on by the wait.
+                    t_wall0 += self._wait_answer(last_frame)
                 due = t_wall0 + (max(t_ns, t_bag0) - t_bag0) * 1e-9 / self.rate
                 if self._wait_until(due, t_bag0, t_wall0):
                     return
@@ -253,10 +293,11 @@ class BagPlayer(Node):
                     if not self.context.ok():
                         return
                     raise
-                if self._out[conn.topic] == COLOR_TOPIC:
+                if is_frame:
                     stamp = header_stamp_ns(data)
                     if stamp is not None:
                         self.frame_times[stamp] = time.monotonic()
+                        last_frame = stamp
                 self.published += 1
                 self.published_by_topic[conn.topic] += 1
                 bar.update(self.published, (max(t_ns, t_bag0) - t_bag0) * 1e-9)
