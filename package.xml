@@ -8,18 +8,35 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>minebl_msgs</exec_depend>
+  <!-- launch/minebl.launch.py -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- minebl eval plots -->
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- minebl play progress bar -->
+  <exec_depend>python3-tqdm</exec_depend>
+  <!-- bags (play/record/eval) -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- Also needed, with no rosdep key to name: onnxruntime (detector: onnx) and mcap (bag
+       compression labels), from pip: python3 -m pip install onnxruntime mcap (README). -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -15,6 +15,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/params", PARAM_FILES),
         ("share/" + package_name + "/params/scenarios", sorted(glob("params/scenarios/*.yaml"))),
+        ("share/" + package_name + "/launch", sorted(glob("launch/*.launch.py"))),
         ("share/" + package_name + "/models", sorted(glob("models/*.onnx") + glob("models/*.md"))),
     ],
     install_requires=["setuptools"],

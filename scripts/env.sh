@@ -15,13 +15,15 @@
 #    discovery, rmw/rosidl lookup at run time);
 #  * sources install/setup.bash when the workspace has been built
 #    (minebl_msgs + minebl_ros on AMENT_PREFIX_PATH/PYTHONPATH/LD_LIBRARY_PATH),
-#    unless MINEBL_ENV_NO_INSTALL is set (the colcon build recipe does that);
+#    unless MINEBL_ENV_NO_INSTALL is set (the colcon build recipe does that),
+#    and puts the package's executables on PATH (install/minebl_ros/lib/minebl_ros:
+#    the `minebl` console script and the four nodes), so `minebl ...` runs as typed;
 #  * ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST.
 # Without a venv but with an apt-installed Jazzy it sources /opt/ros/jazzy instead.
 
 _minebl_env_main() {
   local here root venv sp d
-  here="$(cd "$(dirname "${BASH_SOURCE[0]:-$0}")" && pwd)"
+  here="$(cd "$(dirname "${BASH_SOURCE[0]:-$0}")" && pwd -P)"
   root="${MINEBL_ROOT:-$(dirname "$here")}"
   venv="${MINEBL_VENV:-$root/.venv}"
 
@@ -57,6 +59,9 @@ _minebl_env_main() {
   if [ -f "$root/install/setup.bash" ] && [ -z "${MINEBL_ENV_NO_INSTALL:-}" ]; then
     # colcon's setup files reference unset variables; relax nounset meanwhile.
     case $- in *u*) set +u; . "$root/install/setup.bash"; set -u ;; *) . "$root/install/setup.bash" ;; esac
+    if [ -d "$root/install/minebl_ros/lib/minebl_ros" ]; then
+      _minebl_prepend PATH "$root/install/minebl_ros/lib/minebl_ros"
+    fi
   fi
 
   export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"

@@ -82,8 +82,11 @@ class NodeHealth:
         throttle_s: float = 5.0,
         fault_hold_s: float = 2.0,
         clock=time.monotonic,
+        hardware_id: str = "",
     ) -> None:
         self.name = name
+        self.hardware_id = hardware_id or name.split(":", 1)[0].strip()
+        """diagnostic_msgs hardware_id: the camera serial where the node knows it, else the node name."""
         self._logger = logger
         self._clock = clock
         self.stale_after_s = stale_after_s
@@ -155,6 +158,7 @@ class NodeHealth:
         return OK, "ok"
 
     def status(self, hardware_id: str = "") -> DiagnosticStatus:
+        """The DiagnosticStatus now; hardware_id defaults to the health's own (the node name)."""
         now = self._clock()
         level, message = self.level()
         values: dict[str, object] = {}
@@ -171,4 +175,4 @@ class NodeHealth:
         values.update(self.values)
         for f in self.faults.values():
             values[f"fault {f.key}"] = f.count
-        return status(self.name, level, message, hardware_id, **values)
+        return status(self.name, level, message, hardware_id or self.hardware_id, **values)
