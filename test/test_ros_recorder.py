@@ -79,7 +79,7 @@ def test_play_at_1x_delivers_every_message_and_records_it_back(ros, tmp_path) ->
     info = bag_info(BAGS / "corridor")
     out = tmp_path / "replayed"
     rec = ros.add(BagRecorder(out, topics=list(info.topics) + ["/clock"], context=ros.context))
-    player = ros.add(BagPlayer(BAGS / "corridor", clock=True, context=ros.context))
+    player = ros.add(BagPlayer(BAGS / "corridor", clock=True, with_anchors=True, context=ros.context))
     assert ros.spin_until(lambda: rec.matched(info.topics), timeout=10.0), rec.counts
     player.start()
     assert ros.spin_until(player.done.is_set, timeout=info.duration_s + 10.0)
