@@ -98,6 +98,8 @@ def _bag_pipeline(args: argparse.Namespace, inputs: tuple | None = None) -> tupl
     from minebl_ros.ros.player import BagPlayer
 
     bag = Path(args.bag)
+    if not 0.1 <= args.rate <= 10.0:
+        raise CliError(f"--rate must be within 0.1 and 10, got {args.rate:g}")
     info, remap, source = inputs if inputs is not None else _replay_inputs(args, bag)
     files, overrides = _dock_setup(args, bag, info)
     log_dir = Path(args.log_dir)
