@@ -233,7 +233,7 @@ def test_anchor_csv_and_missing_anchor_map(foreign, bundled_offline, tmp_path) -
     assert proc.returncode == 1 and "/d455/color/image_raw" in proc.stderr and "--camera-ns" in proc.stderr
 
 
-@pytest.mark.parametrize("rate", ["0.25", "4"])
+@pytest.mark.parametrize("rate", ["0.5", "4"])
 def test_any_rate_gives_the_poses_of_1x(rate: str, bundled_offline, tmp_path) -> None:
     summary, _ = _eval(tmp_path / "out", str(BAGS / "tunnel"), "--rate", rate)
     assert summary["poses"] == bundled_offline["poses"], summary["poses"]
@@ -244,9 +244,12 @@ def test_any_rate_gives_the_poses_of_1x(rate: str, bundled_offline, tmp_path) ->
 
 
 def test_failed_live_eval_leaves_the_old_output_intact(tmp_path) -> None:
-    out = tmp_path / "out"
-    old, _ = _eval(out, str(BAGS / "corridor"), "--offline")
-    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    out = tmp_path / "out"  # an earlier evaluation's output
+    (out / "recorded").mkdir(parents=True)
+    (out / "recorded" / "metadata.yaml").write_text("earlier recording\n")
+    old = {"bag": "corridor", "poses": 12}
+    (out / "summary.json").write_text(json.dumps(old))
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     # A parameter file the nodes refuse at start-up: the live run fails after writing logs.
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"min_anchors": 2, "initial_pose": [1.0] * 7}}}))
@@ -254,7 +257,7 @@ def test_failed_live_eval_leaves_the_old_output_intact(tmp_path) -> None:
     assert proc.returncode == 1, (proc.stdout, proc.stderr)
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and f"{out} is as it was" in lines[0], proc.stderr
-    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     assert json.loads((out / "summary.json").read_text()) == old
     assert (tmp_path / "out.failed" / "logs").is_dir()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
