@@ -37,6 +37,9 @@ from minebl_ros.ros import qos
 
 CAMERA_PREFIX = "/camera/"
 LATCHED_TOPICS = ("/minebl/anchors",)
+"""Latched topics played only when asked (--with-anchors or --topics): the pose solver owns the map."""
+STATIC_TOPICS = ("/tf_static",)
+"""Latched topics always played, whatever the window: a robot's mount is recorded once, at the start."""
 PIPELINE_INPUTS = (
     "/camera/camera/color/image_raw",
     "/camera/camera/aligned_depth_to_color/image_raw",
@@ -61,7 +64,7 @@ def message_class(msgtype: str) -> type:
 
 
 def topic_qos(topic: str) -> QoSProfile:
-    if topic in LATCHED_TOPICS:
+    if topic in LATCHED_TOPICS or topic in STATIC_TOPICS:
         return qos.LATCHED
     return qos.SENSOR if topic.startswith(CAMERA_PREFIX) else qos.RELIABLE
 
@@ -271,7 +274,7 @@ class BagPlayer(Node):
             for conn, t_ns, raw in self._reader.messages(connections=self._connections):
                 if self._stop.is_set() or not self.context.ok():
                     return
-                latched = self._out[conn.topic] in LATCHED_TOPICS
+                latched = self._out[conn.topic] in LATCHED_TOPICS or self._out[conn.topic] in STATIC_TOPICS
                 if not latched and (t_ns < lo or (hi is not None and t_ns >= hi)):
                     if hi is not None and t_ns >= hi:
                         break
