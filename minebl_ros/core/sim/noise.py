@@ -102,6 +102,57 @@ def occlusion_shadow(z: np.ndarray, rx: np.ndarray, baseline_m: float) -> np.nda
     return shadow
 
 
+NOISE_DOMAINS = ("disparity", "depth")
+NOISE_KERNELS = ("white", "gaussian", "block")
+
+
+@dataclass(frozen=True)
+class DepthNoiseModel:
+    """An alternative to :class:`NoiseSpec`'s noise model, for scene families (opt-in).
+
+    domain "disparity": Gaussian noise of NoiseSpec.sigma_d_px in disparity (depth sigma grows as
+    z^2); "depth": Gaussian noise of constant ``depth_sigma_m`` in depth (as a time-of-flight or a
+    post-processed camera reports it). kernel: "white" (independent pixels), "gaussian" (a
+    Gaussian of sigma ``kernel_px``) or "block" (a ``kernel_px`` square box), the noise normalised
+    to unit variance either way.
+    """
+
+    domain: str = "disparity"
+    depth_sigma_m: float = 0.0
+    kernel: str = "gaussian"
+    kernel_px: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.domain not in NOISE_DOMAINS:
+            raise ValueError(f"noise domain must be one of {NOISE_DOMAINS}, got {self.domain!r}")
+        if self.kernel not in NOISE_KERNELS:
+            raise ValueError(f"noise kernel must be one of {NOISE_KERNELS}, got {self.kernel!r}")
+        if not (math.isfinite(self.kernel_px) and 0.0 <= self.kernel_px <= 20.0):
+            raise ValueError(f"kernel_px must be in [0, 20], got {self.kernel_px}")
+        if not (math.isfinite(self.depth_sigma_m) and self.depth_sigma_m >= 0.0):
+            raise ValueError(f"depth_sigma_m must be >= 0, got {self.depth_sigma_m}")
+
+
+def block_correlated_normal(rng: np.random.Generator, shape: tuple[int, int], size_px: int) -> np.ndarray:
+    """Unit-variance Gaussian noise (H, W) averaged over size_px x size_px squares (a box matcher)."""
+    white = standard_normal(rng, shape)
+    k = int(size_px)
+    if k <= 1:
+        return white
+    out = cv2.blur(white, (k, k), borderType=cv2.BORDER_REFLECT_101)
+    out *= np.float32(k)  # the mean of k^2 unit variances has variance 1 / k^2
+    return out
+
+
+def model_noise(rng: np.random.Generator, shape: tuple[int, int], model: DepthNoiseModel) -> np.ndarray:
+    """Unit-variance noise (H, W) with the spatial correlation of ``model``."""
+    if model.kernel == "white" or model.kernel_px <= 0.0:
+        return standard_normal(rng, shape)
+    if model.kernel == "block":
+        return block_correlated_normal(rng, shape, max(1, int(round(model.kernel_px))))
+    return correlated_normal(rng, shape, model.kernel_px)
+
+
 @dataclass(frozen=True)
 class DepthDiagnostics:
     """Masks of what the depth model did to a frame (for tests and ground truth)."""
@@ -124,12 +175,14 @@ def stereo_depth_mm(
     invalid: np.ndarray | None = None,
     min_depth_m: float = D455_MIN_DEPTH_M,
     max_depth_m: float = D455_MAX_DEPTH_M,
+    model: DepthNoiseModel | None = None,
 ) -> tuple[np.ndarray, DepthDiagnostics]:
     """D455 depth (uint16 mm, 0 = no reading) of true optical depth z (m) seen through rays rx.
 
     saturated: infrared-saturated pixels (no texture: no depth where the whole matching window is
     saturated); invalid: other pixels with no reading (e.g. specular water). Pixels outside
-    [min_depth_m, max_depth_m] (judged on the true depth) read 0.
+    [min_depth_m, max_depth_m] (judged on the true depth) read 0. model: another noise domain or
+    kernel (:class:`DepthNoiseModel`; None: spec's Gaussian-correlated disparity noise, as before).
     """
     z = np.asarray(z, dtype=np.float32)
     h, w = z.shape
@@ -156,8 +209,19 @@ def stereo_depth_mm(
     if spec.disparity_offset_px != 0.0:  # calibration error: every disparity off by the same amount
         disp += np.float32(spec.disparity_offset_px)
     noise = None
-    if spec.sigma_d_px > 0.0:
-        noise = correlated_normal(rng, (h, w), spec.disparity_corr_px)
+    if model is None:
+        if spec.sigma_d_px > 0.0:
+            noise = correlated_normal(rng, (h, w), spec.disparity_corr_px)
+    elif model.domain == "disparity" and spec.sigma_d_px > 0.0:
+        noise = model_noise(rng, (h, w), model)
+        noise *= np.float32(spec.sigma_d_px)
+    elif model.domain == "depth" and model.depth_sigma_m > 0.0:
+        # Constant sigma_z in depth is sigma_z d^2 / (f B) in disparity (first order in sigma_z / z).
+        noise = model_noise(rng, (h, w), model)
+        with np.errstate(invalid="ignore", over="ignore"):
+            scale = np.where(np.isfinite(disp), disp * disp * np.float32(model.depth_sigma_m / fb), 0.0)
+        noise *= scale.astype(np.float32)
+    unit_sigma = model is None
     shadow = occlusion_shadow(z, rx, baseline_m) if spec.shadows else np.zeros((h, w), dtype=bool)
     bad_all = shadow.copy()
     if out_of_range is not None:
@@ -182,7 +246,8 @@ def stereo_depth_mm(
         dsl = disp[sl]
         if noise is not None:
             nsl = noise[sl]
-            nsl *= np.float32(spec.sigma_d_px)
+            if unit_sigma:
+                nsl *= np.float32(spec.sigma_d_px)
             dsl += nsl
         if spec.disparity_subpixel > 0:
             dsl *= q

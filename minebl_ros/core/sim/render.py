@@ -53,6 +53,7 @@ from minebl_ros.core.sim.noise import (
     D455_MAX_DEPTH_M,
     D455_MIN_DEPTH_M,
     DepthDiagnostics,
+    DepthNoiseModel,
     Exposure,
     auto_exposure_mosaic,
     color_sensor_raw,
@@ -85,6 +86,28 @@ BAND_PIXELS = 40_000  # per-pixel stages run in row bands of about this many pix
 
 # Streams of frame randomness: default_rng([seed, k, stream]).
 _RNG_DEPTH, _RNG_COLOR, _RNG_INFRA, _RNG_DUST, _RNG_WET = range(1, 6)
+
+
+@dataclass(frozen=True)
+class SceneVariation:
+    """What a scene family varies beyond a :class:`Scenario`'s keys (opt-in: None renders as before).
+
+    depth_noise: another depth noise domain or kernel (:class:`DepthNoiseModel`); core_fraction:
+    each ball's saturated core, a disc of this fraction of its image radius, reads no depth (the
+    infrared overexposed there), for balls nearer than ``core_max_range_m``; lamp_depth: False
+    makes the lamps read no depth (an emitter that floods the matcher).
+    """
+
+    depth_noise: DepthNoiseModel | None = None
+    core_fraction: float = 0.0
+    core_max_range_m: float = 0.0
+    lamp_depth: bool = True
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.core_fraction) and 0.0 <= self.core_fraction <= 1.0):
+            raise SimulatorError(f"core_fraction must be in [0, 1], got {self.core_fraction}")
+        if not (math.isfinite(self.core_max_range_m) and self.core_max_range_m >= 0.0):
+            raise SimulatorError(f"core_max_range_m must be >= 0, got {self.core_max_range_m}")
 
 
 class NodeTruth(NamedTuple):
@@ -233,6 +256,7 @@ class TunnelSimulator:
         scenario: Scenario,
         anchor_ids: Sequence[int | str],
         anchor_positions: np.ndarray,
+        variation: SceneVariation | None = None,
     ) -> None:
         pos = np.asarray(anchor_positions, dtype=float)
         if pos.size == 0:
@@ -251,6 +275,7 @@ class TunnelSimulator:
                 raise SimulatorError(f"anchor {aid!r} at {p.tolist()} is not inside the tunnel")
 
         self.scenario = scenario
+        self.variation = variation
         self.anchor_ids = ids
         self.anchor_positions = pos
         sc = scenario
@@ -502,6 +527,11 @@ class TunnelSimulator:
         if dust_cov is not None:
             lost = dust_cov > np.float32(0.25)
             invalid = lost if invalid is None else invalid | lost
+        var = self.variation
+        if var is not None:
+            lost = self._variation_invalid(var, gb, centres_cam)
+            if lost is not None:
+                invalid = lost if invalid is None else invalid | lost
         depth_mm, masks = stereo_depth_mm(
             gb.depth,
             self._rx,
@@ -510,6 +540,7 @@ class TunnelSimulator:
             np.random.default_rng([seed, k, _RNG_DEPTH]),
             saturated=saturated,
             invalid=invalid,
+            model=None if var is None else var.depth_noise,
         )
         infra = None
         if sc.infra:
@@ -526,6 +557,36 @@ class TunnelSimulator:
         color = color_sensor_raw(raw, exposure, sc.sensor, np.random.default_rng([seed, k, _RNG_COLOR]))
         visible = self._visible(kinds, ids, centres_map, centres_cam, cam, solids, ball_px)
         return SimFrame(k, t, color, depth_mm, base, cam, tuple(targets), visible, infra, exposure, tuple(dist), masks)
+
+    def _variation_invalid(self, var: SceneVariation, gb: _GBuffer, centres_cam: np.ndarray) -> np.ndarray | None:
+        """Pixels a :class:`SceneVariation` leaves without depth: saturated ball cores, lamps."""
+        lost = None
+        if not var.lamp_depth:
+            lost = gb.mat == MAT_LAMP
+        if var.core_fraction > 0.0 and len(centres_cam):
+            h, w = gb.depth.shape
+            rad = self.scenario.ball_radius
+            for i in self._in_view(centres_cam):
+                c = centres_cam[i]
+                dist = float(np.linalg.norm(c))
+                if dist > var.core_max_range_m or c[2] <= rad:
+                    continue
+                u, v = normalized_to_pixels(np.array(c[0] / c[2]), np.array(c[1] / c[2]), self._intr)
+                u, v = float(u), float(v)
+                rc = var.core_fraction * self._intr.fx * rad / c[2]
+                if rc < 0.5:
+                    continue
+                r0, r1 = max(0, int(v - rc)), min(h, int(math.ceil(v + rc)) + 1)
+                c0, c1 = max(0, int(u - rc)), min(w, int(math.ceil(u + rc)) + 1)
+                if r0 >= r1 or c0 >= c1:
+                    continue
+                yy, xx = np.mgrid[r0:r1, c0:c1]
+                core = ((xx - u) ** 2 + (yy - v) ** 2 <= rc * rc) & (gb.obj[r0:r1, c0:c1] == BALL_OBJ0 + i)
+                if core.any():
+                    if lost is None:
+                        lost = np.zeros((h, w), bool)
+                    lost[r0:r1, c0:c1] |= core
+        return lost
 
     # ------------------------------------------------------------------------------------------
     # Geometry
