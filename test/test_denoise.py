@@ -291,3 +291,28 @@ def test_windows_filtered_together_equal_window_by_window(params: DenoiseParams)
                 x, y = getattr(a, field), getattr(b, field)
                 assert x.dtype == y.dtype and x.shape == y.shape, field
                 assert np.array_equal(x, y), (k, field)
+
+
+def test_silhouette_keeps_the_wall_out_of_the_ball() -> None:
+    """Ball and wall 0.2 px of disparity apart (below the 0.625 px edge threshold): the spatial filter
+    smooths them together, unless it is limited to the detection's disc."""
+    z = np.full((40, 40), FB / 8.0, np.float32)  # wall: disparity 8.0
+    yy, xx = np.mgrid[0:40, 0:40]
+    ball = (xx - 20.0) ** 2 + (yy - 20.0) ** 2 <= 4.0**2
+    z[ball] = FB / 8.2  # ball: disparity 8.2
+    p = DenoiseParams(temporal=False, fill=False)
+    mixed = NodeDenoiser(FB, p).process([(20.0, 20.0, 4.0)], z)[0]
+    clean = NodeDenoiser(FB, p, silhouette=True).process([(20.0, 20.0, 4.0)], z)[0]
+    inner = ball[clean.v0 : clean.v0 + clean.disparity.shape[0], clean.u0 : clean.u0 + clean.disparity.shape[1]]
+    assert np.mean(mixed.disparity[inner]) < 8.17  # pulled towards the wall
+    assert np.allclose(clean.disparity[inner], 8.2, atol=1e-4)
+    assert not clean.valid_raw[~inner].any()  # outside the disc reads as a hole
+
+
+def test_unknown_shift_restarts_the_nodes_average() -> None:
+    nd = NodeDenoiser(FB, DenoiseParams(spatial=False, fill=False))
+    z1, z2 = np.full((30, 30), 5.0, np.float32), np.full((30, 30), 5.01, np.float32)
+    nd.process([(15.0, 15.0, 3.0)], z1)
+    (w,) = nd.process([(15.0, 15.0, 3.0)], z2, lambda track: None)
+    assert np.allclose(w.disparity[w.valid_raw], FB / 5.01, atol=1e-5)  # this frame alone
+    assert np.all(w.variance_factor == 1.0)

@@ -310,3 +310,90 @@ def test_windows_measured_together_match_each_alone() -> None:
     blind = [measure_window(*w[:6], INTR, params, offset_px=0.02, offset_var=1e-4) for w in wins[:4]]
     grown = [np.linalg.eigvalsh(t.covariance - b.covariance)[-1] for t, b in zip(together[:4], blind, strict=True)]
     assert grown[3] > 1e-6 and max(abs(g) for g in grown[:3]) < 1e-15
+
+
+def _sphere_patch(centre: np.ndarray, wall_z: float, rng: np.random.Generator, params: RangingParams, hole=0.3):
+    """:func:`sphere_depth` computed only in a 41 x 41 box round the ball (the rest is the wall)."""
+    uv = project(centre[None], INTR)[0]
+    u0, v0 = int(uv[0]) - 20, int(uv[1]) - 20
+    us = (np.arange(u0, u0 + 41) - INTR.cx) / INTR.fx
+    vs = (np.arange(v0, v0 + 41) - INTR.cy) / INTR.fy
+    dx, dy = np.meshgrid(us, vs)
+    d = np.stack([dx, dy, np.ones_like(dx)], axis=-1)
+    dn = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    b = dn @ centre
+    disc = b * b - (centre @ centre - R * R)
+    hit = disc > 0
+    z = np.where(hit, (b - np.sqrt(np.where(hit, disc, 0))) * dn[..., 2], wall_z)
+    z = z + rng.normal(size=z.shape) * z**2 * params.disparity_sigma_px / (INTR.fx * params.baseline)
+    r_px = INTR.fx * R / centre[2]
+    vv, uu = np.mgrid[v0 : v0 + 41, u0 : u0 + 41]
+    z[np.hypot(uu - uv[0], vv - uv[1]) < hole * r_px] = np.nan
+    depth = np.full((INTR.height, INTR.width), wall_z, np.float32)
+    depth[v0 : v0 + 41, u0 : u0 + 41] = z
+    return depth, uv, r_px
+
+
+def _moving_run(mode: str, motion: bool, seed: int = 2, frames: int = 10):
+    """A camera driving 5 cm per frame towards a ball (noisy stereo): ranging errors per frame."""
+    from minebl_ros.core.ranging import NodeRanger
+    from minebl_ros.core.transforms import Transform
+
+    params = RangingParams(ball_radius=R, estimate_offset=False, denoise_mode=mode)
+    rng = np.random.default_rng(seed)
+    ranger = NodeRanger(params)
+    step = Transform(np.eye(3), np.array([0.0, 0.0, -0.05]))  # points move 5 cm nearer each frame
+    errs, sig = [], []
+    for k in range(frames):
+        centre = np.array([0.2, -0.1, 5.0 - 0.05 * k])
+        depth, uv, r_px = _sphere_patch(centre, 5.1 - 0.05 * k, rng, params)
+        (m,) = ranger.measure([(uv[0], uv[1], r_px)], depth, INTR, k / 30.0, step if motion and k else None)
+        rng_ = point_range(m.position, m.covariance)
+        errs.append(rng_.range - np.linalg.norm(centre))
+        sig.append(np.sqrt(rng_.variance))
+    return np.array(errs), np.array(sig)
+
+
+def test_guarded_without_a_pose_is_raw_exactly() -> None:
+    raw, _ = _moving_run("raw", False)
+    guarded, _ = _moving_run("guarded", False)
+    assert np.array_equal(raw, guarded)
+
+
+def test_guarded_averages_aligned_frames_without_lag() -> None:
+    """With the camera's motion the guarded mode averages the node over frames: no lag (the paper's
+    per-node chain without it lags a camera driving at the ball), less error than raw, a smaller
+    reported sigma that still covers the error."""
+    e_raw, s_raw, e_g, s_g, e_pn = [], [], [], [], []
+    for seed in range(4):
+        a, sa = _moving_run("raw", False, seed)
+        b, sb = _moving_run("guarded", True, seed)
+        c, _ = _moving_run("per_node", False, seed)
+        e_raw.append(a[-4:])
+        s_raw.append(sa[-4:])
+        e_g.append(b[-4:])
+        s_g.append(sb[-4:])
+        e_pn.append(c[-4:])
+    e_raw, e_g, e_pn = np.concatenate(e_raw), np.concatenate(e_g), np.concatenate(e_pn)
+    assert np.sqrt(np.mean(e_g**2)) < 0.8 * np.sqrt(np.mean(e_raw**2))
+    assert np.mean(np.concatenate(s_g)) < np.mean(np.concatenate(s_raw))
+    assert abs(np.mean(e_g)) < 0.3 * np.mean(np.concatenate(s_g))
+    assert np.mean(e_pn) > abs(np.mean(e_g)) + 0.01  # the unaligned average lags (reads too far)
+
+
+def test_guarded_restarts_a_node_that_leaves_its_prediction() -> None:
+    """The innovation gate: a ball that jumped 30 cm (the prediction says it stayed) is taken as
+    measured, not averaged with where it was."""
+    from minebl_ros.core.ranging import NodeRanger
+    from minebl_ros.core.transforms import Transform
+
+    params = RangingParams(ball_radius=R, estimate_offset=False, denoise_mode="guarded")
+    ranger = NodeRanger(params)
+    rng = np.random.default_rng(0)
+    still = Transform(np.eye(3), np.zeros(3))
+    for k, dist in enumerate((4.0, 4.0, 4.0, 3.7)):
+        depth, uv, r_px = _sphere_patch(np.array([0.1, 0.0, dist]), 6.0, rng, params)
+        (m,) = ranger.measure([(uv[0], uv[1], r_px)], depth, INTR, k / 30.0, still if k else None)
+    ref = RangingParams(ball_radius=R, estimate_offset=False, denoise_mode="raw")
+    (m_raw,) = NodeRanger(ref).measure([(uv[0], uv[1], r_px)], depth, INTR, 0.0)
+    assert np.allclose(m.position, m_raw.position)

@@ -350,10 +350,19 @@ class NodeDenoiser:
     ball's radius plus ``gate_px``); a matched window's temporal state is shifted by the integer
     displacement of its centre, so each node keeps its own running average while it moves.
     Unmatched tracks are dropped; window sizes follow the radius (a change of size restarts).
+
+    ``silhouette``: only pixels inside each detection's disc (centre and radius) are filtered and
+    kept, the rest of the window reads as holes, so neither filter can mix the ball with the wall
+    behind it however small the disparity step between them.
     """
 
     def __init__(
-        self, focal_baseline: float, params: DenoiseParams = DenoiseParams(), margin_px: int = 3, gate_px: float = 3.0
+        self,
+        focal_baseline: float,
+        params: DenoiseParams = DenoiseParams(),
+        margin_px: int = 3,
+        gate_px: float = 3.0,
+        silhouette: bool = False,
     ) -> None:
         if not (math.isfinite(focal_baseline) and focal_baseline > 0):
             raise DenoiseError(f"focal length x baseline must be positive, got {focal_baseline}")
@@ -361,6 +370,7 @@ class NodeDenoiser:
         self.params = params
         self.margin_px = int(margin_px)
         self.gate_px = float(gate_px)
+        self.silhouette = bool(silhouette)
         self._tracks: dict[int, _Track] = {}
         self._next = 0
 
@@ -390,12 +400,13 @@ class NodeDenoiser:
         self,
         dets: Sequence[tuple[float, float, float]],
         depth_m: np.ndarray,
-        state_shift: Callable[[int], float] | None = None,
+        state_shift: Callable[[int], float | None] | None = None,
     ) -> list[NodeWindow | None]:
         """Denoised windows for each (u, v, radius_px) detection (None when it lies off the image).
 
         state_shift(track): the disparity change (px) expected for that node since the last frame
-        (from the camera's motion), added to its temporal state so the average does not lag.
+        (from the camera's motion), added to its temporal state so the average does not lag; None
+        when it cannot be known (the track's average restarts at this frame).
 
         The same filters as the full-frame chain, window by window; the pixel-wise steps (disparity,
         hole filling, temporal filter) run once over all windows laid side by side (a dozen small
@@ -417,6 +428,8 @@ class NodeDenoiser:
             uc, vc = int(round(u)), int(round(v))
             boxes.append((max(0, uc - half), max(0, vc - half), min(w, uc + half + 1), min(h, vc + half + 1)))
         raws = _windows_disparity(depth_m, boxes, self.focal_baseline)
+        if self.silhouette:
+            raws = [None if raw is None else _inside_disc(raw, boxes[i], dets[i]) for i, raw in enumerate(raws)]
         valids = [None if raw is None else raw > 0 for raw in raws]
         live = [i for i, ok in enumerate(valids) if ok is not None and ok.any()]
         # Spatial filter per window, then hole filling over all windows at once.
@@ -468,13 +481,22 @@ class NodeDenoiser:
         return out
 
 
+def _inside_disc(raw: np.ndarray, box: tuple[int, int, int, int], det: tuple[float, float, float]) -> np.ndarray:
+    """A copy of the window ``raw`` (top-left pixel box[:2]) with 0 outside the detection's disc."""
+    u, v, r = det
+    yy, xx = np.ogrid[box[1] : box[1] + raw.shape[0], box[0] : box[0] + raw.shape[1]]
+    out = np.array(raw, np.float32)
+    out[(xx - u) ** 2 + (yy - v) ** 2 > max(1.0, r) ** 2] = 0.0
+    return out
+
+
 def _carried_temporal(
     prev: _Track | None,
     shape: tuple[int, ...],
     u0: int,
     v0: int,
     tid: int | None,
-    state_shift: Callable[[int], float] | None,
+    state_shift: Callable[[int], float | None] | None,
     p: DenoiseParams,
 ) -> TemporalFilter:
     """The node's temporal filter carried into this frame's window (moved with the window, its
@@ -482,9 +504,11 @@ def _carried_temporal(
     size changed or the node is new."""
     if prev is None or prev.shape != shape:
         return TemporalFilter(p)
+    shift = state_shift(tid) if state_shift is not None and tid is not None else 0.0
+    if shift is None:  # the node's motion is unknown: its past frames cannot be aligned, start over
+        return TemporalFilter(p)
     temporal = prev.temporal
     _shift_state(temporal, prev.u0 - u0, prev.v0 - v0)
-    shift = state_shift(tid) if state_shift is not None and tid is not None else 0.0
     if shift and temporal.state is not None:
         held = temporal.state > 0
         temporal.state[held] += np.float32(shift)

@@ -35,7 +35,7 @@ from minebl_ros.core.denoise import DenoiseChain, DenoisedFrame, DenoiseParams, 
 from minebl_ros.core.transforms import Transform
 
 D455_BASELINE_M = 0.095
-DENOISE_MODES = ("per_node", "full_frame", "raw")
+DENOISE_MODES = ("per_node", "full_frame", "raw", "guarded")
 BORDER_CUT_MAX = 0.0
 """A detection whose disc extends beyond the image by more than this fraction of its radius is not
 ranged: the centroid of a truncated disc is not the ball's centre (0: any cut)."""
@@ -60,6 +60,13 @@ class RangingParams:
     the disc pull the centroid); ``radius_sigma`` the error of the sphere model of a node's depth pixels (m);
     ``node_disparity_sigma_px`` a per-node disparity error that neither pixels nor frames average
     out (the matcher's bias on a small, curved, saturated target).
+
+    ``denoise_mode``: "raw" (none), "per_node" and "full_frame" (the paper's chain, windowed or
+    over the whole frame; ``silhouette`` limits the windowed chain to each detection's disc) or
+    "guarded": raw depth per frame, then each node's range averaged over frames only when the
+    camera's motion since the last frame is known (a pose), the prediction moved by it and the
+    new range taken alone where it differs by more than ``innovation_gate_sigmas`` (see
+    :class:`NodeRanger`); ``fusion_process_sigma_m`` is the prediction's error per frame.
     """
 
     ball_radius: float = 0.035
@@ -80,10 +87,17 @@ class RangingParams:
     denoise: DenoiseParams = field(default_factory=DenoiseParams)
     estimate_offset: bool = True
     temporal_variance: bool = True
+    innovation_gate_sigmas: float = 3.0
+    fusion_process_sigma_m: float = 0.002
+    silhouette: bool = False
 
     def __post_init__(self) -> None:
         if self.denoise_mode not in DENOISE_MODES:
             raise RangingError(f"denoise_mode must be one of {DENOISE_MODES}, got {self.denoise_mode!r}")
+        if not (math.isfinite(self.innovation_gate_sigmas) and self.innovation_gate_sigmas > 0):
+            raise RangingError(f"innovation_gate_sigmas must be positive, got {self.innovation_gate_sigmas}")
+        if not (math.isfinite(self.fusion_process_sigma_m) and self.fusion_process_sigma_m >= 0):
+            raise RangingError(f"fusion_process_sigma_m must be >= 0, got {self.fusion_process_sigma_m}")
         for name in ("ball_radius", "baseline", "disparity_sigma_px"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise RangingError(f"{name} must be positive, got {getattr(self, name)}")
@@ -100,13 +114,19 @@ class RangingParams:
 
 
 class NodeMeasurement(NamedTuple):
-    """One ball centre in the camera optical frame."""
+    """One ball centre in the camera optical frame.
+
+    independent_variance: the part of the range variance (along the centre ray, m^2) that is
+    independent from frame to frame (the pixels' matcher noise), which averaging over frames
+    reduces; the rest (sphere model, detector centre, disparity offset) it does not. NaN: unknown.
+    """
 
     u: float
     v: float
     position: np.ndarray
     covariance: np.ndarray
     num_pixels: int
+    independent_variance: float = float("nan")
 
 
 class Range(NamedTuple):
@@ -308,7 +328,8 @@ def measure_windows(
             occluder = occluder_direction(w.u, w.v, w.radius_px, depth_m, range_hat[j], ray_z[j], intr.fx, params)
             if occluder is not None:
                 c = c + _occluder_covariance(occluder, n_c[j], nn[j], float(range_hat[j]), gx[j], gy[j], f2)
-        out[live[j]] = NodeMeasurement(float(w.u), float(w.v), position[j], c, int(n[j]))
+        indep = float(dr_dd[j] ** 2 * var_mean_d[j])
+        out[live[j]] = NodeMeasurement(float(w.u), float(w.v), position[j], c, int(n[j]), indep)
     return out
 
 
@@ -668,12 +689,15 @@ class NodeRanger:
         self._last_points: dict[int, np.ndarray] = {}
         self._track_of: dict[int, int] = {}  # id(measurement) -> denoiser track, last frame
         self._velocity: dict[int, np.ndarray] = {}  # denoiser track -> velocity (m/s), last camera frame
+        self._last_var: dict[int, float] = {}  # guarded mode: track -> fused frame-independent range variance
+        self._fused_offset = 0.0  # guarded mode: the disparity offset removed from the fused ranges
+        self._next_track = 0
 
     def reset(self) -> None:
         """Forget temporal state (not the offset estimate: the camera is the same)."""
         self._nodes = self._chain = self._fb = None
         self.last_frame = None
-        self._last_points, self._track_of, self._velocity = {}, {}, {}
+        self._last_points, self._track_of, self._velocity, self._last_var = {}, {}, {}, {}
 
     def set_velocities(self, velocities: Iterable[tuple[NodeMeasurement, np.ndarray]]) -> None:
         """Velocities (m/s, in the camera frame of the last :meth:`measure`) of nodes it measured that
@@ -715,14 +739,15 @@ class NodeRanger:
         fb = intr.fx * p.baseline
         if self._fb != fb:
             self._fb = fb
-            self._nodes = NodeDenoiser(fb, p.denoise)
+            self._nodes = NodeDenoiser(fb, p.denoise, silhouette=p.silhouette)
             self._chain = DenoiseChain(fb, p.denoise)
         off, off_var = (self.offset.value, self.offset.variance) if p.estimate_offset else (0.0, 0.0)
         kw = {"offset_px": off, "offset_var": off_var}
-        if p.denoise_mode == "raw":
-            return measure_windows(
+        if p.denoise_mode in ("raw", "guarded"):
+            ms = measure_windows(
                 [_raw_window(u, v, r, depth_m, intr, p) for u, v, r in dets], intr, p, depth_m=depth_m, **kw
             )
+            return ms if p.denoise_mode == "raw" else self._fuse(ms, dets, intr, camera_motion, dt)
         if p.denoise_mode == "full_frame":
             fr = self._chain.process(depth_m)
             self.last_frame = fr
@@ -762,6 +787,89 @@ class NodeRanger:
                 self._last_points[node.track] = m.position
                 self._track_of[id(m)] = node.track
             out.append(m)
+        return out
+
+    def _fuse(
+        self,
+        ms: list[NodeMeasurement | None],
+        dets: Sequence[tuple[float, float, float]],
+        intr: CameraIntrinsics,
+        camera_motion: Transform | None,
+        dt: float,
+    ) -> list[NodeMeasurement | None]:
+        """The "guarded" mode's temporal step: each node's range averaged with its prediction.
+
+        Without the camera's motion nothing can be aligned, so every node is this frame's alone.
+        With it, last frame's fused nodes are moved into this frame (by their velocity too, where
+        :meth:`set_velocities` gave one), matched to detections within half a radius plus 2 px of
+        their predicted pixel, and fused along the new centre ray by inverse variance of the
+        frame-independent parts; a range farther from its prediction than the innovation gate
+        restarts the node. The covariance's radial part shrinks by what the fusion removed.
+        """
+        p = self.params
+        last, var_last, velocity = self._last_points, self._last_var, self._velocity
+        self._last_points, self._last_var, self._track_of, self._velocity = {}, {}, {}, {}
+        preds: list[tuple[int, np.ndarray, float, float]] = []
+        off = self.offset.value if p.estimate_offset else 0.0
+        d_off, self._fused_offset = off - self._fused_offset, off
+        fb = intr.fx * p.baseline
+        if camera_motion is not None:
+            for track, q in last.items():
+                v = velocity.get(track)
+                # Last frame's range had last frame's offset removed: z = fb / (d - offset).
+                grow = 1.0 - d_off * q[2] / fb
+                q = q / grow if grow > 0.5 else q
+                moved = camera_motion.apply(q if v is None else q + v * dt)
+                if moved[2] > 0:
+                    preds.append(
+                        (track, moved, intr.fx * moved[0] / moved[2] + intr.cx, intr.fy * moved[1] / moved[2] + intr.cy)
+                    )
+        pairs = []
+        for i, (m, (u, v, r)) in enumerate(zip(ms, dets, strict=True)):
+            if m is None:
+                continue
+            for k, (_, _, pu, pv) in enumerate(preds):
+                dist = math.hypot(u - pu, v - pv)
+                if dist <= 0.5 * r + 2.0:
+                    pairs.append((dist, i, k))
+        match: dict[int, int] = {}
+        used: set[int] = set()
+        for _, i, k in sorted(pairs):
+            if i not in match and k not in used:
+                match[i], used = k, used | {k}
+        gate2 = p.innovation_gate_sigmas**2
+        q2 = p.fusion_process_sigma_m**2
+        out: list[NodeMeasurement | None] = []
+        for i, m in enumerate(ms):
+            if m is None:
+                out.append(None)
+                continue
+            r_new = float(np.linalg.norm(m.position))
+            n = m.position / r_new
+            var_tot = float(n @ m.covariance @ n)
+            var_ind = m.independent_variance if math.isfinite(m.independent_variance) else var_tot
+            fused = m
+            if i in match:
+                track, q = preds[match[i]][0], preds[match[i]][1]
+                var_pred = var_last[track] + q2
+                r_pred = float(np.linalg.norm(q))
+                s = var_pred + var_ind
+                if (r_new - r_pred) ** 2 <= gate2 * s:
+                    r_f = (var_ind * r_pred + var_pred * r_new) / s
+                    var_f = var_pred * var_ind / s
+                    cov = m.covariance + (var_f - var_ind) * np.outer(n, n)
+                    fused = NodeMeasurement(m.u, m.v, n * r_f, cov, m.num_pixels, var_f)
+            else:
+                track = self._next_track
+                self._next_track += 1
+            if track in self._last_points:  # two detections took one prediction: the second starts anew
+                track = self._next_track
+                self._next_track += 1
+                fused = m
+            self._last_points[track] = fused.position
+            self._last_var[track] = fused.independent_variance if math.isfinite(fused.independent_variance) else var_ind
+            self._track_of[id(fused)] = track
+            out.append(fused)
         return out
 
     def update_offset(
