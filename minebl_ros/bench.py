@@ -20,9 +20,11 @@ import cv2
 import numpy as np
 import yaml
 
+from minebl_ros.benchmarks import centre_error as centre_error_benchmark
 from minebl_ros.benchmarks import detection as detection_benchmark
 from minebl_ros.benchmarks import live as live_benchmark
 from minebl_ros.benchmarks import ranging as ranging_benchmark
+from minebl_ros.benchmarks import ranging_heldout as ranging_heldout_benchmark
 from minebl_ros.benchmarks import solvers as solver_benchmarks
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.offline import OfflineConfig, run_offline
@@ -497,6 +499,8 @@ def run(out_root: Path) -> int:
     simulator = bench_simulator()
     detection = detection_benchmark.run()
     ranging = ranging_benchmark.bench()
+    ranging_heldout = ranging_heldout_benchmark.run()
+    centre_error = centre_error_benchmark.run()
     transport_soak = live_benchmark.run()
     machine = _machine()
     commit = _commit(out_root)
@@ -518,6 +522,8 @@ def run(out_root: Path) -> int:
         "simulator_render": simulator,
         "detection_heldout": detection,
         "ranging_denoise": ranging,
+        "ranging_heldout": ranging_heldout,
+        "centre_error": centre_error,
         "transport_soak_dds": transport_soak,
     }
     (out_root / "bench").mkdir(exist_ok=True)
@@ -603,6 +609,8 @@ def write_markdown(results: dict, out_root: Path) -> None:
         "",
         *(detection_benchmark.markdown(results["detection_heldout"]) if "detection_heldout" in results else []),
         *(ranging_benchmark.markdown(results["ranging_denoise"]) if "ranging_denoise" in results else []),
+        *(ranging_heldout_benchmark.markdown(results["ranging_heldout"]) if "ranging_heldout" in results else []),
+        *(centre_error_benchmark.markdown(results["centre_error"]) if "centre_error" in results else []),
         *(live_benchmark.markdown(results["transport_soak_dds"]) if "transport_soak_dds" in results else []),
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
@@ -614,6 +622,8 @@ def write_markdown(results: dict, out_root: Path) -> None:
 RERUNNABLE = {
     "detection_heldout": detection_benchmark.run,
     "ranging_denoise": ranging_benchmark.bench,
+    "ranging_heldout": ranging_heldout_benchmark.run,
+    "centre_error": centre_error_benchmark.run,
     "transport_soak_dds": live_benchmark.run,
 }
 

@@ -23,6 +23,9 @@ ranging_node:
     initial_pose: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
     ball_radius: 0.035
     gate_probability: 0.9999
+    # guarded: raw depth, each node averaged over frames only with a pose (BENCHMARKS.md, held-out
+    # families: the paper's per_node chain was worse than raw in every range bin).
+    denoise_mode: guarded
 
 pose_solver_node:
   ros__parameters:

@@ -185,3 +185,19 @@ def test_histogram_percentiles_are_numpys() -> None:
     grey = rng.integers(0, 256, (480, 848)).astype(np.uint8)
     sub = grey[::4, ::4]
     assert classical._percentiles_u8(sub, (50.0, 90.0)) == [float(v) for v in np.percentile(sub, [50.0, 90.0])]
+
+
+def test_centre_error_models_and_their_fit() -> None:
+    from minebl_ros.benchmarks.centre_error import fit_model
+    from minebl_ros.core.detection import CENTRE_ERROR_MODELS, CentreErrorModel
+
+    m = CentreErrorModel(0.2, 0.1, 4.0)
+    assert m.variance_px(3.0) == pytest.approx(0.04) and m.variance_px(8.0) == pytest.approx(0.04 + 0.16)
+    assert set(CENTRE_ERROR_MODELS) == {"classical", "onnx"}
+    rng = np.random.default_rng(0)
+    r = rng.uniform(1.0, 14.0, 20000)
+    sd = np.sqrt([m.variance_px(x) for x in r])
+    errors = np.stack([r, np.full_like(r, 5.0), rng.normal(size=r.size) * sd, rng.normal(size=r.size) * sd], axis=1)
+    fit = fit_model(errors)
+    assert fit.sigma_px == pytest.approx(0.2, rel=0.1)
+    assert fit.variance_px(12.0) == pytest.approx(m.variance_px(12.0), rel=0.1)

@@ -138,7 +138,7 @@ def test_offset_estimator_recovers_a_disparity_offset() -> None:
 def test_ranger_restarts_temporal_state_when_time_goes_back() -> None:
     from minebl_ros.core.ranging import NodeRanger
 
-    params = RangingParams(ball_radius=R)
+    params = RangingParams(ball_radius=R, denoise_mode="per_node")
     depth, uv, r_px = sphere_depth(np.array([0.1, 0.0, 3.0]), 4.0, np.random.default_rng(5), params)
     ranger = NodeRanger(params)
     det = [(uv[0], uv[1], r_px)]
@@ -191,7 +191,7 @@ def test_a_moving_nodes_velocity_keeps_its_temporal_average_from_lagging() -> No
     it from the target's track), the per-node average follows it; without, it lags behind."""
     from minebl_ros.core.ranging import NodeRanger
 
-    params = RangingParams(ball_radius=R, estimate_offset=False)
+    params = RangingParams(ball_radius=R, estimate_offset=False, denoise_mode="per_node")
 
     def last_error(tell: bool) -> float:
         rng = np.random.default_rng(5)
@@ -397,3 +397,19 @@ def test_guarded_restarts_a_node_that_leaves_its_prediction() -> None:
     ref = RangingParams(ball_radius=R, estimate_offset=False, denoise_mode="raw")
     (m_raw,) = NodeRanger(ref).measure([(uv[0], uv[1], r_px)], depth, INTR, 0.0)
     assert np.allclose(m.position, m_raw.position)
+
+
+def test_the_detectors_centre_model_sets_the_lateral_covariance() -> None:
+    from minebl_ros.core.detection import CENTRE_ERROR_MODELS
+    from minebl_ros.core.ranging import NodeRanger
+
+    params = RangingParams(ball_radius=R, estimate_offset=False, denoise_mode="raw")
+    depth, uv, r_px = _sphere_patch(np.array([0.1, 0.0, 3.0]), 5.0, np.random.default_rng(1), params)
+    det = [(uv[0], uv[1], r_px)]
+    (base,) = NodeRanger(params).measure(det, depth, INTR, 0.0)
+    (classical,) = NodeRanger(params).measure(det, depth, INTR, 0.0, centre_model=CENTRE_ERROR_MODELS["classical"])
+    (onnx,) = NodeRanger(params).measure(det, depth, INTR, 0.0, centre_model=CENTRE_ERROR_MODELS["onnx"])
+    assert np.allclose(base.covariance, classical.covariance)  # the params' defaults are the classical model
+    lateral = np.linalg.eigvalsh(onnx.covariance)[:2].mean() / np.linalg.eigvalsh(base.covariance)[:2].mean()
+    want = CENTRE_ERROR_MODELS["onnx"].variance_px(r_px) / params.centre_variance_px(r_px)
+    assert lateral == pytest.approx(want, rel=0.05)

@@ -227,7 +227,8 @@ def _realsense_method(params: RangingParams) -> Callable:
 
 
 def default_methods(base: RangingParams | None = None) -> list[Method]:
-    base = RangingParams() if base is None else base
+    default = RangingParams() if base is None else base
+    base = replace(default, denoise_mode="per_node")  # the paper's chain, and its ablations
     nooff = replace(base, estimate_offset=False)
     dn = base.denoise
     return [
@@ -236,7 +237,8 @@ def default_methods(base: RangingParams | None = None) -> list[Method]:
         Method("librealsense chain + centre", _realsense_method(nooff)),
         Method("full-frame chain + centre", _ranger_method(replace(nooff, denoise_mode="full_frame"))),
         Method("per-node + centre", _ranger_method(replace(nooff, denoise_mode="per_node"))),
-        Method("per-node + centre + offset (default)", _ranger_method(base)),
+        Method("per-node + centre + offset", _ranger_method(base)),
+        Method(f"{default.denoise_mode} + centre + offset (default)", _ranger_method(default)),
         Method("  ablation: no spatial", _ranger_method(replace(base, denoise=replace(dn, spatial=False)))),
         Method("  ablation: no fill", _ranger_method(replace(base, denoise=replace(dn, fill=False)))),
         Method("  ablation: no temporal", _ranger_method(replace(base, denoise=replace(dn, temporal=False)))),

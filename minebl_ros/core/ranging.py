@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -32,6 +32,7 @@ import numpy as np
 from minebl_ros.core.arrays import segment_coordinates
 from minebl_ros.core.camera_model import CameraIntrinsics, pixel_rays
 from minebl_ros.core.denoise import DenoiseChain, DenoisedFrame, DenoiseParams, NodeDenoiser, depth_to_disparity
+from minebl_ros.core.detection import CentreErrorModel
 from minebl_ros.core.transforms import Transform
 
 D455_BASELINE_M = 0.095
@@ -83,12 +84,12 @@ class RangingParams:
     max_depth: float = 10.0
     min_pixels: int = 3
     window_scale: float = 1.0
-    denoise_mode: str = "per_node"
+    denoise_mode: str = "guarded"
     denoise: DenoiseParams = field(default_factory=DenoiseParams)
     estimate_offset: bool = True
     temporal_variance: bool = True
     innovation_gate_sigmas: float = 3.0
-    fusion_process_sigma_m: float = 0.002
+    fusion_process_sigma_m: float = 0.005
     silhouette: bool = False
 
     def __post_init__(self) -> None:
@@ -715,14 +716,25 @@ class NodeRanger:
         intr: CameraIntrinsics,
         stamp: float | None = None,
         camera_motion: Transform | None = None,
+        centre_model: CentreErrorModel | None = None,
     ) -> list[NodeMeasurement | None]:
         """Measure each (u, v, radius_px) detection; entries without enough depth are None.
+
+        centre_model: the centre-error model of the detector that found these detections (its
+        ``CENTRE_ERROR_MODELS`` entry); None: the params' centre_sigma_* values.
 
         camera_motion: the last frame's camera to this frame's (points p_now = T p_last), e.g.
         from the pose prediction; the per-node temporal state then follows each node's motion as
         a static point's, which removes the lag of the average for anchors.
         """
         p = self.params
+        if centre_model is not None:
+            p = replace(
+                p,
+                centre_sigma_px=centre_model.sigma_px,
+                centre_sigma_growth=centre_model.growth,
+                centre_sigma_knee_px=centre_model.knee_px,
+            )
         depth_m = _check_depth(depth_m, intr)
         dets = [tuple(float(x) for x in d[:3]) for d in detections]
         h, w = depth_m.shape
@@ -854,7 +866,7 @@ class NodeRanger:
                 var_pred = var_last[track] + q2
                 r_pred = float(np.linalg.norm(q))
                 s = var_pred + var_ind
-                if (r_new - r_pred) ** 2 <= gate2 * s:
+                if (r_new - r_pred) ** 2 <= gate2 * (var_pred + var_tot):
                     r_f = (var_ind * r_pred + var_pred * r_new) / s
                     var_f = var_pred * var_ind / s
                     cov = m.covariance + (var_f - var_ind) * np.outer(n, n)

@@ -26,6 +26,7 @@ from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.association import AnchorIdentifier, IdentifierConfig, ViewModel, camera_motion
 from minebl_ros.core.camera_model import CameraIntrinsics
 from minebl_ros.core.denoise import DenoiseChain, DenoiseParams
+from minebl_ros.core.detection import CENTRE_ERROR_MODELS
 from minebl_ros.core.localizer import label_frame, labelled_anchors, node_ranges, target_velocities
 from minebl_ros.core.ranging import DENOISE_MODES, NodeRanger, RangingParams
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
@@ -68,10 +69,20 @@ SPECS = [
     ParamSpec("target_timeout_s", 1.0, "A target unseen this long is dropped (s).", (0.05, 60.0)),
     ParamSpec("sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)),
     ParamSpec("disparity_corr_px", 1.0, "Correlation length of the matcher's disparity noise (px).", (0.0, 10.0)),
+    ParamSpec(
+        "centre_error_model",
+        "classical",
+        "Centre-error model of the detector whose detections arrive: its measured one "
+        f"({', '.join(CENTRE_ERROR_MODELS)}; set it as detector_node's detector) or 'params' (centre_sigma_* below).",
+    ),
     ParamSpec("centre_sigma_px", 0.12, "Detector's ball-centre error per image axis (px).", (0.0, 10.0)),
     ParamSpec("centre_sigma_growth", 0.065, "Growth of the centre error per px of radius past the knee.", (0.0, 1.0)),
     ParamSpec("centre_sigma_knee_px", 6.0, "Ball radius beyond which the centre error grows (px).", (0.0, 1000.0)),
-    ParamSpec("denoise_mode", "per_node", f"Depth denoising for ranging: one of {', '.join(DENOISE_MODES)}."),
+    ParamSpec("denoise_mode", "guarded", f"Depth denoising for ranging: one of {', '.join(DENOISE_MODES)}."),
+    ParamSpec(
+        "innovation_gate_sigmas", 3.0, "guarded: a range this many sigmas off its prediction restarts.", (0.5, 100.0)
+    ),
+    ParamSpec("fusion_process_sigma_m", 0.005, "guarded: error of a node's predicted range per frame (m).", (0.0, 1.0)),
     ParamSpec("denoise_spatial", True, "Edge-preserving spatial filter (disparity domain)."),
     ParamSpec("spatial_alpha", 0.5, "Spatial filter smoothing alpha (librealsense's default 0.5).", (0.01, 1.0)),
     ParamSpec("spatial_delta_px", 0.625, "Spatial filter edge threshold (px of disparity; 20/32).", (0.01, 20.0)),
@@ -95,6 +106,7 @@ class RangingConfig:
     identifier: IdentifierConfig
     tracker: TrackerConfig
     publish_denoised: bool
+    centre_error_model: str
     sync_slop_ns: int
 
     @classmethod
@@ -126,8 +138,11 @@ class RangingConfig:
                     persistence=int(v["temporal_persistence"]),
                 ),
                 estimate_offset=bool(v["estimate_disparity_offset"]),
+                innovation_gate_sigmas=float(v["innovation_gate_sigmas"]),
+                fusion_process_sigma_m=float(v["fusion_process_sigma_m"]),
             ),
             publish_denoised=bool(v["publish_denoised"]),
+            centre_error_model=_centre_error_choice(v["centre_error_model"]),
             identifier=IdentifierConfig(
                 gate_probability=float(v["gate_probability"]),
                 consistency_p=float(v["consistency_p"]),
@@ -287,7 +302,8 @@ class RangingNode(Node):
                 self.health.fault("detection_outside", kept.reason)
             stamp = stamp_to_ns(det.header.stamp) * 1e-9
             motion = camera_motion(self._identifier, self._last_stamp, stamp)
-            measured = self._ranger.measure(kept.uvr, depth_m, intr, stamp, motion)
+            model = CENTRE_ERROR_MODELS.get(cfg.centre_error_model)
+            measured = self._ranger.measure(kept.uvr, depth_m, intr, stamp, motion, model)
             self._last_stamp = stamp
         except inputs.InputError as exc:
             self.health.fault(exc.fault, f"frame skipped: {exc}")
@@ -323,6 +339,13 @@ class RangingNode(Node):
             frame = self._chain.process(depth_m)
         mm = np.clip(np.rint(frame.depth_m * 1000.0), 0, 65535).astype(np.uint16)
         self._pub_denoised.publish(numpy_to_image(mm, "16UC1", depth.header))
+
+
+def _centre_error_choice(value: str) -> str:
+    if value != "params" and value not in CENTRE_ERROR_MODELS:
+        choices = ", ".join([*CENTRE_ERROR_MODELS, "params"])
+        raise ValueError(f"centre_error_model must be one of {choices}, got {value!r}")
+    return value
 
 
 def main(args: list[str] | None = None) -> int:
