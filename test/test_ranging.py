@@ -413,3 +413,20 @@ def test_the_detectors_centre_model_sets_the_lateral_covariance() -> None:
     lateral = np.linalg.eigvalsh(onnx.covariance)[:2].mean() / np.linalg.eigvalsh(base.covariance)[:2].mean()
     want = CENTRE_ERROR_MODELS["onnx"].variance_px(r_px) / params.centre_variance_px(r_px)
     assert lateral == pytest.approx(want, rel=0.05)
+
+
+def test_heldout_checks_flag_a_method_worse_than_raw_or_biased() -> None:
+    from minebl_ros.benchmarks import ranging_heldout as rh
+
+    rng = np.random.default_rng(0)
+    true = rng.uniform(2.0, 10.0, 4000)
+    sig = 0.003 * true**2
+    noise = rng.normal(size=true.size) * sig
+    raw = [(t, e, s * s, 1.0) for t, e, s in zip(true, noise, sig, strict=True)]
+    good = [(t, 0.9 * e, s * s, 1.0) for t, e, s in zip(true, noise, sig, strict=True)]
+    biased = [(t, e + 0.5 * s, s * s, 1.0) for t, e, s in zip(true, noise, sig, strict=True)]
+    rows = {"1": {"raw": rh.bin_stats(raw), "guarded": rh.bin_stats(good), "guarded + pose": rh.bin_stats(biased)}}
+    c = rh.checks(rows, rows["1"])
+    assert all(c["guarded"]["bias_within_0.3_sigma"].values()) and not c["guarded"]["rmse_over_1.1x_raw"]
+    assert not c["guarded + pose"]["bias_within_0.3_sigma"]["8-10m"]
+    assert c["guarded + pose"]["rmse_over_1.1x_raw"]  # 1.12x raw

@@ -53,10 +53,11 @@ class Observed:
     truth_cam: np.ndarray
 
 
-def matched_detections(frame: SimFrame) -> list[Observed]:
-    """The classical detector's detections within half a radius (at least 1.5 px) of a wholly visible
-    ball inside the image, and of its size (within a factor 1.6): ranging scored given a correct detection."""
-    dets = detect_nodes(frame.color)
+def matched_detections(frame: SimFrame, detect: Callable[[np.ndarray], list] = detect_nodes) -> list[Observed]:
+    """The detector's (default: the classical one's) detections within half a radius (at least 1.5 px) of
+    a wholly visible ball inside the image, and of its size (within a factor 1.6): ranging scored given a
+    correct detection."""
+    dets = detect(frame.color)
     out, used = [], set()
     for d in sorted(dets, key=lambda d: -d.score):
         best, bd = None, np.inf

@@ -22,7 +22,9 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from minebl_ros.benchmarks import centre_error
 from minebl_ros.benchmarks.ranging import _ranger_method, _realsense_method, matched_detections
+from minebl_ros.core.detection import CENTRE_ERROR_MODELS
 from minebl_ros.core.ranging import RangingParams, point_range
 from minebl_ros.core.sim.family import HELD_OUT_SEEDS, TUNING_SEEDS, Condition, SceneFamily
 
@@ -69,13 +71,31 @@ def _bin_key(lo: float, hi: float) -> str:
     return f"{lo:g}-{hi:g}m"
 
 
-def run_condition(cond: Condition, base: RangingParams | None = None) -> dict[str, list[tuple[float, float, float]]]:
-    """(true range, error, reported variance) of every camera-to-anchor range, per method."""
+def onnx_methods(base: RangingParams) -> list[HeldoutMethod]:
+    """On the ONNX detector's detections: raw and the default, with the classical detector's centre
+    model (what the ranging used whatever the detector) and with the ONNX one's."""
+    onnx = CENTRE_ERROR_MODELS["onnx"]
+    own = replace(
+        base, centre_sigma_px=onnx.sigma_px, centre_sigma_growth=onnx.growth, centre_sigma_knee_px=onnx.knee_px
+    )
+    return [
+        HeldoutMethod(RAW, "ranger", replace(base, denoise_mode="raw"), False),
+        HeldoutMethod("guarded + pose, classical centre model", "ranger", replace(base, denoise_mode="guarded"), True),
+        HeldoutMethod("guarded", "ranger", replace(own, denoise_mode="guarded"), False),
+        HeldoutMethod("guarded + pose", "ranger", replace(own, denoise_mode="guarded"), True),
+    ]
+
+
+def run_condition(
+    cond: Condition, base: RangingParams | None = None, detector: str = "classical"
+) -> dict[str, list[tuple[float, float, float, float]]]:
+    """(true range, error, reported variance, centre NEES per dof) of every camera-to-anchor range, per method."""
     sim = cond.simulator()
     intr = sim.intrinsics
     base = RangingParams() if base is None else base
     base = replace(base, ball_radius=cond.scenario.ball_radius)  # the user knows the balls they mounted
-    ms = methods(base)
+    ms = methods(base) if detector == "classical" else onnx_methods(base)
+    detect = centre_error.detector(detector)
     anchors = dict(zip(cond.anchor_ids, cond.anchor_positions, strict=True))
     out: dict[str, list] = {m.name: [] for m in ms}
     n = sim.num_frames
@@ -88,7 +108,7 @@ def run_condition(cond: Condition, base: RangingParams | None = None) -> dict[st
         last = None
         for k in range(int(k0), int(k0) + LENGTH):
             f = sim.frame(k)
-            observed = matched_detections(f)
+            observed = matched_detections(f, detect)
             motion = None if last is None else f.camera_in_map.inverse() @ last.camera_in_map
             last = f
             for name, (run, pose) in runs.items():
@@ -98,15 +118,17 @@ def run_condition(cond: Condition, base: RangingParams | None = None) -> dict[st
                         continue
                     true = float(np.linalg.norm(o.truth_cam))
                     rng = point_range(mm.position, mm.covariance)
-                    out[name].append((true, rng.range - true, rng.variance))
+                    e3 = mm.position - o.truth_cam
+                    nees3 = float(e3 @ np.linalg.solve(mm.covariance, e3)) / 3.0
+                    out[name].append((true, rng.range - true, rng.variance, nees3))
         for run, _ in runs.values():
             if hasattr(run, "close"):
                 run.close()
     return out
 
 
-def bin_stats(samples: list[tuple[float, float, float]]) -> dict[str, dict[str, float]]:
-    a = np.array(samples, float).reshape(-1, 3)
+def bin_stats(samples: list[tuple[float, float, float, float]]) -> dict[str, dict[str, float]]:
+    a = np.array(samples, float).reshape(-1, 4)
     out = {}
     for lo, hi in BINS:
         sel = a[(a[:, 0] >= lo) & (a[:, 0] < hi)]
@@ -120,6 +142,7 @@ def bin_stats(samples: list[tuple[float, float, float]]) -> dict[str, dict[str, 
             "rmse_m": float(np.sqrt(np.mean(e * e))),
             "sigma_m": float(np.sqrt(np.mean(v))),
             "nees": float(np.mean(e * e / v)),
+            "point_nees_per_dof": float(np.mean(sel[:, 3])),
         }
     return out
 
@@ -201,8 +224,10 @@ def run(
     tuning: tuple[int, ...] = TUNING_SEEDS,
     held_out: tuple[int, ...] = HELD_OUT_SEEDS,
     family: SceneFamily | None = None,
+    onnx: bool = True,
 ) -> dict:
-    """What `make bench` records under ``ranging_heldout``."""
+    """What `make bench` records under ``ranging_heldout``; ``onnx``: the held-out conditions again on
+    the ONNX detector's detections (raw and the default)."""
     fam = SceneFamily() if family is None else family
     base = RangingParams()
     res: dict = {
@@ -230,6 +255,15 @@ def run(
             "checks": checks(per_cond, pooled),
             "mechanisms": mechanisms(per_cond, infos, base.denoise.spatial_delta_px, base.denoise.temporal_alpha),
         }
+    if held_out and onnx:
+        pooled_raw, per_cond = {}, {}
+        for seed in held_out:
+            samples = run_condition(fam.condition(seed), base, "onnx")
+            per_cond[str(seed)] = {name: bin_stats(s) for name, s in samples.items()}
+            for name, s in samples.items():
+                pooled_raw.setdefault(name, []).extend(s)
+        pooled = {name: bin_stats(s) for name, s in pooled_raw.items()}
+        res["held_out_onnx"] = {"per_condition": per_cond, "pooled": pooled, "checks": checks(per_cond, pooled)}
     return res
 
 
@@ -249,14 +283,21 @@ def markdown(res: dict) -> list[str]:
         "Camera-to-anchor range, pooled over the split's conditions: bias / RMSE / reported sigma (cm) and NEES.",
         "",
     ]
-    for split in ("held_out", "tuning"):
+    titles = {
+        "held_out": "Held-out conditions, classical detector",
+        "held_out_onnx": "Held-out conditions, ONNX detector",
+        "tuning": "Tuning conditions, classical detector",
+    }
+    for split, title in titles.items():
         if split not in res:
             continue
         r = res[split]
         out += [
-            f"### {'Held-out' if split == 'held_out' else 'Tuning'} conditions",
+            f"### {title}",
             "",
-            "| method | " + " | ".join(f"{b} bias / RMSE / sigma (NEES)" for b in bins) + " |",
+            "| method | "
+            + " | ".join(f"{b} bias / RMSE / sigma (range NEES / point NEES per dof)" for b in bins)
+            + " |",
             "|---|" + "---|" * len(bins),
         ]
         for name, row in r["pooled"].items():
@@ -267,7 +308,8 @@ def markdown(res: dict) -> list[str]:
                     cells.append("")
                     continue
                 cells.append(
-                    f"{100 * s['bias_m']:+.2f} / {100 * s['rmse_m']:.2f} / {100 * s['sigma_m']:.2f} ({s['nees']:.2g})"
+                    f"{100 * s['bias_m']:+.2f} / {100 * s['rmse_m']:.2f} / {100 * s['sigma_m']:.2f}"
+                    f" ({s['nees']:.2g} / {s.get('point_nees_per_dof', float('nan')):.2g})"
                 )
             out.append(f"| {name} | " + " | ".join(cells) + " |")
         n = r["pooled"][RAW]
@@ -281,6 +323,9 @@ def markdown(res: dict) -> list[str]:
                 f"5-10 m {100 * c['median_condition_rmse_5_10m_m']:.2f} cm; "
                 f"{len(c['rmse_over_1.1x_raw'])} bins over 1.1x raw; Done-when {'met' if c['pass'] else 'NOT met'}."
             )
+        if "mechanisms" not in r:
+            out.append("")
+            continue
         m = r["mechanisms"]
         sp = m["spatial_only_extra_bias_m_by_bin"]
         out += [
