@@ -21,6 +21,7 @@ import numpy as np
 import yaml
 
 from minebl_ros.benchmarks import centre_error as centre_error_benchmark
+from minebl_ros.benchmarks import guided as guided_benchmark
 from minebl_ros.benchmarks import detection as detection_benchmark
 from minebl_ros.benchmarks import live as live_benchmark
 from minebl_ros.benchmarks import ranging as ranging_benchmark
@@ -501,6 +502,7 @@ def run(out_root: Path) -> int:
     ranging = ranging_benchmark.bench()
     ranging_heldout = ranging_heldout_benchmark.run()
     centre_error = centre_error_benchmark.run()
+    guided = guided_benchmark.run()
     transport_soak = live_benchmark.run()
     machine = _machine()
     commit = _commit(out_root)
@@ -524,6 +526,7 @@ def run(out_root: Path) -> int:
         "ranging_denoise": ranging,
         "ranging_heldout": ranging_heldout,
         "centre_error": centre_error,
+        "guided_detection": guided,
         "transport_soak_dds": transport_soak,
     }
     (out_root / "bench").mkdir(exist_ok=True)
@@ -611,6 +614,7 @@ def write_markdown(results: dict, out_root: Path) -> None:
         *(ranging_benchmark.markdown(results["ranging_denoise"]) if "ranging_denoise" in results else []),
         *(ranging_heldout_benchmark.markdown(results["ranging_heldout"]) if "ranging_heldout" in results else []),
         *(centre_error_benchmark.markdown(results["centre_error"]) if "centre_error" in results else []),
+        *(guided_benchmark.markdown(results["guided_detection"]) if "guided_detection" in results else []),
         *(live_benchmark.markdown(results["transport_soak_dds"]) if "transport_soak_dds" in results else []),
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
@@ -624,6 +628,7 @@ RERUNNABLE = {
     "ranging_denoise": ranging_benchmark.bench,
     "ranging_heldout": ranging_heldout_benchmark.run,
     "centre_error": centre_error_benchmark.run,
+    "guided_detection": guided_benchmark.run,
     "transport_soak_dds": live_benchmark.run,
 }
 
