@@ -21,8 +21,8 @@ import numpy as np
 import yaml
 
 from minebl_ros.benchmarks import centre_error as centre_error_benchmark
-from minebl_ros.benchmarks import guided as guided_benchmark
 from minebl_ros.benchmarks import detection as detection_benchmark
+from minebl_ros.benchmarks import guided as guided_benchmark
 from minebl_ros.benchmarks import live as live_benchmark
 from minebl_ros.benchmarks import ranging as ranging_benchmark
 from minebl_ros.benchmarks import ranging_heldout as ranging_heldout_benchmark
