@@ -626,24 +626,31 @@ def write_markdown(results: dict, out_root: Path) -> None:
 RERUNNABLE = {
     "detection_heldout": detection_benchmark.run,
     "ranging_denoise": ranging_benchmark.bench,
+    "transport_soak_dds": live_benchmark.run,
+}
+
+
+# The scene-family sections (issue 21), rerunnable the same way; to join RERUNNABLE once the CLI's --only
+# help names them (cli.py).
+FAMILY_SECTIONS = {
     "ranging_heldout": ranging_heldout_benchmark.run,
     "centre_error": centre_error_benchmark.run,
     "guided_detection": guided_benchmark.run,
-    "transport_soak_dds": live_benchmark.run,
 }
 
 
 def rerun(out_root: Path, section: str) -> int:
     """Measure one section again into the existing bench/results.json; meta.reruns records when and where."""
-    if section not in RERUNNABLE:
-        raise BenchError(f"section {section!r} cannot be rerun alone; one of {sorted(RERUNNABLE)}")
+    sections = {**RERUNNABLE, **FAMILY_SECTIONS}
+    if section not in sections:
+        raise BenchError(f"section {section!r} cannot be rerun alone; one of {sorted(sections)}")
     path = out_root / "bench" / "results.json"
     if not path.is_file():
         raise BenchError(f"{path} does not exist: run the whole of make bench first")
     results = json.loads(path.read_text())
     cv2.setNumThreads(1)
     started = datetime.now(UTC)
-    results[section] = RERUNNABLE[section]()
+    results[section] = sections[section]()
     results["meta"].setdefault("reruns", {})[section] = {
         "date": started.isoformat(timespec="seconds"),
         "commit": _commit(out_root),
