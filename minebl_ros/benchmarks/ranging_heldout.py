@@ -183,6 +183,20 @@ def checks(per_cond: dict[str, dict], pooled: dict[str, dict]) -> dict[str, dict
     return out
 
 
+def worse_than_raw(per_cond: dict[str, dict]) -> dict[str, list[int]]:
+    """Per method: [condition-bins with RMSE over 1.1x raw's, condition-bins judged]."""
+    out: dict[str, list[int]] = {}
+    for rows in per_cond.values():
+        for name, row in rows.items():
+            c = out.setdefault(name, [0, 0])
+            for b, m in row.items():
+                r = rows[RAW][b]
+                if m.get("n", 0) >= MIN_SAMPLES and r.get("n", 0) >= MIN_SAMPLES:
+                    c[1] += 1
+                    c[0] += int(m["rmse_m"] > 1.1 * r["rmse_m"])
+    return out
+
+
 def mechanisms(per_cond: dict[str, dict], infos: dict[str, dict], edge_px: float, alpha: float) -> dict:
     """Evidence for the two suspected mechanisms of the far bias (see the module docstring)."""
     fb = 424.0 * 0.095  # the family's camera: 848 px over 90 degrees
@@ -253,6 +267,7 @@ def run(
             "per_condition": per_cond,
             "pooled": pooled,
             "checks": checks(per_cond, pooled),
+            "worse_than_raw": worse_than_raw(per_cond),
             "mechanisms": mechanisms(per_cond, infos, base.denoise.spatial_delta_px, base.denoise.temporal_alpha),
         }
     if held_out and onnx:
@@ -263,7 +278,12 @@ def run(
             for name, s in samples.items():
                 pooled_raw.setdefault(name, []).extend(s)
         pooled = {name: bin_stats(s) for name, s in pooled_raw.items()}
-        res["held_out_onnx"] = {"per_condition": per_cond, "pooled": pooled, "checks": checks(per_cond, pooled)}
+        res["held_out_onnx"] = {
+            "per_condition": per_cond,
+            "pooled": pooled,
+            "checks": checks(per_cond, pooled),
+            "worse_than_raw": worse_than_raw(per_cond),
+        }
     return res
 
 
@@ -314,6 +334,13 @@ def markdown(res: dict) -> list[str]:
             out.append(f"| {name} | " + " | ".join(cells) + " |")
         n = r["pooled"][RAW]
         out += ["", "Samples per bin: " + ", ".join(f"{b}: {n[b].get('n', 0)}" for b in bins) + ".", ""]
+        worse = r.get("worse_than_raw") or worse_than_raw(r["per_condition"])
+        out += [
+            f"Condition-bins with RMSE over 1.1x raw's (of those with {MIN_SAMPLES} or more samples): "
+            + ", ".join(f"`{k}` {v[0]}/{v[1]}" for k, v in worse.items() if k != RAW)
+            + ".",
+            "",
+        ]
         for name, c in r["checks"].items():
             bias = ", ".join(f"{b} {'ok' if v else 'NO'}" for b, v in c["bias_within_0.3_sigma"].items())
             ratio = ", ".join(f"{b} {v:.2f}" for b, v in c["worst_rmse_ratio_vs_raw"].items())
