@@ -302,6 +302,12 @@ def markdown(res: dict) -> list[str]:
         "the others none.",
         "Camera-to-anchor range, pooled over the split's conditions: bias / RMSE / reported sigma (cm) and NEES.",
         "",
+        "Default `denoise_mode: guarded` (RangingParams, ranging_node, params/minebl.yaml), chosen on the tuning",
+        "conditions: the paper's chain (`per_node`, `full_frame`) and librealsense's filters made ranges worse than",
+        "raw depth in most range bins, through both suspected mechanisms (below); `guarded` is raw depth per frame,",
+        "each node's range averaged over frames only when the camera's motion is known (a pose), gated per node at",
+        "3 sigma of its innovation. The paper's chain stays available (`denoise_mode: per_node`) and measured here.",
+        "",
     ]
     titles = {
         "held_out": "Held-out conditions, classical detector",
