@@ -72,14 +72,14 @@ def _bin_key(lo: float, hi: float) -> str:
 
 
 def onnx_methods(base: RangingParams) -> list[HeldoutMethod]:
-    """On the ONNX detector's detections: raw and the default, with the classical detector's centre
-    model (what the ranging used whatever the detector) and with the ONNX one's."""
+    """On the ONNX detector's detections: raw and the default with the ONNX detector's own centre
+    model, and the default with the classical one's (what the ranging used whatever the detector)."""
     onnx = CENTRE_ERROR_MODELS["onnx"]
     own = replace(
         base, centre_sigma_px=onnx.sigma_px, centre_sigma_growth=onnx.growth, centre_sigma_knee_px=onnx.knee_px
     )
     return [
-        HeldoutMethod(RAW, "ranger", replace(base, denoise_mode="raw"), False),
+        HeldoutMethod(RAW, "ranger", replace(own, denoise_mode="raw"), False),
         HeldoutMethod("guarded + pose, classical centre model", "ranger", replace(base, denoise_mode="guarded"), True),
         HeldoutMethod("guarded", "ranger", replace(own, denoise_mode="guarded"), False),
         HeldoutMethod("guarded + pose", "ranger", replace(own, denoise_mode="guarded"), True),
@@ -271,20 +271,25 @@ def run(
             "mechanisms": mechanisms(per_cond, infos, base.denoise.spatial_delta_px, base.denoise.temporal_alpha),
         }
     if held_out and onnx:
-        pooled_raw, per_cond = {}, {}
-        for seed in held_out:
-            samples = run_condition(fam.condition(seed), base, "onnx")
-            per_cond[str(seed)] = {name: bin_stats(s) for name, s in samples.items()}
-            for name, s in samples.items():
-                pooled_raw.setdefault(name, []).extend(s)
-        pooled = {name: bin_stats(s) for name, s in pooled_raw.items()}
-        res["held_out_onnx"] = {
-            "per_condition": per_cond,
-            "pooled": pooled,
-            "checks": checks(per_cond, pooled),
-            "worse_than_raw": worse_than_raw(per_cond),
-        }
+        res["held_out_onnx"] = onnx_split(held_out, fam, base)
     return res
+
+
+def onnx_split(seeds: tuple[int, ...], fam: SceneFamily, base: RangingParams) -> dict:
+    """The conditions of ``seeds`` on the ONNX detector's detections (:func:`onnx_methods`)."""
+    pooled_raw, per_cond = {}, {}
+    for seed in seeds:
+        samples = run_condition(fam.condition(seed), base, "onnx")
+        per_cond[str(seed)] = {name: bin_stats(s) for name, s in samples.items()}
+        for name, s in samples.items():
+            pooled_raw.setdefault(name, []).extend(s)
+    pooled = {name: bin_stats(s) for name, s in pooled_raw.items()}
+    return {
+        "per_condition": per_cond,
+        "pooled": pooled,
+        "checks": checks(per_cond, pooled),
+        "worse_than_raw": worse_than_raw(per_cond),
+    }
 
 
 def markdown(res: dict) -> list[str]:
