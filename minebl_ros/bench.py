@@ -20,9 +20,12 @@ import cv2
 import numpy as np
 import yaml
 
+from minebl_ros.benchmarks import centre_error as centre_error_benchmark
 from minebl_ros.benchmarks import detection as detection_benchmark
+from minebl_ros.benchmarks import guided as guided_benchmark
 from minebl_ros.benchmarks import live as live_benchmark
 from minebl_ros.benchmarks import ranging as ranging_benchmark
+from minebl_ros.benchmarks import ranging_heldout as ranging_heldout_benchmark
 from minebl_ros.benchmarks import solvers as solver_benchmarks
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.offline import OfflineConfig, run_offline
@@ -497,6 +500,9 @@ def run(out_root: Path) -> int:
     simulator = bench_simulator()
     detection = detection_benchmark.run()
     ranging = ranging_benchmark.bench()
+    ranging_heldout = ranging_heldout_benchmark.run()
+    centre_error = centre_error_benchmark.run()
+    guided = guided_benchmark.run()
     transport_soak = live_benchmark.run()
     machine = _machine()
     commit = _commit(out_root)
@@ -518,6 +524,9 @@ def run(out_root: Path) -> int:
         "simulator_render": simulator,
         "detection_heldout": detection,
         "ranging_denoise": ranging,
+        "ranging_heldout": ranging_heldout,
+        "centre_error": centre_error,
+        "guided_detection": guided,
         "transport_soak_dds": transport_soak,
     }
     (out_root / "bench").mkdir(exist_ok=True)
@@ -603,6 +612,9 @@ def write_markdown(results: dict, out_root: Path) -> None:
         "",
         *(detection_benchmark.markdown(results["detection_heldout"]) if "detection_heldout" in results else []),
         *(ranging_benchmark.markdown(results["ranging_denoise"]) if "ranging_denoise" in results else []),
+        *(ranging_heldout_benchmark.markdown(results["ranging_heldout"]) if "ranging_heldout" in results else []),
+        *(centre_error_benchmark.markdown(results["centre_error"]) if "centre_error" in results else []),
+        *(guided_benchmark.markdown(results["guided_detection"]) if "guided_detection" in results else []),
         *(live_benchmark.markdown(results["transport_soak_dds"]) if "transport_soak_dds" in results else []),
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
@@ -618,17 +630,27 @@ RERUNNABLE = {
 }
 
 
+# The scene-family sections (issue 21), rerunnable the same way; to join RERUNNABLE once the CLI's --only
+# help names them (cli.py).
+FAMILY_SECTIONS = {
+    "ranging_heldout": ranging_heldout_benchmark.run,
+    "centre_error": centre_error_benchmark.run,
+    "guided_detection": guided_benchmark.run,
+}
+
+
 def rerun(out_root: Path, section: str) -> int:
     """Measure one section again into the existing bench/results.json; meta.reruns records when and where."""
-    if section not in RERUNNABLE:
-        raise BenchError(f"section {section!r} cannot be rerun alone; one of {sorted(RERUNNABLE)}")
+    sections = {**RERUNNABLE, **FAMILY_SECTIONS}
+    if section not in sections:
+        raise BenchError(f"section {section!r} cannot be rerun alone; one of {sorted(sections)}")
     path = out_root / "bench" / "results.json"
     if not path.is_file():
         raise BenchError(f"{path} does not exist: run the whole of make bench first")
     results = json.loads(path.read_text())
     cv2.setNumThreads(1)
     started = datetime.now(UTC)
-    results[section] = RERUNNABLE[section]()
+    results[section] = sections[section]()
     results["meta"].setdefault("reruns", {})[section] = {
         "date": started.isoformat(timespec="seconds"),
         "commit": _commit(out_root),

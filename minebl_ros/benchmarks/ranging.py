@@ -53,10 +53,11 @@ class Observed:
     truth_cam: np.ndarray
 
 
-def matched_detections(frame: SimFrame) -> list[Observed]:
-    """The classical detector's detections within half a radius (at least 1.5 px) of a wholly visible
-    ball inside the image, and of its size (within a factor 1.6): ranging scored given a correct detection."""
-    dets = detect_nodes(frame.color)
+def matched_detections(frame: SimFrame, detect: Callable[[np.ndarray], list] = detect_nodes) -> list[Observed]:
+    """The detector's (default: the classical one's) detections within half a radius (at least 1.5 px) of
+    a wholly visible ball inside the image, and of its size (within a factor 1.6): ranging scored given a
+    correct detection."""
+    dets = detect(frame.color)
     out, used = [], set()
     for d in sorted(dets, key=lambda d: -d.score):
         best, bd = None, np.inf
@@ -227,7 +228,8 @@ def _realsense_method(params: RangingParams) -> Callable:
 
 
 def default_methods(base: RangingParams | None = None) -> list[Method]:
-    base = RangingParams() if base is None else base
+    default = RangingParams() if base is None else base
+    base = replace(default, denoise_mode="per_node")  # the paper's chain, and its ablations
     nooff = replace(base, estimate_offset=False)
     dn = base.denoise
     return [
@@ -236,7 +238,8 @@ def default_methods(base: RangingParams | None = None) -> list[Method]:
         Method("librealsense chain + centre", _realsense_method(nooff)),
         Method("full-frame chain + centre", _ranger_method(replace(nooff, denoise_mode="full_frame"))),
         Method("per-node + centre", _ranger_method(replace(nooff, denoise_mode="per_node"))),
-        Method("per-node + centre + offset (default)", _ranger_method(base)),
+        Method("per-node + centre + offset", _ranger_method(base)),
+        Method(f"{default.denoise_mode} + centre + offset (default)", _ranger_method(default)),
         Method("  ablation: no spatial", _ranger_method(replace(base, denoise=replace(dn, spatial=False)))),
         Method("  ablation: no fill", _ranger_method(replace(base, denoise=replace(dn, fill=False)))),
         Method("  ablation: no temporal", _ranger_method(replace(base, denoise=replace(dn, temporal=False)))),
