@@ -3,15 +3,17 @@
 #   make venv    create/update .venv from requirements.txt + constraints.txt
 #   make build   colcon build of minebl_msgs + minebl_ros into install/
 #   make lint    ruff check + ruff format --check
-#   make test    build, lint, then pytest -q test   (ROS_DOMAIN_ID=42 unless given)
-#   make demo    python -m minebl_ros.cli demo --duration 20   (ROS_DOMAIN_ID=43)
-#   make bench   python -m minebl_ros.cli bench                (ROS_DOMAIN_ID=44)
+#   make test    build, lint, then pytest -q test   (ROS domain ids leased per run unless given)
+#   make demo    python -m minebl_ros.cli demo --duration 20   (ROS_DOMAIN_ID leased)
+#   make bench   python -m minebl_ros.cli bench                (ROS_DOMAIN_ID leased)
 #   make train   retrain models/ballnet.onnx (+ the ablation pair) from simulated frames (CPU, about 52 min from a fresh clone)
 #   make clean   remove build/ install/ log/
 #
 # Every ROS-touching recipe runs under scripts/env.sh (venv, LD_LIBRARY_PATH and
 # the wheels' bootstrap guard so python starts once, AMENT_PREFIX_PATH, and
-# install/setup.bash).  `make test ROS_DOMAIN_ID=7` overrides the domain.
+# install/setup.bash).  Domain ids are leased (minebl_ros.ros.domains: an flock per id in
+# the shared temp dir, and no DDS port of the id bound), so runs sharing a machine never
+# cross; `make test ROS_DOMAIN_ID=7` pins the id instead (and fails if another run holds it).
 
 SHELL := /bin/bash
 .SHELLFLAGS := -eo pipefail -c
@@ -27,11 +29,9 @@ VENV_STAMP := $(VENV)/.stamp
 BUILD_STAMP := install/.minebl_build_stamp
 ENV := source scripts/env.sh &&
 
-# Domain ids: fixed per target, or whatever is given on the make command line.
-domain = $(if $(filter command line,$(origin ROS_DOMAIN_ID)),$(ROS_DOMAIN_ID),$(1))
-TEST_ROS_DOMAIN_ID := $(call domain,42)
-DEMO_ROS_DOMAIN_ID := $(call domain,43)
-BENCH_ROS_DOMAIN_ID := $(call domain,44)
+# Domain ids: leased per run ("auto"), or whatever is given on the make command line.
+DOMAIN_ID := $(if $(filter command line,$(origin ROS_DOMAIN_ID)),$(ROS_DOMAIN_ID),auto)
+LEASE := python -m minebl_ros.ros.domains --id $(DOMAIN_ID) --
 
 PYTEST_ARGS ?=
 DEMO_ARGS ?= --duration 20
@@ -85,13 +85,13 @@ lint: $(VENV_STAMP)
 	$(VENV)/bin/ruff format --check .
 
 test: build lint
-	$(ENV) MINEBL_REQUIRE_ROS=1 ROS_DOMAIN_ID=$(TEST_ROS_DOMAIN_ID) python -m pytest -q test $(PYTEST_ARGS)
+	$(ENV) MINEBL_REQUIRE_ROS=1 MINEBL_TEST_DOMAIN_ID=$(DOMAIN_ID) python -m pytest -q test $(PYTEST_ARGS)
 
 demo: build
-	$(ENV) ROS_DOMAIN_ID=$(DEMO_ROS_DOMAIN_ID) python -m minebl_ros.cli demo $(DEMO_ARGS)
+	$(ENV) $(LEASE) python -m minebl_ros.cli demo $(DEMO_ARGS)
 
 bench: build
-	$(ENV) ROS_DOMAIN_ID=$(BENCH_ROS_DOMAIN_ID) python -m minebl_ros.cli bench $(BENCH_ARGS)
+	$(ENV) $(LEASE) python -m minebl_ros.cli bench $(BENCH_ARGS)
 
 # Training extras (torch CPU wheel from the machine's disk, onnx) go into .venv only here; see
 # requirements-train.txt and models/MODEL_CARD.md. Frames are rendered on all cores into

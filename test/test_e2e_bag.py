@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -13,15 +12,14 @@ from minebl_ros.pipeline import ros_env
 from minebl_ros.ros.live import run_live
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"
-DOMAIN = (int(os.environ.get("ROS_DOMAIN_ID", "42")) + 110) % 200
 
 
 @pytest.mark.parametrize("name", ["corridor", "tunnel"])
-def test_bundled_bag_replays_through_the_live_nodes(name: str, tmp_path) -> None:
+def test_bundled_bag_replays_through_the_live_nodes(name: str, tmp_path, domain_id: int) -> None:
     args = build_parser().parse_args(["demo", "--bag", str(BAGS / name), "--log-dir", str(tmp_path)])
     pipe, duration, player = _bag_pipeline(args)
-    pipe.env = ros_env(DOMAIN)
-    run = run_live(pipe, duration, domain_id=DOMAIN, player_factory=player)
+    pipe.env = ros_env(domain_id)
+    run = run_live(pipe, duration, domain_id=domain_id, player_factory=player)
     logs = {p.name: p.read_text()[-1500:] for p in tmp_path.glob("*.log")}
     # Every frame of the bag is played; the pose pipeline keeps up at the bag's rate.
     assert run.frames == 12, logs

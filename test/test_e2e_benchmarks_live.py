@@ -7,7 +7,8 @@ import math
 from minebl_ros.benchmarks import live
 
 
-def test_shm_profile_carries_every_best_effort_frame() -> None:
+def test_shm_profile_carries_every_best_effort_frame(domain_id: int, monkeypatch) -> None:
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))  # the child processes' and this process's
     r = live.transport_case("shm_profile", "best_effort", 2.0)
     assert r["sent"] == 60
     # The point of the shipped profile: whole frames through shared memory, none lost to UDP fragments.
@@ -15,7 +16,8 @@ def test_shm_profile_carries_every_best_effort_frame() -> None:
     assert 0.0 < r["p50_ms"] <= r["p99_ms"] < 1000.0
 
 
-def test_soak_measures_latency_rate_cpu_and_memory(tmp_path) -> None:
+def test_soak_measures_latency_rate_cpu_and_memory(tmp_path, domain_id: int, monkeypatch) -> None:
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain_id))
     r = live.soak(4.0, warmup_s=2.0, frames=20, log_dir=tmp_path)
     logs = {p.name: p.read_text()[-1500:] for p in tmp_path.glob("*.log")}
     assert r["frames_sent"] >= 90, r

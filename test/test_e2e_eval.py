@@ -7,12 +7,12 @@ bag beyond the bounds below fails the build.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import lease_domain
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from minebl_ros.bag.reader import open_reader, read_bag
@@ -20,7 +20,6 @@ from minebl_ros.pipeline import ros_env
 
 ROOT = Path(__file__).resolve().parents[1]
 BAGS = ROOT / "bags"
-DOMAIN = (int(os.environ.get("ROS_DOMAIN_ID", "42")) + 120) % 200
 BUNDLED = sorted(p.name for p in BAGS.iterdir() if (p / "metadata.yaml").exists())
 """Every bundled bag is gated (corridor and tunnel today)."""
 MAX_MEDIAN = 0.10
@@ -40,14 +39,16 @@ MIN_AVAILABILITY = {"live": 0.9, "offline": 0.9}
 
 
 def minebl(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "minebl_ros.cli", *args],
-        env=ros_env(DOMAIN),
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    """`minebl ARGS` in a leased domain of its own (held until it has exited)."""
+    with lease_domain() as domain:
+        return subprocess.run(
+            [sys.executable, "-m", "minebl_ros.cli", *args],
+            env=ros_env(domain.id),
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
 
 
 _RUNS: dict[tuple[str, str], dict] = {}

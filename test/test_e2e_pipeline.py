@@ -2,22 +2,18 @@
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
 from minebl_ros.pipeline import Pipeline, ros_env
 from minebl_ros.ros.live import run_live
 
-# A domain of its own, so in-process node tests running alongside are not heard.
-DOMAIN = (int(os.environ.get("ROS_DOMAIN_ID", "42")) + 100) % 200
 NEEDED = 50
 
 
-def test_pipeline_localizes_on_default_scenario(tmp_path) -> None:
-    pipe = Pipeline(env=ros_env(DOMAIN), log_dir=tmp_path)
+def test_pipeline_localizes_on_default_scenario(tmp_path, domain_id: int) -> None:
+    pipe = Pipeline(env=ros_env(domain_id), log_dir=tmp_path)
     # Bounded: generous for a loaded 2-core machine; stops as soon as enough poses are paired.
-    run = run_live(pipe, 120.0, domain_id=DOMAIN, stop_when=lambda c: len(c.errors()[0]) >= NEEDED)
+    run = run_live(pipe, 120.0, domain_id=domain_id, stop_when=lambda c: len(c.errors()[0]) >= NEEDED)
     logs = {p.name: p.read_text()[-2000:] for p in tmp_path.glob("*.log")}
     assert len(run.errors) >= NEEDED, f"only {len(run.errors)} poses paired with ground truth; logs: {logs}"
     assert np.median(run.errors) < 0.30, f"median error {np.median(run.errors):.3f} m"

@@ -80,10 +80,6 @@ def test_restart_delay_grows_for_quick_failures_and_resets_after_stable_run() ->
     assert sup.events[-1].code == 1 and sup.events[-1].attempt == 5
 
 
-# A domain of its own (the e2e tests' rule), so in-process node tests are not heard.
-DOMAIN = (int(os.environ.get("ROS_DOMAIN_ID", "42")) + 100) % 200
-
-
 def _need_ros() -> None:
     from conftest import REQUIRE_ROS
 
@@ -91,7 +87,7 @@ def _need_ros() -> None:
         pytest.importorskip("rclpy")
 
 
-def test_pipeline_publishes_poses_within_2s_of_each_node_being_killed(tmp_path) -> None:
+def test_pipeline_publishes_poses_within_2s_of_each_node_being_killed(tmp_path, domain_id: int) -> None:
     _need_ros()
     import rclpy
     from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -106,7 +102,7 @@ def test_pipeline_publishes_poses_within_2s_of_each_node_being_killed(tmp_path) 
     pipe = Pipeline(
         param_files=files,
         overrides=overrides,
-        env=ros_env(DOMAIN),
+        env=ros_env(domain_id),
         log_dir=tmp_path,
         warm_spares=True,
         spare_delay_s=1.0,
@@ -114,7 +110,7 @@ def test_pipeline_publishes_poses_within_2s_of_each_node_being_killed(tmp_path) 
     lines: list[str] = []
     sup = Supervisor(pipe, RestartPolicy(initial_s=0.0, max_s=1.0), log=lines.append)
     ctx = Context()
-    rclpy.init(args=[], context=ctx, domain_id=DOMAIN)
+    rclpy.init(args=[], context=ctx, domain_id=domain_id)
     executor = SingleThreadedExecutor(context=ctx)
     probe = Node("supervisor_probe", context=ctx)
     executor.add_node(probe)
@@ -188,9 +184,9 @@ def _shm_segments(pid: int) -> list[Path]:
     return out
 
 
-def test_minebl_run_stops_its_nodes_on_sigterm(tmp_path) -> None:
+def test_minebl_run_stops_its_nodes_on_sigterm(tmp_path, domain_id: int) -> None:
     _need_ros()
-    env = ros_env(DOMAIN)
+    env = ros_env(domain_id)
     cmd = [sys.executable, "-m", "minebl_ros.cli", "run", "--no-camera", "--no-spares", "--log-dir", str(tmp_path)]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -210,9 +206,9 @@ def test_minebl_run_stops_its_nodes_on_sigterm(tmp_path) -> None:
             os.kill(pid, 0)
 
 
-def test_nodes_die_with_a_killed_minebl_run(tmp_path) -> None:
+def test_nodes_die_with_a_killed_minebl_run(tmp_path, domain_id: int) -> None:
     _need_ros()
-    env = ros_env(DOMAIN)
+    env = ros_env(domain_id)
     cmd = [sys.executable, "-m", "minebl_ros.cli", "run", "--no-camera", "--no-spares", "--log-dir", str(tmp_path)]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
