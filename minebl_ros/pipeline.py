@@ -10,10 +10,16 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from minebl_ros.resources import params_dir
 
+if TYPE_CHECKING:
+    from minebl_ros.core.transforms import Transform
+
 NODES = ("camera_node", "detector_node", "ranging_node", "pose_solver_node")
+ABORT_GRACE_S = 5.0
+"""After SIGABRT at the shutdown deadline, how long a hung node has to dump its stacks and die."""
 
 
 def default_param_files() -> list[Path]:
@@ -21,12 +27,34 @@ def default_param_files() -> list[Path]:
     return [d / "anchors.yaml", d / "minebl.yaml"]
 
 
+PRIOR_OFFSET_SIGMAS = (1.0, -1.0, 1.0)
+"""How far the start-up prior scenario_setup gives is off the robot's true start: x, y and yaw in
+units of the identifier's documented initial_position_sigma / initial_rotation_sigma (1 m, 0.35 rad),
+so every simulated run starts from a prior as wrong as the sigmas say a real one can be, not from the
+truth (chi-square 3 of the prior's 6 dof)."""
+
+
+def offset_prior(base_in_map: Transform, offset_sigmas: tuple[float, float, float] = PRIOR_OFFSET_SIGMAS) -> Transform:
+    """A start-up prior (base_link in map) for a robot truly at ``base_in_map``: moved by
+    ``offset_sigmas`` (map x, map y, yaw about map z) times the documented prior sigmas, deterministically."""
+    import numpy as np
+
+    from minebl_ros.core.association import IdentifierConfig
+    from minebl_ros.core.transforms import Transform, yaw_to_rotation
+
+    cfg = IdentifierConfig()
+    sx, sy, syaw = offset_sigmas
+    p, r = cfg.initial_position_sigma, cfg.initial_rotation_sigma
+    t = np.asarray(base_in_map.translation, dtype=float) + [sx * p, sy * p, 0.0]
+    return Transform(yaw_to_rotation(syaw * r) @ base_in_map.rotation, t)
+
+
 def scenario_setup(scenario: str) -> tuple[list[Path], dict[str, dict[str, str]]]:
     """Parameter files and overrides to run the pipeline on a simulator scenario.
 
     The anchor map is the one the scene was laid out for (the scenario's ``anchor_map``), and the
-    ranging node's initial_pose is the robot's dock (where the scenario starts it), as an operator
-    would set it on a real robot.
+    ranging node's initial_pose is the robot's dock (where the scenario starts it) off by the prior's
+    documented sigmas (``offset_prior``), as an operator would set it, roughly, on a real robot.
     """
     import yaml
 
@@ -36,7 +64,7 @@ def scenario_setup(scenario: str) -> tuple[list[Path], dict[str, dict[str, str]]
 
     sc = Scenario.from_dict(yaml.safe_load(scenario_path(scenario).read_text()) or {})
     x, y, yaw = sc.robot.pose_at(0.0)
-    dock = Transform(yaw_to_rotation(yaw), [x, y, 0.0]).to_xyzquat()
+    dock = offset_prior(Transform(yaw_to_rotation(yaw), [x, y, 0.0])).to_xyzquat()
     files = [params_dir() / sc.anchor_map, params_dir() / "minebl.yaml"]
     overrides = {
         "camera_node": {"scenario": scenario},
@@ -91,6 +119,8 @@ class Pipeline:
     _ready_fds: dict[int, int] = field(default_factory=dict)
     _ready_pids: set[int] = field(default_factory=set)
     _logs: list = field(default_factory=list)
+    hung: list[str] = field(default_factory=list)
+    """Processes the last stop() had to abort (their logs hold the stack dump)."""
 
     def start(self) -> None:
         for f in self.param_files:
@@ -111,7 +141,8 @@ class Pipeline:
         cmd = node_command(node, self.param_files, self.overrides.get(node))
         # Nodes die with us (ros.runtime.die_with_supervisor). Linux ties the parent-death signal to the
         # thread that forks: start and restart nodes from a thread that lives as long as the pipeline.
-        env = {**self.env, "MINEBL_SUPERVISOR_PID": str(os.getpid())}
+        # Faulthandler on: a node aborted at the shutdown deadline (stop()) logs where it hung.
+        env = {"PYTHONFAULTHANDLER": "1", **self.env, "MINEBL_SUPERVISOR_PID": str(os.getpid())}
         if not warm:
             return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
         r, w = os.pipe()
@@ -201,26 +232,37 @@ class Pipeline:
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
 
     def stop(self, timeout: float = 15.0) -> dict[str, int]:
-        """SIGINT every node, wait, then SIGKILL stragglers; returns exit codes (of the nodes, not spares)."""
+        """SIGINT every node and wait until one deadline, ``timeout`` from now; returns the exit codes
+        (of the nodes, not spares).
+
+        A process still running at the deadline gets SIGABRT, on which Python's faulthandler (on in
+        every node: PYTHONFAULTHANDLER) writes each thread's stack to its log, then SIGKILL if it has
+        not died ``ABORT_GRACE_S`` later. Its exit code is then -6 (or -9) and its name is in ``hung``.
+        """
         for spare in self.spares.values():
             if spare.poll() is None:
                 spare.stdin.close()  # end of input: a waiting spare exits 0
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        waiting = {**self.procs, **{f"{n} (spare)": p for n, p in self.spares.items()}}
         codes = {}
-        for n, p in self.procs.items():
+        self.hung = []
+        for n, p in waiting.items():
             try:
-                codes[n] = p.wait(timeout=timeout)
+                codes[n] = p.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                p.kill()
-                codes[n] = p.wait()
-        for spare in self.spares.values():
+                self.hung.append(n)
+        for n in self.hung:
+            waiting[n].send_signal(signal.SIGABRT)
+        for n in self.hung:
             try:
-                spare.wait(timeout=timeout)
+                codes[n] = waiting[n].wait(timeout=ABORT_GRACE_S)
             except subprocess.TimeoutExpired:
-                spare.kill()
-                spare.wait()
+                waiting[n].kill()
+                codes[n] = waiting[n].wait()
+        codes = {n: codes[n] for n in self.procs}
         self.spares.clear()
         self._spare_due.clear()
         for fd in self._ready_fds.values():

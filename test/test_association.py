@@ -95,17 +95,15 @@ def _truth(measurements, frame, anchors: AnchorMap, intr: CameraIntrinsics, radi
 
 @cache
 def rendered_run(scenario: str, frames: tuple[int, ...]) -> Run:
-    """Detected and ranged balls of a scenario's frames, with truth (skips when the scenario is missing)."""
+    """Detected and ranged balls of a scenario's frames, with truth.
+
+    Every scenario used here is bundled: one that cannot be set up is a failure, never a skip."""
     from minebl_ros.bag.simbag import sim_setup
     from minebl_ros.core.detection.classical import ClassicalParams, detect_nodes
     from minebl_ros.core.offline import depth_mm_to_m
     from minebl_ros.core.ranging import RangingParams, measure_nodes
-    from minebl_ros.resources import ResourceError
 
-    try:
-        setup = sim_setup(scenario, (max(frames) + 1) / 30.0)
-    except (ResourceError, FileNotFoundError, ValueError) as exc:
-        pytest.skip(f"scenario {scenario!r} unavailable: {exc}")
+    setup = sim_setup(scenario, (max(frames) + 1) / 30.0)
     sim, amap = setup.simulator, setup.anchors
     ranging = RangingParams(ball_radius=amap.radius)
     shots = []

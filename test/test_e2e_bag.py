@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from simdata import gate
 
 from minebl_ros.cli import _bag_pipeline, build_parser
 from minebl_ros.pipeline import ros_env
@@ -24,5 +25,7 @@ def test_bundled_bag_replays_through_the_live_nodes(name: str, tmp_path, domain_
     # Every frame of the bag is played; the pose pipeline keeps up at the bag's rate.
     assert run.frames == 12, logs
     assert len(run.errors) >= 10, logs
-    assert np.median(run.errors) < 0.10
+    # The bag's scenario in process over all 600 frames (make bench, pose_covariance_calibration).
+    limit = gate("pose_covariance_calibration", name, "median_error_m")
+    assert np.median(run.errors) < limit, (np.median(run.errors), limit)
     assert all(c == 0 for c in run.exit_codes.values()), (run.exit_codes, logs)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from simdata import gate
 
 from minebl_ros.pipeline import Pipeline, ros_env
 from minebl_ros.ros.live import run_live
@@ -16,7 +17,10 @@ def test_pipeline_localizes_on_default_scenario(tmp_path, domain_id: int) -> Non
     run = run_live(pipe, 120.0, domain_id=domain_id, stop_when=lambda c: len(c.errors()[0]) >= NEEDED)
     logs = {p.name: p.read_text()[-2000:] for p in tmp_path.glob("*.log")}
     assert len(run.errors) >= NEEDED, f"only {len(run.errors)} poses paired with ground truth; logs: {logs}"
-    assert np.median(run.errors) < 0.30, f"median error {np.median(run.errors):.3f} m"
+    # The default scenario live over DDS, as make bench's live_pipeline_dds measured it (README).
+    limit = gate("live_pipeline_dds", "median_error_m")
+    print(f"median error {np.median(run.errors) * 1e3:.2f} mm (gate {limit * 1e3:.1f} mm)")
+    assert np.median(run.errors) < limit, f"median error {np.median(run.errors) * 1e3:.2f} mm > {limit * 1e3:.1f}"
     assert np.median(run.yaw_errors) < np.radians(5.0)
     # The covariance is not overconfident: normalised squared position errors average below 3 per axis.
     assert np.mean(run.nees) / 3.0 < 3.0

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from simdata import bundled_anchors, default_simulator, scenario_simulator
+from simdata import bundled_anchors, default_simulator, gate, scenario_simulator
 
 from minebl_ros.core.offline import run_offline
+from minebl_ros.pipeline import offset_prior
 
 
 def test_offline_pipeline_tracks_the_default_run() -> None:
@@ -21,7 +22,9 @@ def test_offline_pipeline_tracks_the_default_run() -> None:
     methods = [r.identification.method for r in results]
     assert methods[0] == "global" and methods[first:].count("tracked") >= 0.9 * len(methods[first:])
     err = np.array([np.linalg.norm(r.pose.base_in_map.translation - r.frame.base_in_map.translation) for r in posed])
-    assert np.median(err) < 0.05 and np.percentile(err, 95) < 0.15
+    # make bench's default-scenario median (every frame at 30 Hz; README), here every 12th frame.
+    assert np.median(err) < gate("pose_covariance_calibration", "default", "median_error_m"), np.median(err)
+    assert np.percentile(err, 95) < 0.15
     nees = [
         (d := r.pose.base_in_map.translation - r.frame.base_in_map.translation)
         @ np.linalg.solve(r.pose.covariance[:3, :3], d)
@@ -59,7 +62,7 @@ def test_pose_covariance_is_calibrated_at_camera_rate(scene: str) -> None:
 
 
 def test_clutter_half_hidden_anchor_is_still_identified() -> None:
-    """Clutter, 2.7-3.7 s, started there with a 1 m / 0.35 rad start-up prior: a worker hides about
+    """Clutter, 2.7-3.7 s, started there from a prior off by its 1 m / 0.35 rad sigmas: a worker hides about
     a third of an anchor 9.7 m away, whose centroid then sits 0.8-1 px off its centre. Every frame
     with four or more anchors measured is labelled correctly (frames 88, 92, 93 and 101 were
     refused before the occluder model), and no pose is wrong: the second frame, with three anchors
@@ -68,7 +71,7 @@ def test_clutter_half_hidden_anchor_is_still_identified() -> None:
     from minebl_ros.bench import _labels_verdict
 
     sim, amap = scenario_simulator("clutter")
-    results = run_offline(sim, amap, sim.base_pose(80 / sim.scenario.rate_hz), frames=range(80, 112))
+    results = run_offline(sim, amap, offset_prior(sim.base_pose(80 / sim.scenario.rate_hz)), frames=range(80, 112))
     err = [np.linalg.norm(r.pose.base_in_map.translation - r.frame.base_in_map.translation) for r in results if r.pose]
     assert len(err) >= 15 and max(err) < 0.1, err
     verdicts = {r.frame.index: _labels_verdict(r, amap) for r in results}
@@ -84,7 +87,7 @@ def test_global_identification_without_a_prior_never_mislabels_clutter() -> None
     from minebl_ros.core.association import ViewModel, identify_global
 
     sim, amap = scenario_simulator("clutter")
-    results = run_offline(sim, amap, sim.base_pose(0.0), frames=range(0, 40))
+    results = run_offline(sim, amap, offset_prior(sim.base_pose(0.0)), frames=range(0, 40))
     view = ViewModel(sim.intrinsics)
     for r in results[28:]:
         labels = identify_global(r.measurements, amap, view=view).labels
@@ -93,3 +96,17 @@ def test_global_identification_without_a_prior_never_mislabels_clutter() -> None
             if label is not None:
                 d = np.linalg.norm(pts - m.position, axis=1)
                 assert amap.ids[int(np.argmin(d))] == label and d.min() < 0.4, (r.frame.index, label)
+
+
+def test_rigid_pose_against_solvepnp_on_the_tunnel() -> None:
+    """Our pose and solvePnPRansac on the same identified anchors (make bench: ratio 0.94 over 189
+    frames; here 30): the ratio of medians within twice the stated one, and our median within the gate."""
+    from minebl_ros.bench import _pnp_errors
+
+    sim, amap = scenario_simulator("tunnel")
+    results = run_offline(sim, amap, offset_prior(sim.base_pose(0.0)), frames=range(0, 600, 20))
+    pnp, ours = _pnp_errors(results, sim, amap)
+    assert len(ours) >= 25, len(ours)
+    ratio = np.median(ours) / np.median(pnp)
+    assert ratio < gate("pose_vs_solvepnp_tunnel", "error_ratio_ours_vs_pnp", factor=2.0), (ratio, np.median(ours))
+    assert np.median(ours) < gate("pose_vs_solvepnp_tunnel", "ours_median_m"), np.median(ours)

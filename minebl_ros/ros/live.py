@@ -111,8 +111,11 @@ def stop_run(pipe: Pipeline, executor: SingleThreadedExecutor, ctx: Context, *no
     return codes
 
 
-def wait_nodes_answer(node: Node, names: list[str], spin: Callable[[], None], retry_s: float = 0.5) -> None:
-    """Until every node has answered a get_parameters request from this process.
+def wait_nodes_answer(
+    node: Node, names: list[str], spin: Callable[[], None], retry_s: float = 0.5, timeout: float = 120.0
+) -> None:
+    """Until every node has answered a get_parameters request from this process (LiveRunError naming
+    the silent ones after ``timeout``).
 
     A reply proves the node spins and has matched our request writer, which discovery announced
     after the player's camera writers on the same ordered channel: so its camera readers know the
@@ -123,8 +126,11 @@ def wait_nodes_answer(node: Node, names: list[str], spin: Callable[[], None], re
     pending = {}
     for name in names:
         pending[name] = [node.create_client(GetParameters, f"/{name}/get_parameters"), None, 0.0]
+    deadline = time.monotonic() + timeout
     try:
         while pending:
+            if time.monotonic() > deadline:
+                raise LiveRunError(f"no answer to a service call within {timeout:.0f} s from {sorted(pending)}")
             for name, entry in list(pending.items()):
                 client, future, sent = entry
                 if future is not None and future.done():
