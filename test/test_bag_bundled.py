@@ -67,3 +67,13 @@ def test_bundled_bag_schemas_read_with_mcap(name):
     topics = {c.topic for c in summary.channels.values()}
     assert {*T.CAMERA_TOPICS, *T.GROUND_TRUTH_TOPICS, T.ANCHORS} <= topics
     assert all(s.encoding == "ros2msg" and s.data for s in summary.schemas.values())
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_bundled_bag_is_what_the_simulator_renders_today(name):
+    """A bag the current simulator, scenario and anchor map would not render byte for byte is stale:
+    the eval gates would score old frames. If the simulator changed deliberately, run bags/regenerate.sh."""
+    from minebl_ros.bag.simbag import verify_sim_bag
+
+    diff = verify_sim_bag(_bag(name))
+    assert diff is None, f"bags/{name} is stale against the simulator: {diff}; run bags/regenerate.sh {name}"
