@@ -129,11 +129,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
             f"node logs in {args.log_dir})"
         ) from exc
     print(f"localization error vs ground truth: {summary.format()}")
-    latency = "n/a for a bag" if args.bag else f"{1000 * np.median(run.latencies):.0f} ms"
+    if run.pipeline_latencies.size:
+        latency = f"image publication to pose median {1000 * np.median(run.pipeline_latencies):.1f} ms"
+        if not args.bag:  # a bag's stamps are its recording's
+            latency += f" (before it, the simulator's frame cost {1000 * np.median(run.camera_latencies):.0f} ms)"
+    else:
+        latency = "latency n/a (no colour image seen)"
     print(
         f"availability: {summary.count} poses for {run.frames} frames "
-        f"({summary.count / max(run.frames, 1):.0%}); "
-        f"latency camera-to-pose median {latency}; "
+        f"({summary.count / max(run.frames, 1):.0%}); {latency}; "
         f"mean position NEES {np.mean(run.nees) / 3:.2f}; node exit codes {run.exit_codes}"
     )
     return 0

@@ -31,3 +31,11 @@ def test_soak_measures_latency_rate_cpu_and_memory(tmp_path, domain_id: int, mon
     assert all(c == 0 for c in r["exit_codes"].values()), (r["exit_codes"], logs)
     md = "\n".join(live.markdown({"transport_848x480_30hz": {}, "soak_e2e_30hz": r}))
     assert "ranging_node" in md and "latency" in md
+
+
+def test_hop_ratios_divide_the_publication_latency_by_the_bare_hop_of_the_same_run() -> None:
+    hop = {"p50_ms": 4.0, "p99_ms": 5.0}
+    soak = {"publication_latency_p50_ms": 14.0, "publication_latency_p99_ms": 40.0}
+    r = live.hop_ratios(hop, soak)
+    assert r["publication_latency_p50_over_bare_hop"] == {"target": 3.5, "measured": 3.5}
+    assert r["publication_latency_p99_over_bare_hop"] == {"target": 6.0, "measured": 8.0}

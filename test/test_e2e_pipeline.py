@@ -22,6 +22,9 @@ def test_pipeline_localizes_on_default_scenario(tmp_path, domain_id: int) -> Non
     print(f"median error {np.median(run.errors) * 1e3:.2f} mm (gate {limit * 1e3:.1f} mm)")
     assert np.median(run.errors) < limit, f"median error {np.median(run.errors) * 1e3:.2f} mm > {limit * 1e3:.1f}"
     assert np.median(run.yaw_errors) < np.radians(5.0)
+    # Latency split at the image's publication (make demo prints both): each part positive, per pose.
+    assert run.pipeline_latencies.size >= NEEDED // 2, run.pipeline_latencies.size
+    assert np.all(run.pipeline_latencies > 0) and np.all(run.camera_latencies > 0)
     # The covariance is not overconfident: normalised squared position errors average below 3 per axis.
     assert np.mean(run.nees) / 3.0 < 3.0
     # Clean SIGINT shutdown: every node exits 0 (no traceback path).

@@ -31,6 +31,10 @@ import numpy as np
 WIDTH, HEIGHT, RATE_HZ = 848, 480, 30.0
 TARGETS = {"latency_p50_ms": 15.0, "latency_p99_ms": 40.0, "dropped_fraction": 0.01, "memory_growth_pct": 5.0}
 """Issue 8's done-when figures for the soak."""
+HOP_RATIO_TARGETS = {"p50": 3.5, "p99": 6.0}
+"""Issue 24's: end-to-end latency (image stamp to the pose's publication) over the bare 848x480 image
+hop (shm profile, best effort: what the camera topics use) measured in the same run."""
+BARE_HOP = "shm_profile best_effort"
 
 PROFILES = ("fastdds_defaults", "shm_profile")
 PROC = "processing median (ms)"
@@ -523,9 +527,21 @@ def run(transport_s: float = 10.0, soak_s: float = 600.0) -> dict:
         "dropped_fraction": {"target": TARGETS["dropped_fraction"], "measured": s["dropped_fraction"]},
         "memory_growth_pct": {"target": TARGETS["memory_growth_pct"], "measured": growth},
     }
+    results["targets"].update(hop_ratios(results["transport_848x480_30hz"][BARE_HOP], s))
     for v in results["targets"].values():
         v["met"] = bool(v["measured"] <= v["target"])
     return results
+
+
+def hop_ratios(hop: dict[str, float], soak_result: dict) -> dict[str, dict[str, float]]:
+    """End-to-end latency to the pose's publication over the bare image hop, p50 and p99 each."""
+    return {
+        f"publication_latency_{q}_over_bare_hop": {
+            "target": HOP_RATIO_TARGETS[q],
+            "measured": soak_result[f"publication_latency_{q}_ms"] / hop[f"{q}_ms"],
+        }
+        for q in ("p50", "p99")
+    }
 
 
 def markdown(results: dict) -> list[str]:
@@ -551,7 +567,8 @@ def markdown(results: dict) -> list[str]:
         "publication (`publication_latency_*`, the pose writer's DDS source timestamp) and to its arrival",
         "in a subscriber (`latency_*`). The robot stands at its dock in these frames (looped without a jump);",
         f"load average {s['load_average_1min'][0]:.1f} at the start, {s['load_average_1min'][1]:.1f} at the end",
-        f"on {os.cpu_count()} cores shared with other work.",
+        f"on {os.cpu_count()} cores shared with other work. The bare hop the ratios divide by is the",
+        f"`{BARE_HOP}` case above, measured in the same run.",
         "",
         "| figure | target | measured | met |",
         "|---|---|---|---|",

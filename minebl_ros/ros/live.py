@@ -33,6 +33,10 @@ class LiveRun:
     latencies: np.ndarray
     exit_codes: dict[str, int]
     duration: float
+    pipeline_latencies: np.ndarray
+    """From the colour image's publication to the pose's arrival (s): the pipeline's own latency."""
+    camera_latencies: np.ndarray
+    """From the colour image's stamp to its publication (s): what producing the frame cost (rendering)."""
 
 
 QUIET_S = 0.5
@@ -78,6 +82,7 @@ def run_live(
     finally:
         codes = stop_run(pipe, executor, ctx, collector, player)
     err, yaw, nees = collector.errors()
+    pipeline, camera = collector.pipeline_latencies()
     if player is not None and not player.done.is_set():
         raise LiveRunError(f"the bag was not played out within {duration:.0f} s")
     return LiveRun(
@@ -89,6 +94,8 @@ def run_live(
         latencies=np.array(collector.latencies),
         exit_codes=codes,
         duration=time.monotonic() - t0,
+        pipeline_latencies=pipeline,
+        camera_latencies=camera,
     )
 
 
