@@ -13,6 +13,7 @@ from minebl_ros.benchmarks import ranging as rb
 OURS = "per-node + centre + offset (default)"
 LIBREALSENSE = "librealsense chain + centre"
 BINS = ("2-5m", "5-8m", "8-10m")
+RANGE_GATE_FACTOR = 2.0
 
 
 @pytest.fixture(scope="module")
@@ -35,8 +36,10 @@ def test_camera_range_rmse_per_distance_within_the_stated_figures(rows, band: st
     ours = rows[OURS]
     assert ours[f"cam_n_{band}"] >= 30, ours
     key = f"cam_rmse_{band}"
-    limit = gate("ranging_denoise", "ranges", OURS, key)
-    assert ours[key] < limit, f"{band}: {ours[key] * 100:.2f} cm, stated {limit / 3 * 100:.2f} cm"
+    # Twice the stated figure: 3 cm added to every ranged centre gives 2.0 cm at 2-5 m (stated 0.88),
+    # which three times would let through; the 8-10 m bin of these frames reads 1.3 times the stated.
+    limit = gate("ranging_denoise", "ranges", OURS, key, factor=RANGE_GATE_FACTOR)
+    assert ours[key] < limit, f"{band}: {ours[key] * 100:.2f} cm, stated {limit / RANGE_GATE_FACTOR * 100:.2f} cm"
 
 
 def test_ranges_beat_librealsense_filters_on_the_same_frames(rows) -> None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -224,7 +225,7 @@ def _env(profile: str) -> dict[str, str]:
     from minebl_ros.resources import params_dir
 
     own = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
-    env = {k: v for k, v in os.environ.items() if k not in own}
+    env = {"PYTHONFAULTHANDLER": "1"} | {k: v for k, v in os.environ.items() if k not in own}
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["PYTHONUNBUFFERED"] = "1"
     if profile == "shm_profile":
@@ -243,12 +244,25 @@ def _json_line(proc: subprocess.Popen, what: str, timeout: float) -> dict:
     t.start()
     t.join(timeout)
     if not result or not result[0].strip():
-        proc.kill()
+        _abort(proc)
         raise LiveBenchError(f"{what}: no answer within {timeout:.0f} s (exit code {proc.poll()})")
     out = json.loads(result[0])
     if "error" in out:
         raise LiveBenchError(f"{what}: {out['error']}")
     return out
+
+
+def _abort(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
+    """Stop a hung child: SIGABRT first (with PYTHONFAULTHANDLER set its stacks go to stderr), SIGKILL
+    if it has not died ``grace_s`` later."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGABRT)
+    try:
+        proc.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 def _percentiles(ms: np.ndarray) -> dict[str, float]:
@@ -282,9 +296,8 @@ def transport_case(profile: str, reliability: str, seconds: float) -> dict[str, 
         sub.wait(timeout=10)
     finally:
         for p in (pub, sub):
-            if p is not None and p.poll() is None:
-                p.kill()
-                p.wait()
+            if p is not None:
+                _abort(p)
     ms = np.asarray(got["latencies_ms"], dtype=float)
     return {"sent": sent["sent"], "delivered_fraction": got["received"] / max(sent["sent"], 1), **_percentiles(ms)}
 
@@ -460,8 +473,7 @@ def soak(
         while time.monotonic() < drain:  # poses of the last frames still in flight
             executor.spin_once(timeout_sec=0.05)
     finally:
-        if feeder.poll() is None:
-            feeder.kill()
+        _abort(feeder)
         feeder.wait()
         codes = stop_run(pipe, executor, ctx, probe)
     lo, hi = window_ns
