@@ -94,6 +94,11 @@ class SolverConfig:
         )
 
 
+MARKER_PERIOD_S = 0.1
+"""/minebl/markers shows the latest pose and targets at this period, not per frame (0.6 of a frame's
+2.7 ms here went to building them, after the pose but before the next frame)."""
+
+
 class PoseSolverNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("pose_solver_node", **kwargs)
@@ -110,6 +115,15 @@ class PoseSolverNode(Node):
         self.create_subscription(RangeArray, "/minebl/ranges", self._on_ranges, qos.RELIABLE)
         # 4 Hz, so STALE shows within stale_after + 0.25 s of the last input.
         self.create_timer(0.25, self._publish_diagnostics)
+        # Markers of the latest solution at 10 Hz (RViz needs no more), built off the frame's path.
+        self._markers_due: tuple | None = None
+        self.create_timer(MARKER_PERIOD_S, self._publish_markers)
+
+    def _publish_markers(self) -> None:
+        if self._markers_due is not None:
+            base_in_map, targets, header = self._markers_due
+            self._markers_due = None
+            self._marker_pub.publish(pose_and_target_markers(base_in_map, targets, header))
 
     def _publish_diagnostics(self) -> None:
         self.health.values["anchor map"] = self._map_state
@@ -181,7 +195,7 @@ class PoseSolverNode(Node):
                 header,
             )
         )
-        self._marker_pub.publish(pose_and_target_markers(pose.base_in_map, targets, header))
+        self._markers_due = (pose.base_in_map, targets, header)
         self.health.processing(time.perf_counter() - t0)
         self.health.values["anchors visible"] = pose.num_anchors
         self.health.values["solver residual (m)"] = float(pose.residual)
