@@ -192,7 +192,9 @@ def test_bag_without_ground_truth_is_replayed_and_summarised(tmp_path: Path) -> 
     assert proc.returncode == 0, (proc.stdout, proc.stderr)
     s = json.loads((out / "summary.json").read_text())
     assert not s["ground_truth"] and "no error can be computed" in s["note"]
-    assert s["frames"] == 12 and s["poses"] >= 10 and s["position_sigma_m"]["count"] == s["poses"]
+    # live: up to 3 of 12 frames unposed on a loaded machine, as MIN_AVAILABILITY allows
+    assert s["frames"] == 12 and s["poses"] >= 12 * MIN_AVAILABILITY["live"]
+    assert s["position_sigma_m"]["count"] == s["poses"]
     assert "no error can be computed" in proc.stdout
     # A bound cannot be checked without ground truth: that fails rather than passes.
     proc = minebl("eval", str(bag), "--scenario", "corridor", "--offline", "--out", str(out), "--max-median", "1")
