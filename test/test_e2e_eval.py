@@ -33,15 +33,15 @@ MAX_P95 = 0.30
 # node has answered a service call (so no camera frame is lost to a reader still matching), but a
 # frame can still be late or dropped on a loaded machine, and while the core is being reworked the
 # nodes may lag the core by one identification change (a frame refused live, solved offline). So:
-# medians within 1 cm and p95 within 2 cm, the same error within 1 cm at every stamp both produced.
-# Live availability depends on the machine: on a loaded one (load 8 on 2 cores) ranges reach the pose
-# solver later than its max_input_age and a frame goes unposed, as it should, so live availability is
-# gated at 9 of 12 frames and agrees with offline within 3; offline (deterministic) needs 11 of 12.
+# medians within 1 cm and p95 within 2 cm, the same error within 1 cm at every stamp both produced,
+# and availability within 10 points (1 of the 12 frames). The live replay waits for the pipeline
+# before each frame, on the bag's clock, so load does not cost frames (before, load 8-20 on 2 cores
+# left 2 or 3 of 12 unposed): 11 of 12 live as offline.
 AGREE_MEDIAN_M = 0.01
 AGREE_P95_M = 0.02
 AGREE_STAMP_M = 0.01
-AGREE_AVAILABILITY = 0.25
-MIN_AVAILABILITY = {"live": 0.75, "offline": 0.9}
+AGREE_AVAILABILITY = 0.10
+MIN_AVAILABILITY = {"live": 0.9, "offline": 0.9}
 
 
 def minebl(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess:
@@ -192,7 +192,6 @@ def test_bag_without_ground_truth_is_replayed_and_summarised(tmp_path: Path) -> 
     assert proc.returncode == 0, (proc.stdout, proc.stderr)
     s = json.loads((out / "summary.json").read_text())
     assert not s["ground_truth"] and "no error can be computed" in s["note"]
-    # live: up to 3 of 12 frames unposed on a loaded machine, as MIN_AVAILABILITY allows
     assert s["frames"] == 12 and s["poses"] >= 12 * MIN_AVAILABILITY["live"]
     assert s["position_sigma_m"]["count"] == s["poses"]
     assert "no error can be computed" in proc.stdout

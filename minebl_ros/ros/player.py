@@ -4,6 +4,18 @@ Messages go out as the recorded CDR bytes (rclpy publishes serialized data), so 
 happens on the way; each topic's message class comes from its recorded type name and its QoS from
 what the bag recorded the publisher offering (our defaults where the bag has none). With
 ``clock=True`` the bag's time goes out on /clock for nodes running with use_sim_time.
+
+A topic whose type this install has no message class for (tf2_msgs has no wheel here; vendors'
+types such as realsense2_camera_msgs) is skipped and named in ``skipped``, never refusing the bag:
+rclpy needs generated type support to publish, which a recorded definition does not give.
+``remap`` publishes bag topics under other names (``--camera-ns``, ``--remap``). /minebl/anchors
+is played only when asked (``with_anchors`` or named in ``topics``): the running pose solver's map
+is the one in force, and a second latched map would contradict it.
+
+``wait_for="/minebl/ranges"`` (what ``minebl eval`` and ``demo --bag`` use) never lets the player
+run ahead of the pipeline: before the next colour frame it waits (up to ``wait_s``) for the
+ranging node's output stamped with the previous one, with /clock held still meanwhile, so on the
+bag's clock a replay at any rate, on any load, gives every frame the same treatment as at 1x.
 """
 
 from __future__ import annotations
@@ -25,6 +37,9 @@ from minebl_ros.ros import qos
 
 CAMERA_PREFIX = "/camera/"
 LATCHED_TOPICS = ("/minebl/anchors",)
+"""Latched topics played only when asked (--with-anchors or --topics): the pose solver owns the map."""
+STATIC_TOPICS = ("/tf_static",)
+"""Latched topics always played, whatever the window: a robot's mount is recorded once, at the start."""
 PIPELINE_INPUTS = (
     "/camera/camera/color/image_raw",
     "/camera/camera/aligned_depth_to_color/image_raw",
@@ -49,7 +64,7 @@ def message_class(msgtype: str) -> type:
 
 
 def topic_qos(topic: str) -> QoSProfile:
-    if topic in LATCHED_TOPICS:
+    if topic in LATCHED_TOPICS or topic in STATIC_TOPICS:
         return qos.LATCHED
     return qos.SENSOR if topic.startswith(CAMERA_PREFIX) else qos.RELIABLE
 
@@ -92,6 +107,10 @@ class BagPlayer(Node):
         start: float = 0.0,
         duration: float | None = None,
         progress: bool = False,
+        remap: dict[str, str] | None = None,
+        with_anchors: bool = False,
+        wait_for: str | None = None,
+        wait_s: float = 2.0,
         **kwargs: Any,
     ) -> None:
         if rate <= 0:
@@ -113,25 +132,39 @@ class BagPlayer(Node):
             raise PlayerError(f"cannot read bag '{self.bag}': {exc}") from exc
         wanted = set(topics) if topics else None
         skip = set(exclude)
+        if wanted is None and not with_anchors:
+            skip |= set(LATCHED_TOPICS)
+        self.remap = dict(remap or {})
         self._connections = [
             c for c in self._reader.connections if (wanted is None or c.topic in wanted) and c.topic not in skip
         ]
         if not self._connections:
             raise PlayerError(f"bag '{self.bag}' has none of the requested topics")
+        self.skipped: dict[str, str] = {}
+        """Bag topic -> message type, for the topics left out because this install lacks the type."""
+        classes = {}
         for c in self._connections:
             try:
                 check_connection(c)
             except MessageDefinitionError as exc:
                 raise PlayerError(str(exc)) from exc
+            try:
+                classes[c.topic] = message_class(c.msgtype)
+            except PlayerError:
+                self.skipped[c.topic] = c.msgtype
+        self._connections = [c for c in self._connections if c.topic not in self.skipped]
+        if not self._connections:
+            raise PlayerError(f"bag '{self.bag}': no topic to play ({self.skipped_note()})")
+        self._out = {c.topic: self.remap.get(c.topic, c.topic) for c in self._connections}
         from minebl_ros.bag.reader import BagError, bag_info
 
         try:
             recorded = {t.name: recorded_qos(t.qos) for t in bag_info(self.bag).topics.values()}
         except BagError:
             recorded = {}
-        self.qos = {c.topic: recorded.get(c.topic) or topic_qos(c.topic) for c in self._connections}
+        self.qos = {c.topic: recorded.get(c.topic) or topic_qos(self._out[c.topic]) for c in self._connections}
         self._pubs = {
-            c.topic: self.create_publisher(message_class(c.msgtype), c.topic, self.qos[c.topic])
+            c.topic: self.create_publisher(classes[c.topic], self._out[c.topic], self.qos[c.topic])
             for c in self._connections
         }
         self._clock_pub = None
@@ -156,17 +189,52 @@ class BagPlayer(Node):
         self.frame_times: dict[int, float] = {}
         """Header stamp (ns) of each colour image played -> monotonic time it was published."""
         self.bag_time_ns: int | None = None
+        self.waited_out = 0
+        """Frames whose output did not come within wait_s (wait_for only)."""
+        self._wait_s = wait_s
+        self._answered = threading.Condition()
+        self._answered_ns = -(2**62)
+        if wait_for is not None:
+            from minebl_msgs.msg import RangeArray
+
+            self.create_subscription(RangeArray, wait_for, self._on_answer, qos.RELIABLE, raw=True)
+        self._waiting = wait_for is not None
         self.done = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
+    def skipped_note(self) -> str:
+        """One line naming the topics left out for want of their message type ('' when none)."""
+        if not self.skipped:
+            return ""
+        names = ", ".join(f"{t} ({m})" for t, m in sorted(self.skipped.items()))
+        return f"not played, this install has no message type for: {names}"
+
     def subscribed(self) -> bool:
         """True once every camera topic being played has a subscriber (the pipeline is up)."""
-        cams = [p for t, p in self._pubs.items() if t in PIPELINE_INPUTS]
+        cams = [p for t, p in self._pubs.items() if self._out[t] in PIPELINE_INPUTS]
         return all(p.get_subscription_count() > 0 for p in cams)
 
     def start(self) -> None:
         self._thread.start()
+
+    def _on_answer(self, raw: bytes) -> None:
+        stamp = header_stamp_ns(bytes(raw))
+        if stamp is not None:
+            with self._answered:
+                self._answered_ns = max(self._answered_ns, stamp)
+                self._answered.notify_all()
+
+    def _wait_answer(self, stamp: int) -> float:
+        """Wait until the pipeline's output for the frame stamped ``stamp`` arrived; the seconds waited."""
+        t0 = time.monotonic()
+        with self._answered:
+            ok = self._answered.wait_for(
+                lambda: self._answered_ns >= stamp or self._stop.is_set() or not self.context.ok(), self._wait_s
+            )
+        if not ok:
+            self.waited_out += 1
+        return time.monotonic() - t0
 
     def _run(self) -> None:
         try:
@@ -201,17 +269,22 @@ class BagPlayer(Node):
         t_wall0 = time.monotonic()
         lo, hi = self._window
         bar = _Progress(self.total, self.progress)
+        last_frame = None
         try:
             for conn, t_ns, raw in self._reader.messages(connections=self._connections):
                 if self._stop.is_set() or not self.context.ok():
                     return
-                latched = conn.topic in LATCHED_TOPICS
+                latched = self._out[conn.topic] in LATCHED_TOPICS or self._out[conn.topic] in STATIC_TOPICS
                 if not latched and (t_ns < lo or (hi is not None and t_ns >= hi)):
                     if hi is not None and t_ns >= hi:
                         break
                     continue
                 if t_bag0 is None:
                     t_bag0 = max(t_ns, lo)
+                is_frame = self._out[conn.topic] == COLOR_TOPIC
+                if self._waiting and is_frame and last_frame is not None:
+                    # The clock stays at the previous message meanwhile; the schedule moves on by the wait.
+                    t_wall0 += self._wait_answer(last_frame)
                 due = t_wall0 + (max(t_ns, t_bag0) - t_bag0) * 1e-9 / self.rate
                 if self._wait_until(due, t_bag0, t_wall0):
                     return
@@ -223,10 +296,11 @@ class BagPlayer(Node):
                     if not self.context.ok():
                         return
                     raise
-                if conn.topic == COLOR_TOPIC:
+                if is_frame:
                     stamp = header_stamp_ns(data)
                     if stamp is not None:
                         self.frame_times[stamp] = time.monotonic()
+                        last_frame = stamp
                 self.published += 1
                 self.published_by_topic[conn.topic] += 1
                 bar.update(self.published, (max(t_ns, t_bag0) - t_bag0) * 1e-9)
