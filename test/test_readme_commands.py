@@ -22,10 +22,10 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from conftest import lease_domain
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
-DOMAIN = (int(os.environ.get("ROS_DOMAIN_ID", "42")) + 130) % 200
 BUDGET_S = 45.0
 SETUP = "source scripts/env.sh"
 FENCE = re.compile(r"^```(\w*)[^\n]*\n(.*?)^```", re.S | re.M)
@@ -50,8 +50,14 @@ MAKE_BASH = [line for line in BASH if line.startswith("make ")]
 
 
 def fresh_shell(line: str, cwd: Path, setup: bool = True, budget: float = BUDGET_S) -> tuple[int, str, str, bool]:
-    """Run line in a fresh shell; (exit code, stdout, stderr, whether it had to be interrupted)."""
-    env = {"HOME": str(cwd), "PATH": "/usr/local/bin:/usr/bin:/bin", "ROS_DOMAIN_ID": str(DOMAIN), "LANG": "C.UTF-8"}
+    """Run line in a fresh shell, in a ROS domain leased for it (conftest.lease_domain); (exit code,
+    stdout, stderr, whether it had to be interrupted)."""
+    with lease_domain() as lease:
+        return _shell(line, cwd, setup, budget, lease.id)
+
+
+def _shell(line: str, cwd: Path, setup: bool, budget: float, domain: int) -> tuple[int, str, str, bool]:
+    env = {"HOME": str(cwd), "PATH": "/usr/local/bin:/usr/bin:/bin", "ROS_DOMAIN_ID": str(domain), "LANG": "C.UTF-8"}
     script = f"{SETUP} && exec {line}" if setup else f"exec {line}"
     proc = subprocess.Popen(
         ["bash", "--noprofile", "--norc", "-c", script],

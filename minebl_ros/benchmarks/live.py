@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -31,6 +32,10 @@ import numpy as np
 WIDTH, HEIGHT, RATE_HZ = 848, 480, 30.0
 TARGETS = {"latency_p50_ms": 15.0, "latency_p99_ms": 40.0, "dropped_fraction": 0.01, "memory_growth_pct": 5.0}
 """Issue 8's done-when figures for the soak."""
+HOP_RATIO_TARGETS = {"p50": 3.5, "p99": 6.0}
+"""Issue 24's: end-to-end latency (image stamp to the pose's publication) over the bare 848x480 image
+hop (shm profile, best effort: what the camera topics use) measured in the same run."""
+BARE_HOP = "shm_profile best_effort"
 
 PROFILES = ("fastdds_defaults", "shm_profile")
 PROC = "processing median (ms)"
@@ -220,7 +225,7 @@ def _env(profile: str) -> dict[str, str]:
     from minebl_ros.resources import params_dir
 
     own = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
-    env = {k: v for k, v in os.environ.items() if k not in own}
+    env = {"PYTHONFAULTHANDLER": "1"} | {k: v for k, v in os.environ.items() if k not in own}
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["PYTHONUNBUFFERED"] = "1"
     if profile == "shm_profile":
@@ -239,12 +244,25 @@ def _json_line(proc: subprocess.Popen, what: str, timeout: float) -> dict:
     t.start()
     t.join(timeout)
     if not result or not result[0].strip():
-        proc.kill()
+        _abort(proc)
         raise LiveBenchError(f"{what}: no answer within {timeout:.0f} s (exit code {proc.poll()})")
     out = json.loads(result[0])
     if "error" in out:
         raise LiveBenchError(f"{what}: {out['error']}")
     return out
+
+
+def _abort(proc: subprocess.Popen, grace_s: float = 5.0) -> None:
+    """Stop a hung child: SIGABRT first (with PYTHONFAULTHANDLER set its stacks go to stderr), SIGKILL
+    if it has not died ``grace_s`` later."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGABRT)
+    try:
+        proc.wait(timeout=grace_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 def _percentiles(ms: np.ndarray) -> dict[str, float]:
@@ -278,9 +296,8 @@ def transport_case(profile: str, reliability: str, seconds: float) -> dict[str, 
         sub.wait(timeout=10)
     finally:
         for p in (pub, sub):
-            if p is not None and p.poll() is None:
-                p.kill()
-                p.wait()
+            if p is not None:
+                _abort(p)
     ms = np.asarray(got["latencies_ms"], dtype=float)
     return {"sent": sent["sent"], "delivered_fraction": got["received"] / max(sent["sent"], 1), **_percentiles(ms)}
 
@@ -456,8 +473,7 @@ def soak(
         while time.monotonic() < drain:  # poses of the last frames still in flight
             executor.spin_once(timeout_sec=0.05)
     finally:
-        if feeder.poll() is None:
-            feeder.kill()
+        _abort(feeder)
         feeder.wait()
         codes = stop_run(pipe, executor, ctx, probe)
     lo, hi = window_ns
@@ -523,9 +539,21 @@ def run(transport_s: float = 10.0, soak_s: float = 600.0) -> dict:
         "dropped_fraction": {"target": TARGETS["dropped_fraction"], "measured": s["dropped_fraction"]},
         "memory_growth_pct": {"target": TARGETS["memory_growth_pct"], "measured": growth},
     }
+    results["targets"].update(hop_ratios(results["transport_848x480_30hz"][BARE_HOP], s))
     for v in results["targets"].values():
         v["met"] = bool(v["measured"] <= v["target"])
     return results
+
+
+def hop_ratios(hop: dict[str, float], soak_result: dict) -> dict[str, dict[str, float]]:
+    """End-to-end latency to the pose's publication over the bare image hop, p50 and p99 each."""
+    return {
+        f"publication_latency_{q}_over_bare_hop": {
+            "target": HOP_RATIO_TARGETS[q],
+            "measured": soak_result[f"publication_latency_{q}_ms"] / hop[f"{q}_ms"],
+        }
+        for q in ("p50", "p99")
+    }
 
 
 def markdown(results: dict) -> list[str]:
@@ -551,7 +579,8 @@ def markdown(results: dict) -> list[str]:
         "publication (`publication_latency_*`, the pose writer's DDS source timestamp) and to its arrival",
         "in a subscriber (`latency_*`). The robot stands at its dock in these frames (looped without a jump);",
         f"load average {s['load_average_1min'][0]:.1f} at the start, {s['load_average_1min'][1]:.1f} at the end",
-        f"on {os.cpu_count()} cores shared with other work.",
+        f"on {os.cpu_count()} cores shared with other work. The bare hop the ratios divide by is the",
+        f"`{BARE_HOP}` case above, measured in the same run.",
         "",
         "| figure | target | measured | met |",
         "|---|---|---|---|",

@@ -101,6 +101,11 @@ class SolverConfig:
         )
 
 
+MARKER_PERIOD_S = 0.1
+"""/minebl/markers shows the latest pose and targets at this period, not per frame (0.6 of a frame's
+2.7 ms here went to building them, after the pose but before the next frame)."""
+
+
 class PoseSolverNode(LifecycleNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("pose_solver_node", **kwargs)
@@ -120,6 +125,9 @@ class PoseSolverNode(LifecycleNode):
         self._on_config(self._params.snapshot)
         # 4 Hz, so STALE shows within stale_after + 0.25 s of the last input.
         self.create_timer(0.25, self._publish_diagnostics)
+        # Markers of the latest solution at 10 Hz (RViz needs no more), built off the frame's path.
+        self._markers_due: tuple | None = None
+        self.create_timer(MARKER_PERIOD_S, self._publish_markers)
         if autostart:
             self.trigger_configure()
             self.trigger_activate()
@@ -177,6 +185,11 @@ class PoseSolverNode(LifecycleNode):
             self.destroy_subscription(self._ranges_sub)
         self._anchor_pub = self._pose_pub = self._target_pub = self._marker_pub = self._anchor_marker_pub = None
         self._ranges_sub = None
+
+    def _publish_markers(self) -> None:
+        due, self._markers_due = self._markers_due, None
+        if due is not None and self._active and self._marker_pub is not None:
+            self._marker_pub.publish(pose_and_target_markers(*due))
 
     def _publish_diagnostics(self) -> None:
         self.health.values["anchor map"] = self._map_state
@@ -253,7 +266,7 @@ class PoseSolverNode(LifecycleNode):
                 header,
             )
         )
-        self._marker_pub.publish(pose_and_target_markers(pose.base_in_map, targets, header))
+        self._markers_due = (pose.base_in_map, targets, header)
         self.health.processing(time.perf_counter() - t0)
         self.health.values["anchors visible"] = pose.num_anchors
         self.health.values["solver residual (m)"] = float(pose.residual)

@@ -33,6 +33,10 @@ class LiveRun:
     latencies: np.ndarray
     exit_codes: dict[str, int]
     duration: float
+    pipeline_latencies: np.ndarray
+    """From the colour image's publication to the pose's arrival (s): the pipeline's own latency."""
+    camera_latencies: np.ndarray
+    """From the colour image's stamp to its publication (s): what producing the frame cost (rendering)."""
 
 
 QUIET_S = 0.5
@@ -78,6 +82,7 @@ def run_live(
     finally:
         codes = stop_run(pipe, executor, ctx, collector, player)
     err, yaw, nees = collector.errors()
+    pipeline, camera = collector.pipeline_latencies()
     if player is not None and not player.done.is_set():
         raise LiveRunError(f"the bag was not played out within {duration:.0f} s")
     return LiveRun(
@@ -89,6 +94,8 @@ def run_live(
         latencies=np.array(collector.latencies),
         exit_codes=codes,
         duration=time.monotonic() - t0,
+        pipeline_latencies=pipeline,
+        camera_latencies=camera,
     )
 
 
@@ -111,8 +118,11 @@ def stop_run(pipe: Pipeline, executor: SingleThreadedExecutor, ctx: Context, *no
     return codes
 
 
-def wait_nodes_answer(node: Node, names: list[str], spin: Callable[[], None], retry_s: float = 0.5) -> None:
-    """Until every node has answered a get_parameters request from this process.
+def wait_nodes_answer(
+    node: Node, names: list[str], spin: Callable[[], None], retry_s: float = 0.5, timeout: float = 120.0
+) -> None:
+    """Until every node has answered a get_parameters request from this process (LiveRunError naming
+    the silent ones after ``timeout``).
 
     A reply proves the node spins and has matched our request writer, which discovery announced
     after the player's camera writers on the same ordered channel: so its camera readers know the
@@ -123,8 +133,11 @@ def wait_nodes_answer(node: Node, names: list[str], spin: Callable[[], None], re
     pending = {}
     for name in names:
         pending[name] = [node.create_client(GetParameters, f"/{name}/get_parameters"), None, 0.0]
+    deadline = time.monotonic() + timeout
     try:
         while pending:
+            if time.monotonic() > deadline:
+                raise LiveRunError(f"no answer to a service call within {timeout:.0f} s from {sorted(pending)}")
             for name, entry in list(pending.items()):
                 client, future, sent = entry
                 if future is not None and future.done():
