@@ -464,6 +464,19 @@ class Estimator:
                 ends.append(buf[-1].t)
         return min(ends) if ends else math.inf
 
+    def odometry_at(self, stamp: float) -> Transform | None:
+        """odom->base_link at ``stamp`` interpolated from the odometry received, or None outside it."""
+        od = self._odom
+        if not od or stamp < od[0].t - 1e-9 or stamp > od[-1].t + 1e-9:
+            return None
+        pose, cov = _interpolate(od, stamp)
+        return pose if cov is not None else None
+
+    @property
+    def latest_input(self) -> float | None:
+        """Stamp of the newest odometry or IMU sample."""
+        return max([b[-1].t for b in (self._odom, self._imu) if b], default=None)
+
     def camera_prior(self, stamp: float) -> PosePrior | None:
         """The camera pose predicted at ``stamp`` with its 6x6 covariance, for anchor identification."""
         st = self.state_at(stamp)
@@ -507,7 +520,7 @@ class Estimator:
         if not imu or t1 > imu[-1].t + 1e-3 or t0 < imu[0].t - 1e-3:
             return None
         i = _first_at_or_after(imu, t0)
-        j = _first_at_or_after(imu, t1 + 1e-12)
+        j = _first_after(imu, t1)
         sel = imu[i:j] if j > i else imu[max(0, i - 1) : i + 1]
         if not sel or sel[0].t - t0 > self.config.input_timeout:
             return None
@@ -683,9 +696,21 @@ def _first_at_or_after(buf: Sequence, t: float) -> int:
     return lo
 
 
+def _first_after(buf: Sequence, t: float) -> int:
+    lo, hi = 0, len(buf)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if buf[mid].t <= t:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
 def _last_at_or_before(states: Sequence, t: float) -> int:
-    """Index of the last element with .t <= t (0 when none is)."""
-    return max(0, _first_at_or_after(states, t + 1e-12) - 1)
+    """Index of the last element with .t <= t (0 when none is). Exact comparisons: stamps are
+    seconds since 1970, where an epsilon of 1e-12 s would vanish in the rounding."""
+    return max(0, _first_after(states, t) - 1)
 
 
 _GAP = 0.5  # odometry samples further apart than this (s) do not interpolate

@@ -39,6 +39,7 @@ from minebl_ros.ros.convert import (
     target_msg,
 )
 from minebl_ros.ros.inputs import InputError, LagGate
+from minebl_ros.ros.localization import LOCALIZATION_SPECS, Localization, LocalizationConfig
 from minebl_ros.ros.markers import anchor_markers, pose_and_target_markers
 from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty, workspace_from
 from minebl_ros.ros.runtime import spin_node
@@ -56,6 +57,7 @@ SPECS = [
     ParamSpec("map_frame", "map", "Frame of the published pose, targets and anchors."),
     ParamSpec("max_input_age", 0.5, "Ranges arriving this much later than usual (s) are stale: no pose.", (0.01, 60.0)),
     ParamSpec("stale_after", 0.5, "Diagnostics turn STALE when no ranges came for this long (s).", (0.05, 60.0)),
+    *LOCALIZATION_SPECS,
 ]
 
 
@@ -70,6 +72,7 @@ class SolverConfig:
     map_frame: str
     max_input_age: float
     stale_after: float
+    localization: LocalizationConfig
 
     @classmethod
     def build(cls, v: dict[str, Any]) -> SolverConfig:
@@ -91,6 +94,7 @@ class SolverConfig:
             map_frame=v["map_frame"],
             max_input_age=float(v["max_input_age"]),
             stale_after=float(v["stale_after"]),
+            localization=LocalizationConfig.build(v),
         )
 
 
@@ -106,16 +110,22 @@ class PoseSolverNode(Node):
         self.health = diag.NodeHealth(f"{self.get_name()}: pose", self.get_logger(), ("/minebl/ranges",))
         self._map_state = "none"
         self._params = ParamBinding(self, SPECS, SolverConfig.build, self._on_config)
-        self._on_config(self._params.snapshot)
+        cfg = self._params.snapshot
+        # The estimator between and across fixes: /minebl/pose at every frame, map->odom on /tf.
+        self.localization = Localization(self, cfg.localization, cfg.camera_in_base)
+        self._on_config(cfg)
         self.create_subscription(RangeArray, "/minebl/ranges", self._on_ranges, qos.RELIABLE)
         # 4 Hz, so STALE shows within stale_after + 0.25 s of the last input.
         self.create_timer(0.25, self._publish_diagnostics)
 
     def _publish_diagnostics(self) -> None:
         self.health.values["anchor map"] = self._map_state
+        self.health.values["localization"] = self.localization.status
         self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), self.health.status()))
 
     def _on_config(self, cfg: SolverConfig) -> None:
+        if hasattr(self, "localization"):
+            self.localization.set_config(cfg.localization, cfg.camera_in_base)
         self._lag = LagGate(cfg.max_input_age)
         self.health.stale_after_s = cfg.stale_after
         if cfg.anchors is None:
@@ -147,10 +157,19 @@ class PoseSolverNode(Node):
         header = Header(frame_id=cfg.map_frame, stamp=msg.header.stamp)
 
         published: list[PoseSolution] = []
+        stamp = stamp_to_ns(msg.header.stamp) * 1e-9
+
+        def publish_estimate(fix: PoseSolution | None) -> bool:
+            """/minebl/pose from the estimator (started by a fix, then corrected by every anchor)."""
+            state = self.localization.on_frame(stamp, nodes, cfg.anchors, fix, msg.header.frame_id)
+            if state is None:
+                return False
+            self._pose_pub.publish(pose_with_covariance(state.base_in_map, state.covariance, header))
+            self.health.output("/minebl/pose")
+            return True
 
         def publish_pose(pose: PoseSolution) -> None:
-            self._pose_pub.publish(pose_with_covariance(pose.base_in_map, pose.covariance, header))
-            self.health.output("/minebl/pose")
+            publish_estimate(pose)
             published.append(pose)
 
         try:
@@ -167,6 +186,9 @@ class PoseSolverNode(Node):
             )
         except LocalizerError as exc:
             # An expected outcome (too few anchors in view, labels refused): a reason, not a fault.
+            # The estimator still carries the pose and takes in the anchors there are.
+            if not published and publish_estimate(None):
+                return
             anchors = sum(1 for n in nodes if n.id in cfg.anchors.ids)
             self.health.values["anchors visible"] = anchors
             deg = "" if self._map_state.endswith(", ok") else f" (anchor map: {self._map_state})"
