@@ -1082,11 +1082,14 @@ class AnchorIdentifier:
         camera_in_base: Transform,
         config: IdentifierConfig = IdentifierConfig(),
         initial_pose: Transform | None = None,
+        predictor: MotionPredictor | None = None,
     ) -> None:
         self.camera_in_base = camera_in_base
         self.initial_pose = initial_pose
         self.config = config
-        self.predictor = MotionPredictor()
+        # The prediction the gates use: the constant-velocity model, or the estimator's
+        # (core.estimator.EstimatorPrediction: odometry, gyro and every anchor) when given.
+        self.predictor = predictor if predictor is not None else MotionPredictor()
         self.set_config(config)
         self.set_anchors(anchors)
         self._last_stamp: float | None = None
@@ -1100,6 +1103,8 @@ class AnchorIdentifier:
     def set_config(self, config: IdentifierConfig) -> None:
         self.config = config
         pr = self.predictor
+        if type(pr) is not MotionPredictor:
+            return  # another prediction (the estimator's) has its own motion model
         pr.accel_sigma, pr.angular_accel_sigma = config.accel_sigma, config.angular_accel_sigma
         pr.speed_sigma, pr.rate_sigma, pr.max_age = config.speed_sigma, config.rate_sigma, config.max_pose_age
 

@@ -767,3 +767,63 @@ def label_by_prediction(
         if len(js) == 1 and col[js[0]] == 1:
             out[i] = int(js[0])
     return out
+
+
+class EstimatorPrediction:
+    """The estimator as :class:`~minebl_ros.core.association.AnchorIdentifier`'s prediction (its
+    ``predictor``): the camera pose predicted by odometry, gyro and every anchor so far, instead of
+    the constant-velocity model. Identification's own alignments are not fed back (``update``
+    accepts and ignores them): the estimator takes in the anchors themselves, once."""
+
+    def __init__(self, estimator: Estimator, max_age: float = 2.0) -> None:
+        self.estimator = estimator
+        self.max_age = max_age
+
+    @property
+    def stamp(self) -> float | None:
+        return self.estimator.stamp
+
+    def reset(self) -> None:
+        """Identification starting over (time went back) does not drop the estimate."""
+
+    def update(self, camera_in_map: Transform, covariance: np.ndarray, stamp: float) -> bool:
+        return True
+
+    def predict(self, stamp: float) -> PosePrior | None:
+        """The camera prior at ``stamp``; None uninitialised or beyond ``max_age`` of the newest state
+        (the prediction then comes from too far ahead of any input)."""
+        last = self.estimator.stamp
+        if last is None or stamp > max(last, self.estimator.latest_input or last) + self.max_age:
+            return None
+        return self.estimator.camera_prior(stamp)
+
+
+class FrameStep(NamedTuple):
+    """What :func:`step_frame` did: the estimate at the frame (None without one), the per-anchor updates,
+    whether a fix (re)started the estimator, and the reason when there is no estimate."""
+
+    state: EstimateState | None
+    updates: list[AnchorUpdate]
+    started: bool
+    reason: str
+
+
+def step_frame(
+    estimator: Estimator,
+    stamp: float,
+    observations: Sequence[AnchorObservation],
+    fix: tuple[Transform, np.ndarray] | None,
+    camera_in_base: Transform | None = None,
+) -> FrameStep:
+    """One camera frame: a geometric fix (base_link in map, 6x6 covariance) starts an uninitialised
+    estimator (before the first fix, after divergence); otherwise every anchor corrects it on its own.
+
+    The node and the offline pipeline both call this, so they compute the same thing.
+    """
+    if not estimator.initialized:
+        if fix is None:
+            return FrameStep(None, [], False, estimator.diverged_reason or "waiting for a fix")
+        estimator.initialize(stamp, fix[0], fix[1])
+        return FrameStep(estimator.state_at(stamp), [], True, "")
+    out = estimator.add_frame(stamp, observations, camera_in_base)
+    return FrameStep(out.state, out.updates, False, out.reason)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,6 +28,14 @@ from minebl_ros.core.association import (
 )
 from minebl_ros.core.camera_model import CameraIntrinsics
 from minebl_ros.core.detection.classical import ClassicalParams, detect_nodes
+from minebl_ros.core.estimator import (
+    AnchorObservation,
+    Estimator,
+    EstimatorConfig,
+    EstimatorPrediction,
+    label_by_prediction,
+    step_frame,
+)
 from minebl_ros.core.localizer import (
     FrameLabels,
     LocalizerError,
@@ -42,6 +51,13 @@ from minebl_ros.core.ranging import NodeMeasurement, NodeRanger, RangingParams
 from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
+
+if TYPE_CHECKING:
+    from minebl_ros.core.sim.odometry import SimRobotData
+
+
+PREDICTED = "predicted"
+"""Identification method of frames labelled from the estimator's prediction alone."""
 
 
 @dataclass(frozen=True)
@@ -62,6 +78,9 @@ class OfflineConfig:
     method: str = "wls"
     pose_method: str = "rigid"
     min_anchors: int = 4
+    estimator: EstimatorConfig | None = None
+    """Run the estimator (issue 19): the pose of every frame from it, identification gated by its
+    prediction, frames with fewer anchors than a fix needs labelled from it; None: per-frame fixes."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,10 +145,13 @@ class OfflinePipeline:
             from dataclasses import replace
 
             idc = replace(idc, min_anchors=config.min_anchors)
-        self.identifier = AnchorIdentifier(anchors, camera_in_base, idc, initial_pose)
+        self.estimator = None if config.estimator is None else Estimator(camera_in_base, config.estimator)
+        predictor = None if self.estimator is None else EstimatorPrediction(self.estimator)
+        self.identifier = AnchorIdentifier(anchors, camera_in_base, idc, initial_pose, predictor)
         self.tracker = TargetTracker(config.tracker)
         self.ranger = NodeRanger(config.ranging)
         self._last_stamp: float | None = None
+        self._fed = -float("inf")
         self.view = None
         if intrinsics is not None and config.view:
             r = config.ranging
@@ -151,6 +173,8 @@ class OfflinePipeline:
         cfg = self.config
         t0 = time.perf_counter()
         ident = self.identifier.identify(measurements, stamp, view=self.view)
+        if not ident.ok and self.estimator is not None and self.estimator.initialized and measurements:
+            ident = self._predicted_labels(measurements, stamp, ident)
         t1 = time.perf_counter()
         labels = label_frame(measurements, ident, self.tracker, stamp)
         self.ranger.set_velocities(target_velocities(labels, measurements))
@@ -159,7 +183,7 @@ class OfflinePipeline:
             self.ranger.update_offset(*labelled_anchors(labels.nodes, self.anchors), stamp)
         t2 = time.perf_counter()
         pose, reason, targets = None, ident.reason, []
-        if ident.ok:
+        if ident.ok and ident.method != PREDICTED:
             try:
                 pose, targets = solve_frame(
                     labels.nodes,
@@ -175,9 +199,61 @@ class OfflinePipeline:
                 self.identifier.update_pose(pose.base_in_map, pose.covariance, stamp)
             except (LocalizerError, ValueError) as exc:
                 reason = str(exc)
+        if self.estimator is not None:
+            pose, reason = self._estimate(stamp, labels, pose, reason)
         t3 = time.perf_counter()
         timings = {"identify": t1 - t0, "label": t2 - t1, "solve": t3 - t2}
         return StepResult(labels, pose, reason, targets, timings)
+
+    def _predicted_labels(
+        self, measurements: Sequence[NodeMeasurement], stamp: float, failed: Identification
+    ) -> Identification:
+        """Labels from the estimator's prediction for a frame identification could not label (too few
+        anchors): each ball whose gate holds one anchor only and no other ball."""
+        prior = self.estimator.camera_prior(stamp)
+        p = np.array([m.position for m in measurements])
+        C = np.array([m.covariance for m in measurements])
+        idx = label_by_prediction(p, C, self.anchors.positions, prior, self.identifier.config.gate)
+        if all(j < 0 for j in idx):
+            return failed
+        labels = [self.anchors.ids[j] if j >= 0 else None for j in idx]
+        return Identification(
+            labels, PREDICTED, camera_in_map=prior.camera_in_map, covariance=prior.covariance, notes=failed.reason
+        )
+
+    def _estimate(
+        self, stamp: float, labels: FrameLabels, fix: PoseSolution | None, reason: str
+    ) -> tuple[PoseSolution | None, str]:
+        """The estimator's pose at the frame (started by a fix, then corrected by each labelled anchor)."""
+        ids = set(self.anchors.ids)
+        obs = [
+            AnchorObservation(n.id, self.anchors.position(n.id), n.measurement.position, n.measurement.covariance)
+            for n in labels.nodes
+            if n.id in ids
+        ]
+        step = step_frame(self.estimator, stamp, obs, None if fix is None else (fix.base_in_map, fix.covariance))
+        if step.state is None:
+            return None, step.reason or reason
+        st = step.state
+        cam = st.base_in_map @ self.camera_in_base
+        residual = fix.residual if fix is not None else float("nan")
+        sol = PoseSolution(st.base_in_map, cam, st.covariance, len(obs), residual)
+        return sol, reason if fix is None else ""
+
+    def feed(self, data: SimRobotData, until: float) -> None:
+        """The robot's odometry and IMU samples up to ``until`` not fed yet (nothing without an estimator)."""
+        if self.estimator is None:
+            return
+        t0 = self._fed
+        for s in data.odometry_between(t0, until):
+            if s.t > t0:
+                self.estimator.add_odometry(s.t, s.pose, s.twist_covariance)
+        R = data.imu_in_base.rotation
+        for s in data.imu_between(t0, until):
+            if s.t > t0:
+                var = float(np.mean(np.diag(s.angular_velocity_covariance)))
+                self.estimator.add_imu(s.t, R @ s.angular_velocity, var)
+        self._fed = until
 
 
 def run_offline(
@@ -193,10 +269,18 @@ def run_offline(
     """
     pipe = OfflinePipeline(anchors, sim.camera_in_base, initial_pose, config, sim.intrinsics)
     intr = sim.intrinsics
+    sc = sim.scenario
+    robot = None
+    if config.estimator is not None and (sc.odometry is not None or sc.imu is not None):
+        from minebl_ros.core.sim.odometry import SimRobotData
+
+        robot = SimRobotData(sc)
     out = []
     for k in range(sim.num_frames) if frames is None else frames:
         t0 = time.perf_counter()
         f = sim.frame(k)
+        if robot is not None:
+            pipe.feed(robot, f.stamp)
         t1 = time.perf_counter()
         dets = detect_nodes(f.color, config.detector)
         t2 = time.perf_counter()

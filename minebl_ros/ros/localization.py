@@ -25,7 +25,14 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.estimator import AnchorObservation, EstimateState, Estimator, EstimatorConfig, EstimatorError
+from minebl_ros.core.estimator import (
+    AnchorObservation,
+    EstimateState,
+    Estimator,
+    EstimatorConfig,
+    EstimatorError,
+    step_frame,
+)
 from minebl_ros.core.localizer import LabelledNode, PoseSolution
 from minebl_ros.core.pose import matrix_to_rotvec
 from minebl_ros.core.tf_buffer import TFError
@@ -243,31 +250,22 @@ class Localization:
         otherwise every identified anchor corrects it on its own.
         """
         mount = self.mount(camera_frame)
-        est = self.estimator
-        if not est.initialized:
-            if fix is None:
-                self.status = est.diverged_reason or "waiting for a fix"
-                return None
-            est.initialize(stamp, fix.base_in_map, fix.covariance)
-            self.status = "tracking"
-            state = est.state_at(stamp)
-        else:
-            ids = set(anchors.ids)
-            obs = [
-                AnchorObservation(n.id, anchors.position(n.id), n.measurement.position, n.measurement.covariance)
-                for n in nodes
-                if n.id in ids
-            ]
-            out = est.add_frame(stamp, obs, mount)
-            if out.state is None:
-                self.status = out.reason
-                if not est.initialized and self.on_reinitialise is not None:
-                    self.on_reinitialise(out.reason)  # diverged: back to global identification
-                return None
-            state = out.state
-            self.status = "tracking"
+        was = self.estimator.initialized
+        ids = set(anchors.ids)
+        obs = [
+            AnchorObservation(n.id, anchors.position(n.id), n.measurement.position, n.measurement.covariance)
+            for n in nodes
+            if n.id in ids
+        ]
+        step = step_frame(self.estimator, stamp, obs, None if fix is None else (fix.base_in_map, fix.covariance), mount)
+        if step.state is None:
+            self.status = step.reason
+            if was and not self.estimator.initialized and self.on_reinitialise is not None:
+                self.on_reinitialise(step.reason)  # diverged: back to global identification
+            return None
+        self.status = "tracking"
         self._update_map_to_odom(stamp)
-        return state
+        return step.state
 
     # ------------------------------------------------------------------------------------------
     # Outputs
