@@ -86,3 +86,25 @@ def test_estimator_prediction_is_the_identifiers_prior() -> None:
     # The identifier's own alignments do not move the estimate (the anchors do, once).
     ident.update_pose(base_at(5.0), None, 0.05)
     assert np.allclose(est.state_at(0.05).base_in_map.translation, base_at(0.0).translation, atol=1e-3)
+
+
+def _with_odometry(pipe: OfflinePipeline, t_end: float) -> None:
+    for k in range(int(t_end * 50) + 1):
+        pose = base_at(k / 50.0)
+        pipe.estimator.add_odometry(k / 50.0, Transform(pose.rotation, 1.02 * pose.translation))
+
+
+def test_cold_start_with_odometry_fixes_from_three_anchors_over_two_frames() -> None:
+    rng = np.random.default_rng(9)
+    pipe = OfflinePipeline(AMAP, CAMERA_IN_BASE, None, OfflineConfig(estimator=EstimatorConfig()))
+    _with_odometry(pipe, 2.0)
+    out = [(k / 15.0, pipe.process(k / 15.0, measured(k / 15.0, [3, 4, 6], rng))) for k in range(15)]
+    first = next(i for i, (_, r) in enumerate(out) if r.pose is not None)
+    assert out[0][1].pose is None  # one frame of three anchors is not enough without a prior
+    assert out[first][0] <= 1.0
+    for t, r in out[first:]:
+        assert r.pose is not None, r.reason
+        assert np.linalg.norm(r.pose.base_in_map.translation - base_at(t).translation) < 0.02
+    # Without odometry the frames cannot be combined: three anchors never fix.
+    plain = OfflinePipeline(AMAP, CAMERA_IN_BASE, None, OfflineConfig(estimator=EstimatorConfig()))
+    assert all(plain.process(k / 15.0, measured(k / 15.0, [3, 4, 6], rng)).pose is None for k in range(15))

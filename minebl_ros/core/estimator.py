@@ -827,3 +827,66 @@ def step_frame(
         return FrameStep(estimator.state_at(stamp), [], True, "")
     out = estimator.add_frame(stamp, observations, camera_in_base)
     return FrameStep(out.state, out.updates, False, out.reason)
+
+
+class FrameCloud(NamedTuple):
+    """One frame's measured balls (camera frame) and odom->base_link at its stamp, for :func:`identify_over_frames`."""
+
+    stamp: float
+    points: np.ndarray
+    covariances: np.ndarray
+    odom: Transform
+
+
+def identify_over_frames(
+    frames: Sequence[FrameCloud],
+    anchors,
+    camera_in_base: Transform,
+    config,
+    index=None,
+    min_anchors: int = 3,
+    odom_sigma: float = 0.01,
+):
+    """Global identification of the balls of several frames at once, carried into the newest frame's
+    camera by the wheel odometry: with odometry, three anchors seen over two or more frames are
+    enough for a first fix (one frame needs ``global_min_anchors``).
+
+    Every earlier ball is moved into the newest camera frame through odom->base_link and the mount,
+    its covariance rotated and widened by ``odom_sigma`` (m) per metre driven; balls of different
+    frames within each other's 3-dof gate are the same ball and are merged (information-weighted).
+    The merged cloud goes to :func:`~minebl_ros.core.association.identify_global` with
+    ``min_anchors`` (and no prior), whose chi-square verification and ambiguity test decide.
+    Returns (identification of the merged cloud, number of merged points).
+    """
+    from dataclasses import replace as _replace
+
+    from minebl_ros.core.association import identify_global
+    from minebl_ros.core.ranging import NodeMeasurement
+
+    if not frames:
+        raise EstimatorError("no frames to identify")
+    last = frames[-1]
+    cam_last = last.odom @ camera_in_base
+    pts: list[np.ndarray] = []
+    covs: list[np.ndarray] = []
+    gate = chi2_ppf(0.999, 3)
+    for f in frames:
+        T = cam_last.inverse() @ f.odom @ camera_in_base  # this frame's camera in the newest camera
+        driven = float(np.linalg.norm(f.odom.translation - last.odom.translation))
+        extra = (odom_sigma * driven) ** 2 * np.eye(3)
+        for p, C in zip(np.asarray(f.points).reshape(-1, 3), np.asarray(f.covariances).reshape(-1, 3, 3), strict=True):
+            q = T.apply(p)
+            S = T.rotation @ C @ T.rotation.T + extra
+            for i, (q0, S0) in enumerate(zip(pts, covs, strict=True)):
+                d = q - q0
+                if d @ np.linalg.solve(S + S0, d) <= gate:
+                    W0, W = np.linalg.inv(S0), np.linalg.inv(S)
+                    Sm = np.linalg.inv(W0 + W)
+                    pts[i], covs[i] = Sm @ (W0 @ q0 + W @ q), _sym(Sm)
+                    break
+            else:
+                pts.append(q)
+                covs.append(_sym(S))
+    cfg = _replace(config, min_anchors=min_anchors, global_min_anchors=min_anchors)
+    merged = [NodeMeasurement(0.0, 0.0, p, C, 0) for p, C in zip(pts, covs, strict=True)]
+    return identify_global(merged, anchors, cfg, None, index), len(merged)

@@ -33,6 +33,8 @@ from minebl_ros.core.estimator import (
     Estimator,
     EstimatorConfig,
     EstimatorPrediction,
+    FrameCloud,
+    identify_over_frames,
     label_by_prediction,
     step_frame,
 )
@@ -47,6 +49,7 @@ from minebl_ros.core.localizer import (
     solve_frame,
     target_velocities,
 )
+from minebl_ros.core.pose import compose_base_pose
 from minebl_ros.core.ranging import NodeMeasurement, NodeRanger, RangingParams
 from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
@@ -55,6 +58,9 @@ from minebl_ros.core.transforms import Transform
 if TYPE_CHECKING:
     from minebl_ros.core.sim.odometry import SimRobotData
 
+
+MULTI_FRAME_WINDOW = 1.0
+"""Seconds of frames the first fix may combine through the odometry (issue 19: 3 anchors over 2+ frames)."""
 
 PREDICTED = "predicted"
 """Identification method of frames labelled from the estimator's prediction alone."""
@@ -152,6 +158,7 @@ class OfflinePipeline:
         self.ranger = NodeRanger(config.ranging)
         self._last_stamp: float | None = None
         self._fed = -float("inf")
+        self._clouds: list[FrameCloud] = []
         self.view = None
         if intrinsics is not None and config.view:
             r = config.ranging
@@ -200,10 +207,36 @@ class OfflinePipeline:
             except (LocalizerError, ValueError) as exc:
                 reason = str(exc)
         if self.estimator is not None:
+            if pose is None and not self.estimator.initialized:
+                reason = self._multi_frame_fix(stamp, measurements) or reason
             pose, reason = self._estimate(stamp, labels, pose, reason)
         t3 = time.perf_counter()
         timings = {"identify": t1 - t0, "label": t2 - t1, "solve": t3 - t2}
         return StepResult(labels, pose, reason, targets, timings)
+
+    def _multi_frame_fix(self, stamp: float, measurements: Sequence[NodeMeasurement]) -> str:
+        """Start the estimator from this and the last second's frames together (needs odometry);
+        "" when it started (or there is no odometry), else why not."""
+        odom = self.estimator.odometry_at(stamp)
+        if odom is None:
+            self._clouds.clear()
+            return ""
+        if measurements:
+            p = np.array([m.position for m in measurements])
+            C = np.array([m.covariance for m in measurements])
+            self._clouds.append(FrameCloud(stamp, p, C, odom))
+        self._clouds = [c for c in self._clouds if stamp - c.stamp <= MULTI_FRAME_WINDOW]
+        if len(self._clouds) < 2:
+            return ""
+        ident, n = identify_over_frames(
+            self._clouds, self.anchors, self.camera_in_base, self.identifier.config, self.identifier.index
+        )
+        if not ident.ok:
+            return f"{ident.reason} (over {len(self._clouds)} frames, {n} balls)"
+        base, cov = compose_base_pose(ident.camera_in_map, self.camera_in_base, ident.covariance)
+        self.estimator.initialize(stamp, base, cov)
+        self._clouds.clear()
+        return ""
 
     def _predicted_labels(
         self, measurements: Sequence[NodeMeasurement], stamp: float, failed: Identification
