@@ -29,3 +29,10 @@ pose_solver_node:
     solver_method: robust
     pose_method: rigid
     min_anchors: 4
+    # The estimator beside Nav2 (issue 19): map->odom on /tf; false when robot_localization owns it
+    # (params/robot_localization_ekf.yaml).
+    odom_frame: odom
+    base_frame: base_link
+    publish_tf: true
+    transform_tolerance: 0.1
+    tf_rate: 20.0
