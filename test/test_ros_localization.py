@@ -214,3 +214,20 @@ def test_bad_frame_parameters_are_rejected(ros) -> None:
         assert not res.successful and reason in res.reason
     res = node.set_parameters_atomically([Parameter("base_frame", value="base_footprint")])
     assert res.successful and node.localization.config.base_frame == "base_footprint"
+
+
+def test_mount_from_tf_static_is_used_and_a_disagreement_named(ros) -> None:
+    from minebl_ros.ros.tf import StaticTFBroadcaster, make_stamped
+
+    node = make_node(ros)
+    probe = Probe(ros, "probe_mount")
+    mount = Transform.from_xyzquat(CAMERA_IN_BASE)
+    moved = Transform(mount.rotation, mount.translation + np.array([0.0, 0.02, 0.0]))
+    StaticTFBroadcaster(probe.node).send(make_stamped("base_link", "camera_color_optical_frame", 0.0, moved))
+    loc = node.localization
+    assert ros.spin_until(lambda: loc.tf.buffer.can_transform("base_link", "camera_color_optical_frame"))
+    used = loc.mount("camera_color_optical_frame")
+    assert np.allclose(used.translation, moved.translation)
+    assert "mount" in loc._warned
+    # A frame with no TF for it falls back to camera_in_base.
+    assert np.allclose(loc.mount("other_optical_frame").translation, mount.translation)
