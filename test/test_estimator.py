@@ -209,3 +209,16 @@ def test_initialpose_keeps_the_learnt_calibration():
     sig_before = est._checkpoints[-1].P[12:, 12:].copy()
     est.initialize(1.5, Transform(yaw_to_rotation(0.1), np.zeros(3)), np.eye(6) * 0.01)
     assert np.allclose(est._checkpoints[-1].P[12:, 12:], sig_before)
+
+
+def test_without_odometry_a_second_without_anchors_is_lost():
+    est = Estimator(CAMERA_IN_BASE)
+    base, _, _ = truth_pose(FLAT, 0.0)
+    est.initialize(0.0, base, np.eye(6) * 1e-4)
+    assert est.add_frame(0.5, []).state is not None  # coasting on constant velocity, briefly
+    out = est.add_frame(1.2, [])
+    assert out.state is None and out.reason.startswith("lost: no anchor for 1.20 s without odometry")
+    assert not est.initialized
+    # With odometry the same stretch is carried.
+    est = _started()
+    assert est.add_frame(2.5, []).state is not None

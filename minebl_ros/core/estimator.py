@@ -72,7 +72,8 @@ class EstimatorConfig:
     ``divergence_time``: every anchor of every frame failing its gate for this long is divergence;
     ``max_position_sigma``: position uncertainty (m, largest axis) beyond which the estimate is lost.
     ``input_timeout``: odometry or IMU silent for this long is not used to predict.
-    ``max_step``: longest prediction step (s).
+    ``max_step``: longest prediction step (s). ``max_coast``: without odometry, this long (s) with no
+    anchor accepted is a lost estimate too (the gyro and constant velocity do not carry a robot far).
     """
 
     odom_translation_noise: float = 0.003
@@ -99,6 +100,7 @@ class EstimatorConfig:
     max_position_sigma: float = 3.0
     input_timeout: float = 0.5
     max_step: float = 0.05
+    max_coast: float = 1.0
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
@@ -171,6 +173,7 @@ class _State:
     source: str = "fix"
     fail_since: float | None = None  # first frame of the current run whose anchors all failed their gates
     failures: int = 0  # anchor measurements failed in that run
+    corrected: float = 0.0  # stamp of the last accepted anchor (or the fix)
 
     def copy(self) -> _State:
         return _State(
@@ -186,6 +189,7 @@ class _State:
             self.source,
             self.fail_since,
             self.failures,
+            self.corrected,
         )
 
 
@@ -264,6 +268,7 @@ class Estimator:
         keep = self._checkpoints[-1] if self._checkpoints else None
         self.reset()
         st = _State(float(stamp), base_in_map.rotation.copy(), base_in_map.translation.copy(), *_zeros(3), 0.0, 0.0, P)
+        st.corrected = float(stamp)
         if keep is not None:  # calibration learnt so far survives a re-initialisation
             st.bg, st.s, st.c = keep.bg.copy(), keep.s, keep.c
             st.P[12:, 12:] = keep.P[12:, 12:]
@@ -395,6 +400,10 @@ class Estimator:
         sig = math.sqrt(float(np.linalg.eigvalsh(st.P[P_, P_])[-1]))
         if sig > cfg.max_position_sigma:
             return f"lost: position uncertainty {sig:.2f} m exceeds max_position_sigma {cfg.max_position_sigma} m"
+        if any(u.accepted for u in updates):
+            st.corrected = stamp
+        elif not st.source.startswith("odometry") and stamp - st.corrected > cfg.max_coast:
+            return f"lost: no anchor for {stamp - st.corrected:.2f} s without odometry (max_coast {cfg.max_coast} s)"
         if not updates:
             return ""
         if any(u.accepted for u in updates):
