@@ -139,7 +139,9 @@ class PoseSolverNode(Node):
             self.health.fault("no_anchor_map", "no pose: no anchor map is set", diag.ERROR)
             return
         try:
-            self._lag.check(stamp_to_ns(msg.header.stamp), self.get_clock().now().nanoseconds)
+            verdict = self._lag.check(stamp_to_ns(msg.header.stamp), self.get_clock().now().nanoseconds)
+            if verdict.event is not None:  # a bag loop or a jump: nothing here is predicted over time
+                self.health.fault(verdict.event, verdict.message)
             nodes, ranges = range_array_from_msg(msg)
         except (InputError, ConversionError) as exc:
             self.health.fault(getattr(exc, "fault", "bad_ranges"), f"no pose: {exc}")

@@ -66,6 +66,9 @@ SPECS = [
     ParamSpec("target_confirm_hits", 3, "A target track is published after this many hits ...", (1, 100)),
     ParamSpec("target_confirm_window", 5, "... within this many frames.", (1, 100)),
     ParamSpec("target_timeout_s", 1.0, "A target unseen this long is dropped (s).", (0.05, 60.0)),
+    ParamSpec(
+        "max_input_age", 2.0, "Detections stamped this much later or earlier than usual (s) are refused.", (0.05, 60.0)
+    ),
     ParamSpec("sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)),
     ParamSpec("disparity_corr_px", 1.0, "Correlation length of the matcher's disparity noise (px).", (0.0, 10.0)),
     ParamSpec("centre_sigma_px", 0.12, "Detector's ball-centre error per image axis (px).", (0.0, 10.0)),
@@ -96,6 +99,7 @@ class RangingConfig:
     tracker: TrackerConfig
     publish_denoised: bool
     sync_slop_ns: int
+    max_input_age: float
 
     @classmethod
     def build(cls, v: dict[str, Any]) -> RangingConfig:
@@ -144,6 +148,7 @@ class RangingConfig:
                 timeout_s=float(v["target_timeout_s"]),
             ),
             sync_slop_ns=int(float(v["sync_slop_ms"]) * 1e6),
+            max_input_age=float(v["max_input_age"]),
         )
 
 
@@ -202,12 +207,21 @@ class RangingNode(Node):
             ["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns, on_event=self._on_sync_event
         )
         self._view = None
+        self._lag = inputs.LagGate(cfg.max_input_age)
         if self._anchors is not None:
             self._identifier = AnchorIdentifier(self._anchors, cfg.camera_in_base, cfg.identifier, cfg.initial_pose)
 
     def _on_det(self, msg: NodeDetectionArray) -> None:
         self.health.input("det")
-        self._sync.add("det", stamp_to_ns(msg.header.stamp), msg)
+        stamp = stamp_to_ns(msg.header.stamp)
+        try:  # a frame stamped far ahead (a clock glitch) is refused here and moves no state
+            verdict = self._lag.check(stamp, self.get_clock().now().nanoseconds)
+        except inputs.InputError as exc:
+            self.health.fault(exc.fault, f"frame skipped: {exc}")
+            return
+        if verdict.event is not None:
+            self._on_sync_event(verdict.event, verdict.message)
+        self._sync.add("det", stamp, msg)
 
     def _on_serialized_depth(self, data: bytes) -> None:
         """Raw, decoded by image_from_cdr (a tenth of rclpy's conversion time for a depth image)."""
@@ -245,13 +259,20 @@ class RangingNode(Node):
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         if self._identifier is None:
             return
+        stamp = stamp_to_ns(msg.header.stamp) * 1e-9
+        if self._last_stamp is not None and stamp > self._last_stamp + 1.0:
+            # No pose can be newer than the frames it was computed from: one stamped ahead would stop prediction.
+            self.health.fault(
+                "future_pose", f"/minebl/pose stamped {stamp - self._last_stamp:.3f} s after the last frame: ignored"
+            )
+            return
         try:
             base = pose_to_transform(msg.pose.pose)
             cov = np.reshape(np.asarray(msg.pose.covariance, dtype=float), (6, 6))
         except ValueError as exc:
             self.get_logger().warning(f"/minebl/pose ignored: {exc}", throttle_duration_sec=5.0)
             return
-        self._identifier.update_pose(base, cov, stamp_to_ns(msg.header.stamp) * 1e-9)
+        self._identifier.update_pose(base, cov, stamp)
 
     def _on_anchors(self, msg: AnchorMap) -> None:
         try:
@@ -286,6 +307,9 @@ class RangingNode(Node):
             if kept.dropped:
                 self.health.fault("detection_outside", kept.reason)
             stamp = stamp_to_ns(det.header.stamp) * 1e-9
+            track = self._identifier.predictor.stamp
+            if track is not None and track > stamp + 1.0:  # a pose track from the future predicts nothing
+                self._on_sync_event("time_backwards", f"pose track {track - stamp:.3f} s ahead of the frame: reset")
             motion = camera_motion(self._identifier, self._last_stamp, stamp)
             measured = self._ranger.measure(kept.uvr, depth_m, intr, stamp, motion)
             self._last_stamp = stamp

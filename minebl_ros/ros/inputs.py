@@ -155,29 +155,130 @@ def check_sizes(depth: np.ndarray, intr: CameraIntrinsics, color_size: tuple[int
         )
 
 
-class LagGate:
-    """Refuses messages that arrive late: lag (receive time - stamp) above the recent minimum + ``max_age_s``.
+class GateVerdict(NamedTuple):
+    """A message the LagGate let through: its lag beyond the baseline (ns), and ``event`` when the
+    stamps show a new timeline (``time_backwards``: a bag loop or a clock reset; ``time_jump``: a
+    pause or a skip ahead), after which a node drops every state predicted over time."""
 
-    The baseline is the smallest lag of the last ``window`` messages, so a bag replayed with its
-    recorded stamps (a constant, large lag) is not refused; a message held up on the way (a stalled
-    node, a burst) is. Time going back (a smaller lag than any seen, by more than max_age_s) restarts it.
+    excess_ns: int
+    event: str | None = None
+    message: str = ""
+
+
+class LagGate:
+    """Refuses messages that arrive late, or stamped ahead of the usual, judged from stamps and receive times alone.
+
+    Lag is receive time - stamp. The baseline is the median lag of the last ``window`` messages let
+    through, so a bag replayed with its recorded stamps (a constant, large lag) passes, a message held
+    up on the way (a stalled node, a burst) is refused as ``stale_input``, and one outlier in either
+    direction (a frame stamped an hour ahead, a clock glitch) is refused without moving the baseline
+    for the frames after it. The baseline follows a real change of timing in both directions:
+
+    - time going back (a stamp ``back_s`` before the last one let through, e.g. a bag loop or a
+      second ``minebl play``) starts a new timeline as soon as the next frame confirms it (at once
+      when its lag matches the baseline, as under a replayed /clock);
+    - any other lag change beyond ``max_age_s`` is adopted after ``confirm`` consecutive frames
+      agree on it (within max_age_s), and, for a longer lag, only when they span max_age_s of
+      receive time (a burst of held-up frames arrives at once and is refused whole);
+    - before 3 lags are known the baseline is their minimum and a shorter lag replaces it at once
+      (the first frames of a pipeline arrive slowest).
+
+    Refused frames never enter the window and never advance the last stamp.
     """
 
-    def __init__(self, max_age_s: float, window: int = 90) -> None:
-        self.max_age_ns = int(max_age_s * 1e9)
-        self._lags: deque[int] = deque(maxlen=window)
-
-    def check(self, stamp_ns: int, now_ns: int) -> int:
-        """The message's lag beyond the baseline (ns); raises InputError ``stale_input`` above max_age."""
-        lag = now_ns - stamp_ns
-        if self._lags and lag < min(self._lags) - self.max_age_ns:
-            self._lags.clear()
-        self._lags.append(lag)
-        excess = lag - min(self._lags)
-        if excess > self.max_age_ns:
-            raise InputError(
-                "stale_input",
-                f"input stamped {excess * 1e-9:.3f} s later than it should have arrived "
-                f"(limit {self.max_age_ns * 1e-9:.3f} s): not used",
+    def __init__(
+        self, max_age_s: float, window: int = 90, confirm: int = 3, back_s: float = 1.0, jump_s: float = 2.0
+    ) -> None:
+        if not (max_age_s > 0 and window >= 3 and confirm >= 2 and back_s > 0 and jump_s > 0):
+            raise ValueError(
+                f"LagGate needs max_age_s > 0, window >= 3, confirm >= 2, back_s, jump_s > 0; got "
+                f"{max_age_s}, {window}, {confirm}, {back_s}, {jump_s}"
             )
-        return excess
+        self.max_age_ns = int(max_age_s * 1e9)
+        self.confirm = int(confirm)
+        self.back_ns = int(back_s * 1e9)
+        self.jump_ns = int(jump_s * 1e9)
+        self._lags: deque[int] = deque(maxlen=window)
+        self._last_stamp: int | None = None
+        self._run: list[tuple[int, int, int]] = []  # consecutive refused frames: (stamp, lag, now)
+        self._run_back = False
+        self.resets = 0
+
+    @property
+    def baseline_ns(self) -> int | None:
+        """The lag messages are expected to arrive with (ns), or None before the first."""
+        if not self._lags:
+            return None
+        if len(self._lags) < 3:
+            return min(self._lags)
+        return int(np.median(np.fromiter(self._lags, np.int64, len(self._lags))))
+
+    def reset(self) -> None:
+        """Forget the timing: the next message starts a new baseline."""
+        self._lags.clear()
+        self._last_stamp = None
+        self._run.clear()
+        self._run_back = False
+
+    def _accept(self, stamp_ns: int, lag: int, excess: int, event: str | None, message: str) -> GateVerdict:
+        self._lags.append(lag)
+        self._last_stamp = stamp_ns
+        self._run.clear()
+        self._run_back = False
+        if event is not None:
+            self.resets += 1
+        return GateVerdict(excess, event, message)
+
+    def check(self, stamp_ns: int, now_ns: int) -> GateVerdict:
+        """Let a message through (its verdict) or raise InputError ``stale_input`` / ``future_stamp``."""
+        lag = now_ns - stamp_ns
+        last = self._last_stamp
+        back = last is not None and stamp_ns < last - self.back_ns
+        event, message = None, ""
+        if back:
+            event = "time_backwards"
+            message = f"stamps went back {(last - stamp_ns) * 1e-9:.3f} s (bag loop or clock reset): timing reset"
+        elif last is not None and stamp_ns > last + self.jump_ns:
+            event = "time_jump"
+            message = f"stamps jumped forward {(stamp_ns - last) * 1e-9:.3f} s: state predicted over time reset"
+        base = self.baseline_ns
+        if base is None:
+            return self._accept(stamp_ns, lag, 0, event, message)
+        dev = lag - base
+        if abs(dev) <= self.max_age_ns:
+            return self._accept(stamp_ns, lag, max(dev, 0), event, message)
+        if dev < 0 and len(self._lags) < 3 and lag >= -self.max_age_ns:
+            self._lags.clear()  # start-up: faster than the first frames, and not ahead of our clock
+            return self._accept(stamp_ns, lag, 0, event, message)
+        if self._confirms(stamp_ns, lag, now_ns, back):
+            self._lags.clear()
+            if event is None:
+                event = "time_backwards" if self._run_back else "time_jump"
+                message = f"input timing changed by {dev * 1e-9:+.3f} s over {len(self._run) + 1} frames: timing reset"
+            return self._accept(stamp_ns, lag, 0, event, message)
+        limit = f"(limit {self.max_age_ns * 1e-9:.3f} s): not used"
+        if dev > 0:
+            raise InputError(
+                "stale_input", f"input stamped {dev * 1e-9:.3f} s later than it should have arrived {limit}"
+            )
+        raise InputError(
+            "future_stamp",
+            f"input stamped {-dev * 1e-9:.3f} s ahead of the usual (a clock glitch?) {limit}, "
+            f"until {self.confirm} frames in a row confirm the new timing",
+        )
+
+    def _confirms(self, stamp_ns: int, lag: int, now_ns: int, back: bool) -> bool:
+        """Whether this refused frame and the ones refused just before it agree on a new timing."""
+        run = self._run
+        if run and not (stamp_ns > run[-1][0] and abs(lag - run[-1][1]) <= self.max_age_ns):
+            run.clear()
+            self._run_back = False
+        if not run:
+            self._run_back = back
+        run.append((stamp_ns, lag, now_ns))
+        if self._run_back:
+            return len(run) >= 2
+        if len(run) < self.confirm:
+            return False
+        longer = lag > (self.baseline_ns or 0)
+        return not longer or now_ns - run[0][2] >= self.max_age_ns
