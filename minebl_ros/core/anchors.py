@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import hashlib
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 MIN_ANCHORS = 4
 MIN_SEPARATION = 1e-3
@@ -64,7 +66,11 @@ def degeneracy(positions: np.ndarray) -> Degeneracy:
 
 @dataclass(frozen=True)
 class AnchorMap:
-    """Anchor ids with their ball-centre positions (N, 3) in the map frame (m) and the ball radius (m)."""
+    """Anchor ids with their ball-centre positions (N, 3) in the map frame (m) and the ball radius (m).
+
+    ``map_id`` is a hash of all three (16 hex digits): two maps are the same map exactly when it matches.
+    Built and checked in O(N log N) (a 10,000-anchor map: no N x N array anywhere).
+    """
 
     ids: tuple[str, ...]
     positions: np.ndarray
@@ -84,6 +90,11 @@ class AnchorMap:
         object.__setattr__(self, "ids", ids)
         object.__setattr__(self, "positions", pos)
         object.__setattr__(self, "radius", float(self.radius))
+        object.__setattr__(self, "_rows", {a: i for i, a in enumerate(ids)})
+        h = hashlib.sha256("\n".join(ids).encode())
+        h.update(np.ascontiguousarray(pos, dtype="<f8").tobytes())
+        h.update(np.float64(self.radius).astype("<f8").tobytes())
+        object.__setattr__(self, "map_id", h.hexdigest()[:16])
 
     @classmethod
     def from_flat(cls, ids: Sequence[str], flat: Sequence[float], radius: float = DEFAULT_RADIUS) -> AnchorMap:
@@ -116,9 +127,12 @@ class AnchorMap:
     def index(self, anchor_id: str) -> int:
         """Row of ``anchor_id`` in ``positions``; raises AnchorMapError for an unknown id."""
         try:
-            return self.ids.index(anchor_id)
-        except ValueError:
+            return self._rows[anchor_id]
+        except KeyError:
             raise AnchorMapError(f"unknown anchor id {anchor_id!r}") from None
+
+    def __contains__(self, anchor_id: object) -> bool:
+        return anchor_id in self._rows
 
     def position(self, anchor_id: str) -> np.ndarray:
         """Map-frame position (3,) of ``anchor_id``."""
@@ -153,12 +167,14 @@ def _check_positions(ids: tuple[str, ...], pos: np.ndarray) -> None:
     if bad_rows.size:
         i = int(bad_rows[0])
         raise AnchorMapError(f"anchor {ids[i]} has a non-finite position {pos[i].tolist()}")
-    d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
-    i, j = np.nonzero(np.triu(d < MIN_SEPARATION, k=1))
-    if i.size:
-        a, b = int(i[0]), int(j[0])
+    # Pairs closer than MIN_SEPARATION from a k-d tree: O(N log N), not an N x N distance matrix.
+    close = cKDTree(pos).query_pairs(MIN_SEPARATION, output_type="ndarray")
+    if len(close):
+        close = close[np.lexsort((close.max(axis=1), close.min(axis=1)))]
+        a, b = int(close[0].min()), int(close[0].max())
+        d = float(np.linalg.norm(pos[a] - pos[b]))
         raise AnchorMapError(
-            f"anchors {ids[a]} and {ids[b]} are {d[a, b] * 1000:.3g} mm apart "
+            f"anchors {ids[a]} and {ids[b]} are {d * 1000:.3g} mm apart "
             f"(closer than {MIN_SEPARATION * 1000:.0f} mm): same position"
         )
 

@@ -19,6 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
 from sensor_msgs.msg import CameraInfo, Image
 
 from minebl_msgs.msg import AnchorMap, NodeDetectionArray, RangeArray
@@ -43,6 +44,7 @@ from minebl_ros.ros.convert import (
     range_array_msg,
     stamp_to_ns,
 )
+from minebl_ros.ros.mapsource import AnchorMapSource
 from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty, workspace_from
 from minebl_ros.ros.runtime import spin_node
 from minebl_ros.ros.sync import StampSynchronizer
@@ -67,7 +69,10 @@ SPECS = [
     ParamSpec("target_confirm_window", 5, "... within this many frames.", (1, 100)),
     ParamSpec("target_timeout_s", 1.0, "A target unseen this long is dropped (s).", (0.05, 60.0)),
     ParamSpec(
-        "max_input_age", 2.0, "Detections stamped this much later or earlier than usual (s) are refused.", (0.05, 60.0)
+        "max_input_age",
+        60.0,
+        "Detections stamped this much (s) ahead of or behind their usual lag are refused (a clock glitch).",
+        (0.05, 3600.0),
     ),
     ParamSpec("sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)),
     ParamSpec("disparity_corr_px", 1.0, "Correlation length of the matcher's disparity noise (px).", (0.0, 10.0)),
@@ -176,6 +181,7 @@ class RangingNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("ranging_node", **kwargs)
         self._anchors: CoreAnchorMap | None = None
+        self._map_source = AnchorMapSource(self, self._use_anchors)
         self._identifier: AnchorIdentifier | None = None
         self._view: tuple[CameraIntrinsics, ViewModel] | None = None
         self.health = diag.NodeHealth(f"{self.get_name()}: ranging", self.get_logger(), ("det", "depth", "info"))
@@ -189,7 +195,10 @@ class RangingNode(Node):
         self.create_subscription(Image, f"{depth_ns}/image_raw", self._on_serialized_depth, qos.SENSOR, raw=True)
         self.create_subscription(CameraInfo, f"{depth_ns}/camera_info", self._on_info, qos.SENSOR)
         self.create_subscription(PoseWithCovarianceStamped, "/minebl/pose", self._on_pose, qos.RELIABLE)
-        self.create_subscription(AnchorMap, "/minebl/anchors", self._on_anchors, qos.LATCHED)
+        # Depth 10: two latched maps (the pose solver's and a bag's) reach a new reader at once; with depth 1
+        # the reader would keep one of them and could not tell there were two.
+        anchors_qos = QoSProfile(depth=10, reliability=qos.LATCHED.reliability, durability=qos.LATCHED.durability)
+        self.create_subscription(AnchorMap, "/minebl/anchors", self._on_anchors, anchors_qos)
         # Input validation and diagnostics (ros.inputs, ros.diagnostics): colour size for the alignment check.
         self.create_subscription(CameraInfo, "/camera/camera/color/camera_info", self._on_color_info, qos.SENSOR)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
@@ -254,6 +263,11 @@ class RangingNode(Node):
                 self._identifier.reset()
 
     def _publish_diagnostics(self) -> None:
+        conflict = self._map_source.check()
+        if conflict is not None:  # held as an ERROR while the other publisher is there
+            self.health.fault("anchor_map_conflict", conflict.message(self._map_source.source), diag.ERROR)
+        if self._anchors is not None:
+            self.health.values["anchor map"] = f"{len(self._anchors)} anchors, id {self._anchors.map_id}"
         self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), self.health.status()))
 
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
@@ -280,6 +294,11 @@ class RangingNode(Node):
         except ValueError as exc:
             self.get_logger().error(f"anchor map on /minebl/anchors rejected: {exc}")
             return
+        self._map_source.received(anchors)
+
+    def _use_anchors(self, anchors: CoreAnchorMap) -> None:
+        """The map in force from now on (AnchorMapSource decides: the pose solver's one)."""
+        self.get_logger().info(f"anchor map in force: {len(anchors)} anchors, id {anchors.map_id}")
         self._anchors = anchors
         if self._identifier is None:
             cfg = self._params.snapshot
@@ -328,7 +347,12 @@ class RangingNode(Node):
         labels = label_frame(measured, ident, self._tracker, stamp)
         self._ranger.set_velocities(target_velocities(labels, measured))
         ranges = node_ranges(labels.nodes, set(self._anchors.ids))
-        self._pub.publish(range_array_msg(labels.nodes, ranges, det.header))
+        try:
+            out = range_array_msg(labels.nodes, ranges, det.header)
+        except ConversionError as exc:  # a node labelled twice: published once would count twice
+            self.health.fault(getattr(exc, "fault", "bad_frame"), f"ranges not published: {exc}")
+            return
+        self._pub.publish(out)
         self.health.output("/minebl/ranges")
         self.health.processing(time.perf_counter() - t0)
         self.health.values.update(detections=len(kept.uvr), measured=len(measured), anchors=ident.num_anchors)

@@ -40,6 +40,53 @@ from minebl_ros.core.transforms import Transform
 ConversionError = BagConversionError
 """A message whose content cannot be turned into the core's types."""
 
+SAME_POINT_M = 1e-3
+"""Two measured balls closer than this are one point counted twice (distinct balls are a diameter apart)."""
+
+
+class DuplicateError(ConversionError):
+    """A RangeArray that would count one measurement twice: a repeated node id, range or point."""
+
+    fault = "duplicate"
+
+
+def check_unique(nodes: Sequence[LabelledNode], ranges: Sequence[RangeRecord]) -> None:
+    """Raise DuplicateError naming the id when a node id, an (anchor, target) range or a point repeats.
+
+    Counted twice, one measurement would shrink the published covariance as if it were two
+    independent ones (a thousand copies: a thousand times too confident).
+    """
+    seen: dict[str, int] = {}
+    for n in nodes:
+        seen[n.id] = seen.get(n.id, 0) + 1
+    dup = [i for i, k in seen.items() if k > 1]
+    if dup:
+        raise DuplicateError(f"node id '{dup[0]}' appears {seen[dup[0]]} times in one frame" + _more(dup))
+    pairs: dict[tuple[str, str], int] = {}
+    for r in ranges:
+        key = (r.anchor_id, r.target_id)
+        pairs[key] = pairs.get(key, 0) + 1
+    dup_r = [k for k, c in pairs.items() if c > 1]
+    if dup_r:
+        a, t = dup_r[0]
+        raise DuplicateError(f"range anchor '{a}' to '{t}' appears {pairs[dup_r[0]]} times in one frame")
+    if len(nodes) > 1:
+        from scipy.spatial import cKDTree
+
+        pos = np.array([n.measurement.position for n in nodes], dtype=float).reshape(-1, 3)
+        if np.all(np.isfinite(pos)):
+            close = cKDTree(pos).query_pairs(SAME_POINT_M, output_type="ndarray")
+            if len(close):
+                i, j = (int(x) for x in close[0])
+                raise DuplicateError(
+                    f"nodes '{nodes[i].id}' and '{nodes[j].id}' are the same point "
+                    f"(closer than {SAME_POINT_M * 1000:.0f} mm): {len(close)} repeated point pair(s)"
+                )
+
+
+def _more(dup: list[str]) -> str:
+    return f" (and {len(dup) - 1} more repeated ids: {', '.join(dup[1:4])}...)" if len(dup) > 1 else ""
+
 
 def stamp_to_sec(stamp: Time) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
@@ -246,6 +293,8 @@ def node_range_msg(anchor_id: str, target_id: str, rng: float, var: float) -> No
 
 
 def range_array_msg(nodes: Sequence[LabelledNode], ranges: Sequence[RangeRecord], header: Header) -> RangeArray:
+    """The RangeArray of a frame; raises DuplicateError rather than publish a measurement twice."""
+    check_unique(nodes, ranges)
     return RangeArray(
         header=header,
         nodes=[node_point_msg(n.id, n.measurement) for n in nodes],
@@ -254,7 +303,7 @@ def range_array_msg(nodes: Sequence[LabelledNode], ranges: Sequence[RangeRecord]
 
 
 def range_array_from_msg(msg: RangeArray) -> tuple[list[LabelledNode], list[RangeRecord]]:
-    """Labelled nodes and ranges of a RangeArray; raises ConversionError on NaN or bad covariance."""
+    """Labelled nodes and ranges of a RangeArray; raises ConversionError on NaN, bad covariance or duplicates."""
     # All nodes' positions and covariances as two arrays, checked at once.
     ns = msg.nodes
     pos = np.array([(n.position.x, n.position.y, n.position.z) for n in ns], dtype=float).reshape(-1, 3)
@@ -267,6 +316,7 @@ def range_array_from_msg(msg: RangeArray) -> tuple[list[LabelledNode], list[Rang
         for n, p, cov in zip(ns, pos, covs, strict=True)
     ]
     ranges = [RangeRecord(r.anchor_id, r.target_id, float(r.range), float(r.variance)) for r in msg.ranges]
+    check_unique(nodes, ranges)
     return nodes, ranges
 
 

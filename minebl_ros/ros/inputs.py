@@ -187,7 +187,7 @@ class LagGate:
     """
 
     def __init__(
-        self, max_age_s: float, window: int = 90, confirm: int = 3, back_s: float = 1.0, jump_s: float = 2.0
+        self, max_age_s: float, window: int = 15, confirm: int = 3, back_s: float = 1.0, jump_s: float = 2.0
     ) -> None:
         if not (max_age_s > 0 and window >= 3 and confirm >= 2 and back_s > 0 and jump_s > 0):
             raise ValueError(
