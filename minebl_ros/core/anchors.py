@@ -64,6 +64,21 @@ def degeneracy(positions: np.ndarray) -> Degeneracy:
     return Degeneracy("ok", s, f"{p.shape[0]} points span 3D: RMS extents {extents} m")
 
 
+class AnchorIds(tuple):
+    """The anchors' ids in map order: a tuple whose ``in`` is a set look-up (O(1) for a 10,000-anchor map)."""
+
+    def __new__(cls, ids) -> AnchorIds:
+        self = super().__new__(cls, ids)
+        self._set = frozenset(self)
+        return self
+
+    def __contains__(self, item: object) -> bool:
+        return item in self._set
+
+    def __getnewargs__(self) -> tuple:
+        return (tuple(self),)
+
+
 @dataclass(frozen=True)
 class AnchorMap:
     """Anchor ids with their ball-centre positions (N, 3) in the map frame (m) and the ball radius (m).
@@ -87,7 +102,7 @@ class AnchorMap:
         _check_positions(ids, pos)
         _check_radius(self.radius)
         pos.setflags(write=False)
-        object.__setattr__(self, "ids", ids)
+        object.__setattr__(self, "ids", AnchorIds(ids))
         object.__setattr__(self, "positions", pos)
         object.__setattr__(self, "radius", float(self.radius))
         object.__setattr__(self, "_rows", {a: i for i, a in enumerate(ids)})

@@ -141,6 +141,9 @@ class IdentifierConfig:
     max_triple_points: int = 20
     max_refined: int = 16
     min_triangle_height: float = 0.15
+    max_pair_distance: float | None = None
+    """Anchor pairs farther apart than this (m) are never looked up (no two balls in one view are):
+    the map index then holds O(N) pairs, not N^2/2 (a 10,000-anchor mine). None: every pair."""
 
     def __post_init__(self) -> None:
         for name in ("gate_probability", "pair_probability", "prior_probability"):
@@ -160,6 +163,10 @@ class IdentifierConfig:
                 raise AssociationError(f"{name} must be finite and >= 0, got {v}")
         if not self.max_pose_age > 0.0:
             raise AssociationError(f"max_pose_age must be positive, got {self.max_pose_age}")
+        if self.max_pair_distance is not None and not (
+            math.isfinite(self.max_pair_distance) and self.max_pair_distance > 0.0
+        ):
+            raise AssociationError(f"max_pair_distance must be finite and positive, got {self.max_pair_distance}")
         if self.workspace is not None:
             lo, hi = (np.asarray(b, dtype=float).reshape(3) for b in self.workspace)
             if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo <= hi)):
@@ -434,6 +441,7 @@ def _refine(
     labels: np.ndarray,
     cfg: IdentifierConfig,
     prior: PosePrior | None,
+    tree: cKDTree | None = None,
 ) -> tuple[_Hypothesis | None, str]:
     """Align, re-associate every point against the pose of the others, until the labels settle; then verify.
 
@@ -468,7 +476,7 @@ def _refine(
                     break
                 lab[idx[int(np.argmax(loo))]] = -1
             # ... then re-associate every point against the pose of the others.
-            new = _associate(_mahalanobis(mp, Sp, A), gate)
+            new = _gated_associate(mp, Sp, A, gate, tree)
             if np.array_equal(new, lab) or new.tobytes() in seen:
                 lab = new
                 break
@@ -536,17 +544,44 @@ def _failure(
 # Tracked identification
 
 
+def _gated_d2(
+    m: np.ndarray, S: np.ndarray, A: np.ndarray, gate: float, tree: cKDTree | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Squared Mahalanobis distances of mapped points to the anchors that can lie inside their gates.
+
+    Returns (d2 (N, K), columns (K,) of A) or, for small maps or without a tree, (d2 (N, M), None).
+    The gate's ellipsoid lies inside the ball of radius sqrt(gate * trace(S)), so the k-d tree's
+    ball query finds every candidate: the same labels as the dense matrix, in O(N log M).
+    """
+    if tree is None or len(A) <= _DENSE_MAX:
+        return _mahalanobis(m, S, A), None
+    r = np.sqrt(gate * np.trace(S, axis1=1, axis2=2))
+    near = tree.query_ball_point(m, r)
+    cols = np.unique(np.concatenate([np.asarray(c, dtype=int) for c in near] + [np.zeros(0, int)]))
+    return _mahalanobis(m, S, A[cols]), cols
+
+
+def _gated_associate(m: np.ndarray, S: np.ndarray, A: np.ndarray, gate: float, tree: cKDTree | None) -> np.ndarray:
+    d2, cols = _gated_d2(m, S, A, gate, tree)
+    labels = _associate(d2, gate)
+    if cols is not None:
+        labels = np.where(labels >= 0, cols[np.maximum(labels, 0)], -1)
+    return labels
+
+
 def identify_tracked(
     measurements: Sequence[NodeMeasurement],
     anchors: AnchorMap,
     prediction: PosePrior,
     config: IdentifierConfig = IdentifierConfig(),
+    index: MapIndex | None = None,
 ) -> tuple[Identification, bool]:
     """Labels from a predicted camera pose; (identification, decisive).
 
     ``decisive`` is False when some gate holds more than one candidate, so that another
     assignment might fit the prediction as well: the caller should then run the global search
-    with the prediction as prior (:class:`AnchorIdentifier` does).
+    with the prediction as prior (:class:`AnchorIdentifier` does). ``index`` (the map's k-d tree)
+    limits the work to the anchors near the prediction.
     """
     p, C = _measurement_arrays(measurements, config.anchor_sigma)
     A = anchors.positions
@@ -554,14 +589,17 @@ def identify_tracked(
     if n < config.min_anchors:
         return _failure(n, TRACKED, f"{n} balls measured, {config.min_anchors} anchors needed"), True
     m, S = points_to_map(p, C, prediction.camera_in_map, prediction.covariance)
-    d2 = _mahalanobis(m, S, A)
+    tree = index.tree if index is not None and index.anchors is anchors else None
+    d2, cols = _gated_d2(m, S, A, config.gate, tree)
     inside = d2 <= config.gate
     decisive = not (np.any(inside.sum(axis=1) > 1) or np.any(inside.sum(axis=0) > 1))
     labels = _associate(d2, config.gate)
+    if cols is not None:
+        labels = np.where(labels >= 0, cols[np.maximum(labels, 0)], -1)
     if np.count_nonzero(labels >= 0) < config.min_anchors:
         k = int(np.count_nonzero(labels >= 0))
         return _failure(n, TRACKED, f"{k} measured balls within the gates of predicted anchors"), decisive
-    hyp, why = _refine(p, C, A, labels, config, prediction)
+    hyp, why = _refine(p, C, A, labels, config, prediction, tree)
     if hyp is None:
         return _failure(n, TRACKED, why), decisive
     return _result(hyp, anchors.ids, TRACKED, float("inf"), 1, ""), decisive
@@ -572,19 +610,28 @@ def identify_tracked(
 
 
 class MapIndex:
-    """The anchor map's pairwise distances, sorted, for looking up anchor pairs by a measured distance."""
+    """The anchor map's pairwise distances, sorted, for looking up anchor pairs by a measured distance.
 
-    def __init__(self, anchors: AnchorMap) -> None:
+    With ``max_distance`` only the pairs closer than that (from the k-d tree): O(N) pairs for a long
+    mine instead of N^2/2 (10,000 anchors: 50 million pairs, 4 GB and 48 s to build).
+    """
+
+    def __init__(self, anchors: AnchorMap, max_distance: float | None = None) -> None:
         A = anchors.positions
         self.anchors = anchors
         self.size = len(A)
-        i, j = np.triu_indices(self.size, 1)
+        self.max_distance = max_distance
+        self.tree = cKDTree(A)
+        if max_distance is None:
+            i, j = np.triu_indices(self.size, 1)
+        else:
+            pairs = self.tree.query_pairs(max_distance, output_type="ndarray").reshape(-1, 2)
+            i, j = pairs.min(axis=1), pairs.max(axis=1)
         d = np.linalg.norm(A[i] - A[j], axis=1)
         order = np.argsort(d)
         self.distance = d[order]
         self.first = i[order]
         self.second = j[order]
-        self.tree = cKDTree(A)
 
     def pairs(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Anchor pairs with lo[q] <= distance <= hi[q] per query q: (query index, anchor a, anchor b), a < b."""
@@ -808,11 +855,35 @@ def identify_global(
     once the best explains c, only those with support >= c - 4 can rival it. Without ``prior``,
     ``config.global_min_anchors`` anchors are needed (at least ``min_anchors``).
     """
+    if prior is not None and len(anchors) > _DENSE_MAX:
+        anchors, index = _near_prior(anchors, index, config, prior, view)
     if prior is None and config.global_min_anchors > config.min_anchors:
         strict = replace(config, min_anchors=config.global_min_anchors)
         out = _identify_global(measurements, anchors, strict, index, view)
         return out if out.ok else replace(out, reason=f"{out.reason} (no pose prior)")
     return _identify_global(measurements, anchors, config, index, view, prior)
+
+
+def _near_prior(
+    anchors: AnchorMap, index: MapIndex | None, cfg: IdentifierConfig, prior: PosePrior, view: ViewModel | None
+) -> tuple[AnchorMap, MapIndex | None]:
+    """The part of a large map the camera can see from anywhere in the prior's region (and its index).
+
+    The camera lies within sqrt(chi2_6 * trace) of the prior's position; it sees no ball beyond the
+    view's max depth (or half the max pair distance). Labels are ids, so the result needs no mapping back.
+    """
+    reach = view.max_depth if view is not None else (cfg.max_pair_distance or math.inf) / 2.0
+    spread = math.sqrt(chi2_ppf(cfg.prior_probability, 6) * float(np.trace(prior.covariance[:3, :3])))
+    if not math.isfinite(reach + spread):
+        return anchors, index
+    tree = index.tree if index is not None and index.anchors is anchors else cKDTree(anchors.positions)
+    near = np.sort(np.asarray(tree.query_ball_point(prior.camera_in_map.translation, reach + spread), dtype=int))
+    if len(near) >= len(anchors):
+        return anchors, index
+    if len(near) < cfg.min_anchors:
+        near = np.arange(min(len(anchors), max(4, cfg.min_anchors)))  # too few to identify: fails with its reason
+    sub = AnchorMap(tuple(anchors.ids[i] for i in near), anchors.positions[near], anchors.radius)
+    return sub, MapIndex(sub, cfg.max_pair_distance)
 
 
 def _identify_global(
@@ -828,7 +899,7 @@ def _identify_global(
     n = len(p)
     if n < cfg.min_anchors:
         return _failure(n, GLOBAL, f"{n} balls measured, {cfg.min_anchors} anchors needed")
-    index = index if index is not None and index.anchors is anchors else MapIndex(anchors)
+    index = index if index is not None and index.anchors is anchors else MapIndex(anchors, cfg.max_pair_distance)
     A = anchors.positions
     sel = np.argsort(np.trace(C, axis1=1, axis2=2))[: cfg.max_triple_points]
     pts, anc, sup = _triple_candidates(p, C, np.sort(sel), index, cfg, need=cfg.min_anchors - 3)
@@ -870,14 +941,18 @@ def _identify_global(
     hyps: list[_Hypothesis] = []
     reasons: list[str] = []
     for s in reps:
-        hyp, why = _refine(p, C, A, s, cfg, prior)
+        hyp, why = _refine(p, C, A, s, cfg, prior, index.tree)
         if hyp is None:
             reasons.append(why)
         elif not any(np.array_equal(hyp.labels, h.labels) for h in hyps):
             if view is not None:
                 seen = np.zeros(len(A), bool)
                 seen[hyp.labels[hyp.labels >= 0]] = True
-                hyp.missed = int(np.count_nonzero(view.expected(hyp.pose, A) & ~seen))
+                if len(A) > _DENSE_MAX:  # only anchors within the depth range can be expected
+                    near = np.asarray(index.tree.query_ball_point(hyp.pose.translation, view.max_depth), dtype=int)
+                    hyp.missed = int(np.count_nonzero(view.expected(hyp.pose, A[near]) & ~seen[near]))
+                else:
+                    hyp.missed = int(np.count_nonzero(view.expected(hyp.pose, A) & ~seen))
                 hyp.miss_cost = view.miss_cost
             hyps.append(hyp)
     if not hyps:
@@ -1095,7 +1170,7 @@ class AnchorIdentifier:
     def set_anchors(self, anchors: AnchorMap) -> None:
         """A new anchor map, used from the next frame (the pose track is kept)."""
         self.anchors = anchors
-        self.index = MapIndex(anchors)
+        self.index = MapIndex(anchors, self.config.max_pair_distance)
 
     def set_config(self, config: IdentifierConfig) -> None:
         self.config = config
@@ -1158,7 +1233,7 @@ class AnchorIdentifier:
         pred = self.predictor.predict(stamp)
         result: Identification | None = None
         if pred is not None:
-            tracked, decisive = identify_tracked(measurements, self.anchors, pred, cfg)
+            tracked, decisive = identify_tracked(measurements, self.anchors, pred, cfg, self.index)
             if tracked.ok and decisive:
                 result = tracked
             else:

@@ -41,7 +41,7 @@ from minebl_ros.ros.convert import (
 from minebl_ros.ros.inputs import InputError, LagGate
 from minebl_ros.ros.markers import anchor_markers, pose_and_target_markers
 from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty, workspace_from
-from minebl_ros.ros.runtime import spin_node
+from minebl_ros.ros.runtime import BackgroundPublisher, spin_node
 
 SPECS = [
     ParamSpec("anchor_ids", TypedEmpty(Parameter.Type.STRING_ARRAY), "Anchor ids, one per anchor."),
@@ -105,6 +105,7 @@ class PoseSolverNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
         self.health = diag.NodeHealth(f"{self.get_name()}: pose", self.get_logger(), ("/minebl/ranges",))
         self._map_state = "none"
+        self._map_publisher = BackgroundPublisher("anchor_map_publisher")  # a 10,000-anchor map: seconds
         self._params = ParamBinding(self, SPECS, SolverConfig.build, self._on_config)
         self._on_config(self._params.snapshot)
         self.create_subscription(RangeArray, "/minebl/ranges", self._on_ranges, qos.RELIABLE)
@@ -127,8 +128,13 @@ class PoseSolverNode(Node):
         if deg.kind != "ok":
             self.get_logger().warning(f"anchor map is {deg.kind}: {deg.message}")
         header = Header(frame_id=cfg.map_frame, stamp=self.get_clock().now().to_msg())
-        self._anchor_pub.publish(anchor_map_msg(cfg.anchors, header))
-        self._anchor_marker_pub.publish(anchor_markers(cfg.anchors, header))
+        anchors = cfg.anchors
+
+        def publish_map() -> None:  # off the executor: the map is in force for the solver already
+            self._anchor_pub.publish(anchor_map_msg(anchors, header))
+            self._anchor_marker_pub.publish(anchor_markers(anchors, header))
+
+        self._map_publisher.submit(publish_map)
         self.get_logger().info(f"anchor map in force: {len(cfg.anchors)} anchors")
 
     def _on_ranges(self, msg: RangeArray) -> None:
@@ -188,6 +194,10 @@ class PoseSolverNode(Node):
         self.health.values["anchors visible"] = pose.num_anchors
         self.health.values["solver residual (m)"] = float(pose.residual)
         self.health.values["targets"] = len(targets)
+
+    def destroy_node(self) -> None:
+        self._map_publisher.stop()
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -146,6 +146,7 @@ class RangingConfig:
                 initial_position_sigma=pos_sigma if pos_sigma > 0 else None,
                 initial_rotation_sigma=float(v["initial_rotation_sigma"]) if pos_sigma > 0 else None,
                 workspace=workspace_from(list(v["workspace_min"]), list(v["workspace_max"])),
+                max_pair_distance=2.0 * float(v["max_depth"]),  # no two balls in view are farther apart
             ),
             tracker=TrackerConfig(
                 confirm_hits=int(v["target_confirm_hits"]),

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import os
+import queue
 import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 
 import rclpy
@@ -32,6 +34,44 @@ def die_with_supervisor() -> None:
         return
     if os.getppid() != int(pid):
         sys.exit(0)
+
+
+class BackgroundPublisher:
+    """Runs slow message building (a 10,000-anchor map and its markers) off the executor, in order.
+
+    One daemon thread takes jobs in the order given; ``submit`` returns at once, so a parameter call
+    that changes the map returns before its messages are built. ``idle()`` is True when nothing waits.
+    """
+
+    def __init__(self, name: str = "minebl_background") -> None:
+        self._jobs: queue.Queue[Callable[[], None] | None] = queue.Queue()
+        self._busy = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            try:
+                job()
+            except Exception as exc:  # noqa: BLE001 - a node being destroyed under a publish; say so, go on
+                print(f"background publishing failed: {exc}", file=sys.stderr)
+            finally:
+                if self._jobs.empty():
+                    self._busy.clear()
+
+    def submit(self, job: Callable[[], None]) -> None:
+        self._busy.set()
+        self._jobs.put(job)
+
+    def idle(self) -> bool:
+        return not self._busy.is_set()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._jobs.put(None)
+        self._thread.join(timeout)
 
 
 def spin_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
