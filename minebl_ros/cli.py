@@ -234,6 +234,18 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bag_reindex(args: argparse.Namespace) -> int:
+    from minebl_ros.ros.recorder import reindex
+
+    got = reindex(Path(args.bag), force=args.force)
+    if not got.rebuilt:
+        print(f"bag reindex: {args.bag} opens as it is ({got.total} messages); nothing to do (--force rebuilds)")
+        return 0
+    cut = "; the end of the file, cut off mid-record, was dropped" if got.truncated else ""
+    print(f"bag reindex: rebuilt {args.bag}: {got.total} messages on {len(got.counts)} topics{cut}")
+    return 0
+
+
 def _param_value(files: list[Path], node: str, key: str):
     """A parameter as the node would get it from these files (later files and node sections win)."""
     import yaml
@@ -410,6 +422,12 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--topics", nargs="+", default=None, help="topics to record (default: all that appear)")
     record.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
     record.set_defaults(func=cmd_record)
+
+    bag = sub.add_parser("bag", help="bag tools").add_subparsers(dest="bag_command", required=True)
+    reidx = bag.add_parser("reindex", help="rebuild a killed recording's index and metadata.yaml from its MCAP")
+    reidx.add_argument("bag", help="bag directory (written by minebl record)")
+    reidx.add_argument("--force", action="store_true", help="rebuild even when the bag opens")
+    reidx.set_defaults(func=cmd_bag_reindex)
 
     ev = sub.add_parser("eval", help="replay a bag through the nodes, record and score them against ground truth")
     ev.add_argument("bag", help="bag directory with camera topics (and ground truth to score against)")

@@ -222,3 +222,33 @@ def test_a_map_latched_before_the_ranging_node_starts_loses_to_the_pose_solvers(
     ), "the pose solver's map is not the one in force"
     assert _conflict_reported(ros, ranging)
     assert ranging._anchors.map_id == src.map_id
+
+
+# ---------------------------------------------------------------------------------------------
+# a 10,000-anchor map through the parameter call
+
+
+def test_solver_takes_a_10000_anchor_map_without_an_n_squared_allocation(ros, solver) -> None:
+    import tracemalloc
+
+    from rclpy.parameter import Parameter
+    from test_reliability_maps import long_mine
+
+    node, pub, poses = solver
+    mine = long_mine(10_000 - len(IDS))
+    ids = list(IDS) + list(mine.ids)
+    flat = [float(x) for x in POS] + (mine.positions + [20.0, 0.0, 0.0]).ravel().tolist()
+    params = [Parameter("anchor_ids", value=ids), Parameter("anchor_positions", value=flat)]
+    tracemalloc.start()
+    try:
+        res = node.set_parameters_atomically(params)
+        peak = tracemalloc.get_traced_memory()[1] / 1e6
+    finally:
+        tracemalloc.stop()
+    assert res.successful, res.reason
+    assert peak < 200, f"{peak:.0f} MB allocated by the parameter call (the N x N x 3 check took 2400 MB)"
+    assert len(node._params.snapshot.anchors) == 10_000
+    good = _ranges(_now_ns(node))
+    pub.publish(good)
+    assert ros.spin_until(lambda: any(p.header.stamp == good.header.stamp for p in poses), timeout=20.0)
+    assert ros.spin_until(node._map_publisher.idle, timeout=60.0)  # the map's messages, built off the executor
