@@ -70,13 +70,9 @@ def test_restart_delay_grows_for_quick_failures_and_resets_after_stable_run() ->
         waits.append(now[0] - exited)
     assert waits == pytest.approx([0.1, 0.2, 0.4, 0.8], abs=0.011)
     assert pipe.spawned == ["a"] * 4 and sup.restarts("a") == 4 and sup.restarts("b") == 0
-    now[0] += 6.0  # a stable run: the next restart is quick again
+    now[0] += 6.0  # a stable run: the next restart is at once (after_stable_s, 0 by default)
     pipe.procs["a"].code = 1
-    sup.poll()
-    exited = now[0]
-    while not sup.poll():
-        now[0] += 0.01
-    assert now[0] - exited == pytest.approx(0.1, abs=0.011)
+    assert sup.poll() and sup.events[-1].restarted == sup.events[-1].exited
     assert sup.events[-1].code == 1 and sup.events[-1].attempt == 5
 
 

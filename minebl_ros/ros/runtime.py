@@ -74,14 +74,46 @@ class BackgroundPublisher:
         self._thread.join(timeout)
 
 
+_placeholder: Node | None = None
+
+
+def hold_participant(args: Sequence[str]) -> None:
+    """rclpy.init with the node's arguments and a hidden placeholder node: the DDS participant exists
+    (and is discovered by the others) before the real node is created in it (ros.warm's spares)."""
+    global _placeholder
+    rclpy.init(args=list(args))
+    _placeholder = Node(
+        f"_minebl_spare_{os.getpid()}",
+        start_parameter_services=False,
+        enable_rosout=False,
+        parameter_overrides=[],
+        automatically_declare_parameters_from_overrides=False,
+    )
+
+
+def release_participant(shutdown: bool = False) -> None:
+    """Destroy the placeholder (the real node now holds the participant), or shut rclpy down with it."""
+    global _placeholder
+    if _placeholder is not None:
+        _placeholder.destroy_node()
+        _placeholder = None
+    if shutdown:
+        rclpy.try_shutdown()
+
+
 def spin_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """Create the node after rclpy.init, spin it, and shut down without a traceback."""
+    """Create the node after rclpy.init, spin it, and shut down without a traceback.
+
+    In a warm spare rclpy is initialised already (hold_participant): the node joins that participant.
+    """
     die_with_supervisor()
-    rclpy.init(args=list(args) if args is not None else sys.argv)
+    if _placeholder is None:
+        rclpy.init(args=list(args) if args is not None else sys.argv)
     node = None
     code = 0
     try:
         node = factory()
+        release_participant()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -4,7 +4,8 @@
 ``RestartPolicy.delay``: ``initial_s`` for the first restart, doubled for each further exit that
 follows a start by less than ``stable_s`` (a node that crashes at once does not spin the CPU), up to
 ``max_s``; a node that ran ``stable_s`` or longer counts as healthy again and is restarted after
-``initial_s``. Restarts are events (``Supervisor.events``) and logged one line each. After a node
+``after_stable_s`` (at once by default: a first crash costs no wait, a crash loop is still slowed).
+Restarts are events (``Supervisor.events``) and logged one line each. After a node
 exits abnormally, and at start, the shared-memory segments of dead DDS participants are removed
 (:mod:`minebl_ros.ros.shm`): a killed process leaves them, up to 32 MB each, in tmpfs.
 """
@@ -32,12 +33,20 @@ class RestartPolicy:
     factor: float = 2.0
     max_s: float = 10.0
     stable_s: float = 10.0
+    after_stable_s: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (self.initial_s >= 0 and self.factor >= 1 and self.max_s >= self.initial_s and self.stable_s >= 0):
+        if not (
+            self.initial_s >= 0
+            and self.factor >= 1
+            and self.max_s >= self.initial_s
+            and self.stable_s >= 0
+            and 0 <= self.after_stable_s <= self.max_s
+        ):
             raise SupervisorError(
                 f"restart policy initial_s={self.initial_s}, factor={self.factor}, max_s={self.max_s}, "
-                f"stable_s={self.stable_s}: need initial_s >= 0, factor >= 1, max_s >= initial_s, stable_s >= 0"
+                f"stable_s={self.stable_s}, after_stable_s={self.after_stable_s}: need initial_s >= 0, factor >= 1, "
+                "max_s >= initial_s, stable_s >= 0, 0 <= after_stable_s <= max_s"
             )
 
     def delay(self, quick_failures: int) -> float:
@@ -113,7 +122,7 @@ class Supervisor:
                     continue
                 ran = now - st.started
                 st.quick_failures = st.quick_failures + 1 if ran < self.policy.stable_s else 0
-                wait = self.policy.delay(st.quick_failures - 1 if st.quick_failures else 0)
+                wait = self.policy.delay(st.quick_failures - 1) if st.quick_failures else self.policy.after_stable_s
                 st.restart_due, st.exit_code, st.exited = now + wait, code, now
                 self.log(f"minebl run: {node} exited with code {code} after {ran:.1f} s; restarting in {wait:.2f} s")
                 if code != 0 and self.clean_shm is not None:

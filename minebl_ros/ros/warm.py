@@ -2,11 +2,14 @@
 
 ``python -m minebl_ros.ros.warm minebl_ros.nodes.detector_node --ros-args ...`` pays Python's
 start-up and the imports (numpy, scipy, OpenCV, rclpy: about 1 s of a 1.2 s start here) at once,
-but creates no DDS participant until ``go`` arrives on stdin; then it runs the module's
-``main(argv)`` exactly as ``python -m minebl_ros.nodes.detector_node --ros-args ...`` would. End of
-stdin without ``go`` (the supervisor stopped or died) exits 0. The supervisor keeps one such spare
-per node, so a node that dies is replaced in the time DDS discovery takes, not the time Python
-takes to import. With ``--ready-fd FD`` it writes one byte to FD once imported (Pipeline.spares_ready).
+then initialises rclpy with the node's arguments (parameter files parsed) and creates its DDS
+participant under a hidden placeholder node (``_minebl_spare_<pid>``, no topics, no services), so
+the other participants have discovered it long before it is needed. When ``go`` arrives on stdin
+it runs the module's ``main(argv)`` as ``python -m minebl_ros.nodes.detector_node --ros-args ...``
+would, in that context: the real node's endpoints are matched by the participants that already
+know it (endpoint discovery only, tens of ms, instead of participant discovery: measured 0.4 to 1 s
+of a 1.4 to 2.7 s restart). End of stdin without ``go`` (the supervisor stopped or died) exits 0.
+With ``--ready-fd FD`` it writes one byte to FD once ready (Pipeline.spares_ready).
 """
 
 from __future__ import annotations
@@ -46,6 +49,9 @@ def _run(argv: list[str]) -> int:
     entry = getattr(module, "main", None)
     if entry is None:
         raise WarmStartError(f"node module '{module_name}' has no main()")
+    from minebl_ros.ros import runtime
+
+    runtime.hold_participant([module_name, *node_args])
     if ready_fd is not None:
         try:
             os.write(ready_fd, b"r")
@@ -56,6 +62,7 @@ def _run(argv: list[str]) -> int:
         if line.strip() == GO:
             sys.argv = [module_name, *node_args]
             return int(entry([module_name, *node_args]) or 0)
+    runtime.release_participant(shutdown=True)
     return 0
 
 
