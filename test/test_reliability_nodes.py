@@ -252,3 +252,50 @@ def test_solver_takes_a_10000_anchor_map_without_an_n_squared_allocation(ros, so
     pub.publish(good)
     assert ros.spin_until(lambda: any(p.header.stamp == good.header.stamp for p in poses), timeout=20.0)
     assert ros.spin_until(node._map_publisher.idle, timeout=60.0)  # the map's messages, built off the executor
+
+
+# ---------------------------------------------------------------------------------------------
+# a restarted ranging node resumes from the pose solver's latest pose
+
+
+def test_a_restarted_ranging_node_tracks_from_the_latched_latest_pose(ros, other_process) -> None:
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+    from simdata import bundled_anchors, default_simulator
+    from test_nodes_bad_input import T0, sim_frame
+
+    from minebl_ros.core.transforms import Transform
+    from minebl_ros.ros.runtime import LAST_POSE_TOPIC
+
+    sim = default_simulator()
+    f, _ = sim_frame(45)
+    # the pose solver's latest pose, latched, from before the ranging node (re)started
+    solver = other_process("pose_solver_stand_in")
+    pub = solver.create_publisher(PoseWithCovarianceStamped, LAST_POSE_TOPIC, qos.LATCHED)
+    last = PoseWithCovarianceStamped()
+    last.header.stamp = ns_to_stamp(T0 - 100_000_000)
+    last.pose.pose = transform_to_pose(f.base_in_map)
+    last.pose.covariance = list((np.eye(6) * 0.02**2).ravel())
+    pub.publish(last)
+    far_dock = Transform(np.eye(3), f.base_in_map.translation + [30.0, 0.0, 0.0])  # the robot left the dock long ago
+    node = ros.add(
+        RangingNode(
+            context=ros.context,
+            parameter_overrides=[
+                Parameter("initial_pose", value=far_dock.to_xyzquat().tolist()),
+                Parameter("camera_in_base", value=list(sim.scenario.camera_in_base)),
+            ],
+        )
+    )
+    node._on_anchors(anchor_map_msg(bundled_anchors(), Header(frame_id="map")))
+    assert ros.spin_until(lambda: node._identifier.predictor.stamp is not None), "latched latest pose not taken in"
+    probe = ros.add(Node("probe_restarted_ranging", context=ros.context))
+    got: list[RangeArray] = []
+    probe.create_subscription(RangeArray, "/minebl/ranges", got.append, qos.RELIABLE)
+    assert ros.spin_until(lambda: node._pub.get_subscription_count() > 0)
+    det, depth, info = frame_msgs(45, T0)
+    node._on_serialized_depth(serialize_message(depth))
+    node._on_info(info)
+    node._on_det(det)
+    assert ros.spin_until(lambda: bool(got))
+    assert len([n for n in got[0].nodes if n.id in bundled_anchors().ids]) >= 4, "first frame not identified"

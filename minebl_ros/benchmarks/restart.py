@@ -66,6 +66,23 @@ def run(trials: int = 20, nodes: tuple[str, ...] = NODES, domain_id: int | None 
     executor = SingleThreadedExecutor(context=ctx)
     probe = Node("restart_bench_probe", context=ctx)
     executor.add_node(probe)
+    # the first message of each stage stamped after the kill: which stage the restart waits on
+    stage_first: dict[str, float] = {}
+    kill_ns = [0]
+    from sensor_msgs.msg import CameraInfo
+
+    from minebl_msgs.msg import NodeDetectionArray, RangeArray
+
+    def stage(name: str):
+        def cb(m) -> None:
+            if name not in stage_first and stamp_to_ns(m.header.stamp) > kill_ns[0]:
+                stage_first[name] = time.monotonic()
+
+        return cb
+
+    probe.create_subscription(CameraInfo, OUTPUT["camera_node"], stage("camera"), qos.SENSOR)
+    probe.create_subscription(NodeDetectionArray, OUTPUT["detector_node"], stage("detections"), qos.RELIABLE)
+    probe.create_subscription(RangeArray, OUTPUT["ranging_node"], stage("ranges"), qos.RELIABLE)
     poses: list[tuple[float, int]] = []
     probe.create_subscription(
         PoseWithCovarianceStamped,
@@ -90,9 +107,8 @@ def run(trials: int = 20, nodes: tuple[str, ...] = NODES, domain_id: int | None 
         sup.start()
         if not spin_until(lambda: len(poses) >= 10, 90.0):
             raise RuntimeError(f"no poses from the pipeline (logs in {log_dir})")
-        recs: dict[str, dict[str, list[float]]] = {
-            n: {"recovery": [], "exit_seen": [], "go": [], "in_graph": []} for n in nodes
-        }
+        phases = ("exit_seen", "go", "in_graph", "camera", "detections", "ranges")
+        recs: dict[str, dict[str, list[float]]] = {n: {"recovery": [], **{p: [] for p in phases}} for n in nodes}
         for _ in range(trials):
             # round robin, each node's kills at least stable_s apart: every kill is a first crash, not a crash loop
             for node in nodes:
@@ -112,7 +128,9 @@ def run(trials: int = 20, nodes: tuple[str, ...] = NODES, domain_id: int | None 
                     if not seen and probe.count_publishers(topic) > before:
                         seen.append(time.monotonic())
 
+                stage_first.clear()
                 kill_wall_ns, t_kill = time.time_ns(), time.monotonic()
+                kill_ns[0] = kill_wall_ns
                 os.kill(pid, signal.SIGKILL)
                 back = spin_until(lambda k=kill_wall_ns: any(s > k for _, s in poses[-5:]), 15.0, watch_graph)
                 first = next((t for t, s in poses if s > kill_wall_ns), None)
@@ -121,6 +139,8 @@ def run(trials: int = 20, nodes: tuple[str, ...] = NODES, domain_id: int | None 
                 rec["exit_seen"].append(ev.exited - t_kill if ev else float("nan"))
                 rec["go"].append(ev.restarted - t_kill if ev else float("nan"))
                 rec["in_graph"].append(seen[0] - t_kill if seen else float("nan"))
+                for name in ("camera", "detections", "ranges"):
+                    rec[name].append(stage_first[name] - t_kill if name in stage_first else float("nan"))
         for node in nodes:
             rec = recs[node]
             within = sum(1 for v in rec["recovery"] if v <= TARGET_S)
@@ -142,7 +162,10 @@ def run(trials: int = 20, nodes: tuple[str, ...] = NODES, domain_id: int | None 
 
 def markdown(results: dict) -> list[str]:
     """The restart section of BENCHMARKS.md."""
-    head = "| node | within 1 s | median (s) | p90 (s) | max (s) | exit seen (s) | spare told (s) | in graph (s) |"
+    head = (
+        "| node | within 1 s | median (s) | p90 (s) | max (s) | exit seen (s) | spare told (s) | in graph (s) "
+        "| camera (s) | detections (s) | ranges (s) |"
+    )
     rows = [
         "## Restart after SIGKILL, under load",
         "",
@@ -150,13 +173,14 @@ def markdown(results: dict) -> list[str]:
         "the first pose computed from a frame taken after it (phases: medians from the kill).",
         "",
         head,
-        "|" + "---|" * 8,
+        "|" + "---|" * 11,
     ]
     for node, r in results["nodes"].items():
         s, p = r["recovery_s"], r["phases_median_s"]
         rows.append(
             f"| {node} | {r['within_1s']} of {r['trials']} | {s['median']:.2f} | {s['p90']:.2f} | {s['max']:.2f} "
-            f"| {p['exit_seen']:.3f} | {p['go']:.3f} | {p['in_graph']:.2f} |"
+            f"| {p['exit_seen']:.3f} | {p['go']:.3f} | {p['in_graph']:.2f} | {p['camera']:.2f} "
+            f"| {p['detections']:.2f} | {p['ranges']:.2f} |"
         )
     return [*rows, ""]
 

@@ -41,7 +41,7 @@ from minebl_ros.ros.convert import (
 from minebl_ros.ros.inputs import InputError, LagGate
 from minebl_ros.ros.markers import anchor_markers, pose_and_target_markers
 from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty, workspace_from
-from minebl_ros.ros.runtime import BackgroundPublisher, spin_node
+from minebl_ros.ros.runtime import LAST_POSE_TOPIC, BackgroundPublisher, spin_node
 
 SPECS = [
     ParamSpec("anchor_ids", TypedEmpty(Parameter.Type.STRING_ARRAY), "Anchor ids, one per anchor."),
@@ -99,6 +99,8 @@ class PoseSolverNode(Node):
         super().__init__("pose_solver_node", **kwargs)
         self._anchor_pub = self.create_publisher(AnchorMap, "/minebl/anchors", qos.LATCHED)
         self._pose_pub = self.create_publisher(PoseWithCovarianceStamped, "/minebl/pose", qos.RELIABLE)
+        # The latest pose, latched: a restarted ranging node resumes tracking from it (no global search).
+        self._last_pose_pub = self.create_publisher(PoseWithCovarianceStamped, LAST_POSE_TOPIC, qos.LATCHED)
         self._target_pub = self.create_publisher(TargetArray, "/minebl/targets", qos.RELIABLE)
         self._marker_pub = self.create_publisher(MarkerArray, "/minebl/markers", qos.RELIABLE)
         self._anchor_marker_pub = self.create_publisher(MarkerArray, "/minebl/markers/anchors", qos.LATCHED)
@@ -157,7 +159,9 @@ class PoseSolverNode(Node):
         published: list[PoseSolution] = []
 
         def publish_pose(pose: PoseSolution) -> None:
-            self._pose_pub.publish(pose_with_covariance(pose.base_in_map, pose.covariance, header))
+            out = pose_with_covariance(pose.base_in_map, pose.covariance, header)
+            self._pose_pub.publish(out)
+            self._last_pose_pub.publish(out)
             self.health.output("/minebl/pose")
             published.append(pose)
 

@@ -46,7 +46,7 @@ from minebl_ros.ros.convert import (
 )
 from minebl_ros.ros.mapsource import AnchorMapSource
 from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty, workspace_from
-from minebl_ros.ros.runtime import spin_node
+from minebl_ros.ros.runtime import LAST_POSE_TOPIC, spin_node
 from minebl_ros.ros.sync import StampSynchronizer
 
 SPECS = [
@@ -183,6 +183,7 @@ class RangingNode(Node):
         super().__init__("ranging_node", **kwargs)
         self._anchors: CoreAnchorMap | None = None
         self._map_source = AnchorMapSource(self, self._use_anchors)
+        self._pending_pose: PoseWithCovarianceStamped | None = None
         self._identifier: AnchorIdentifier | None = None
         self._view: tuple[CameraIntrinsics, ViewModel] | None = None
         self.health = diag.NodeHealth(f"{self.get_name()}: ranging", self.get_logger(), ("det", "depth", "info"))
@@ -196,6 +197,9 @@ class RangingNode(Node):
         self.create_subscription(Image, f"{depth_ns}/image_raw", self._on_serialized_depth, qos.SENSOR, raw=True)
         self.create_subscription(CameraInfo, f"{depth_ns}/camera_info", self._on_info, qos.SENSOR)
         self.create_subscription(PoseWithCovarianceStamped, "/minebl/pose", self._on_pose, qos.RELIABLE)
+        # After a restart: the pose solver's latest pose (latched) seeds the track, so the first frames are
+        # tracked rather than searched from the dock's prior (seconds on a loaded machine, or no fix at all).
+        self.create_subscription(PoseWithCovarianceStamped, LAST_POSE_TOPIC, self._on_last_pose, qos.LATCHED)
         # Depth 10: two latched maps (the pose solver's and a bag's) reach a new reader at once; with depth 1
         # the reader would keep one of them and could not tell there were two.
         anchors_qos = QoSProfile(depth=10, reliability=qos.LATCHED.reliability, durability=qos.LATCHED.durability)
@@ -289,6 +293,12 @@ class RangingNode(Node):
             return
         self._identifier.update_pose(base, cov, stamp)
 
+    def _on_last_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        if self._identifier is None:
+            self._pending_pose = msg  # taken in once the anchor map (and with it the identifier) is there
+        elif self._identifier.predictor.stamp is None:
+            self._on_pose(msg)
+
     def _on_anchors(self, msg: AnchorMap) -> None:
         try:
             anchors = anchor_map_from_msg(msg)
@@ -304,6 +314,9 @@ class RangingNode(Node):
         if self._identifier is None:
             cfg = self._params.snapshot
             self._identifier = AnchorIdentifier(anchors, cfg.camera_in_base, cfg.identifier, cfg.initial_pose)
+            if self._pending_pose is not None:
+                self._on_pose(self._pending_pose)
+                self._pending_pose = None
         else:
             self._identifier.set_anchors(anchors)
 

@@ -13,6 +13,9 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+LAST_POSE_TOPIC = "/minebl/pose/latest"
+"""The pose solver's latest pose, latched (transient local, depth 1): what a restarted node resumes from."""
+
 SUPERVISOR_PID_ENV = "MINEBL_SUPERVISOR_PID"
 """Set by Pipeline for its node processes: the pid of the process that started them."""
 
