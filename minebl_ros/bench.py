@@ -21,8 +21,10 @@ import numpy as np
 import yaml
 
 from minebl_ros.benchmarks import detection as detection_benchmark
+from minebl_ros.benchmarks import large_map as large_map_benchmark
 from minebl_ros.benchmarks import live as live_benchmark
 from minebl_ros.benchmarks import ranging as ranging_benchmark
+from minebl_ros.benchmarks import restart as restart_benchmark
 from minebl_ros.benchmarks import solvers as solver_benchmarks
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.offline import OfflineConfig, run_offline
@@ -498,6 +500,8 @@ def run(out_root: Path) -> int:
     detection = detection_benchmark.run()
     ranging = ranging_benchmark.bench()
     transport_soak = live_benchmark.run()
+    restart = restart_benchmark.run()
+    large_map = large_map_benchmark.run()
     machine = _machine()
     commit = _commit(out_root)
     results = {
@@ -519,6 +523,8 @@ def run(out_root: Path) -> int:
         "detection_heldout": detection,
         "ranging_denoise": ranging,
         "transport_soak_dds": transport_soak,
+        "restart_sigkill": restart,
+        "large_anchor_map": large_map,
     }
     (out_root / "bench").mkdir(exist_ok=True)
     (out_root / "bench" / "results.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -604,6 +610,8 @@ def write_markdown(results: dict, out_root: Path) -> None:
         *(detection_benchmark.markdown(results["detection_heldout"]) if "detection_heldout" in results else []),
         *(ranging_benchmark.markdown(results["ranging_denoise"]) if "ranging_denoise" in results else []),
         *(live_benchmark.markdown(results["transport_soak_dds"]) if "transport_soak_dds" in results else []),
+        *(restart_benchmark.markdown(results["restart_sigkill"]) if "restart_sigkill" in results else []),
+        *(large_map_benchmark.markdown(results["large_anchor_map"]) if "large_anchor_map" in results else []),
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
@@ -615,6 +623,8 @@ RERUNNABLE = {
     "detection_heldout": detection_benchmark.run,
     "ranging_denoise": ranging_benchmark.bench,
     "transport_soak_dds": live_benchmark.run,
+    "restart_sigkill": restart_benchmark.run,
+    "large_anchor_map": large_map_benchmark.run,
 }
 
 

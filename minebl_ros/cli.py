@@ -450,8 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--only",
         default=None,
         metavar="SECTION",
-        help="measure one section again (detection_heldout, ranging_denoise, transport_soak_dds) into the"
-        " existing bench/results.json",
+        help="measure one section again (detection_heldout, ranging_denoise, transport_soak_dds, restart_sigkill,"
+        " large_anchor_map) into the existing bench/results.json",
     )
     bench.set_defaults(func=cmd_bench)
     return p
