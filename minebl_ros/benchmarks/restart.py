@@ -103,6 +103,7 @@ def run(trials: int = 20, nodes: tuple[str, ...] = NODES, domain_id: int | None 
         return cond()
 
     out: dict[str, dict] = {}
+    load_start = os.getloadavg()[0]
     try:
         sup.start()
         if not spin_until(lambda: len(poses) >= 10, 90.0):
@@ -157,7 +158,22 @@ def run(trials: int = 20, nodes: tuple[str, ...] = NODES, domain_id: int | None 
         probe.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown(context=ctx)
-    return {"target_s": TARGET_S, "nodes": out, "load": "the four nodes live on the default scenario"}
+    return {
+        "target_s": TARGET_S,
+        "nodes": out,
+        "load": "the four nodes live on the default scenario",
+        "loadavg_start": load_start,
+        "loadavg_end": os.getloadavg()[0],
+    }
+
+
+def _load_line(results: dict) -> str:
+    if "loadavg_start" in results:
+        return (
+            f"Load average {results['loadavg_start']:.1f} at the start, {results['loadavg_end']:.1f} at the end, "
+            "on 2 cores (1 s is for a machine the pipeline has to itself)."
+        )
+    return results.get("load_note", "")
 
 
 def markdown(results: dict) -> list[str]:
@@ -170,7 +186,10 @@ def markdown(results: dict) -> list[str]:
         "## Restart after SIGKILL, under load",
         "",
         "Each node SIGKILLed in turn, 20 times, while the pipeline runs the default scenario; time from the kill to "
-        "the first pose computed from a frame taken after it (phases: medians from the kill).",
+        "the first pose computed from a frame taken after it (phases: medians from the kill; camera, detections, "
+        "ranges: the first message of that stage stamped after the kill).",
+        "",
+        _load_line(results),
         "",
         head,
         "|" + "---|" * 11,
