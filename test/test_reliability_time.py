@@ -98,6 +98,13 @@ def test_a_lasting_clock_jump_is_adopted_after_the_confirmation(jump_s: float) -
     assert first - 40 <= (2 if jump_s > 0 else math.ceil(MAX_AGE * 30) + 1)
 
 
+def test_frames_sooner_than_the_first_ones_are_used() -> None:
+    gate = LagGate(MAX_AGE)
+    slow = [(k * S // 10, k * S // 10 + 2 * S - k * S // 5) for k in range(6)]  # a warming-up pipeline
+    fast = [(s, s + 30_000_000) for s, _ in stream(20, S // 10, 0, t0=6 * S // 10)]
+    assert run(gate, slow + fast) == [True] * 26
+
+
 def test_start_up_frames_slower_than_the_rest_do_not_refuse_the_rest() -> None:
     gate = LagGate(MAX_AGE)
     frames = [(k * S // 10, k * S // 10 + (3 * S if k == 0 else 20_000_000)) for k in range(10)]
@@ -116,7 +123,7 @@ def disturbed(draw):
     d = draw(st.integers(4, 30))
     kind = draw(st.sampled_from(["glitch", "glitches", "loop", "loop_clock", "jump", "pause", "clock_step"]))
     bad: set[int] = set()
-    amount = draw(st.integers(10, 100_000)) * S // 10
+    amount = draw(st.integers(60, 100_000)) * S // 10  # beyond LagGate.future_ns (5 s at max_age 0.5 s)
     if kind == "glitch":  # one frame stamped far off, either way
         sign = draw(st.sampled_from([-1, 1]))
         frames[d] = (frames[d][0] + sign * amount, frames[d][1])

@@ -177,6 +177,9 @@ class LagGate:
     - time going back (a stamp ``back_s`` before the last one let through, e.g. a bag loop or a
       second ``minebl play``) starts a new timeline as soon as the next frame confirms it (at once
       when its lag matches the baseline, as under a replayed /clock);
+    - a frame arriving sooner than usual is used unless it is stamped ahead of this node's clock
+      (by more than max_age_s) or more than ``future_s`` (max(5 s, 10 max_age_s)) ahead of the
+      usual: those are ``future_stamp``, like a frame an hour ahead in a replay of old stamps;
     - any other lag change beyond ``max_age_s`` is adopted after ``confirm`` consecutive frames
       agree on it (within max_age_s), and, for a longer lag, only when they span max_age_s of
       receive time (a burst of held-up frames arrives at once and is refused whole);
@@ -198,6 +201,7 @@ class LagGate:
         self.confirm = int(confirm)
         self.back_ns = int(back_s * 1e9)
         self.jump_ns = int(jump_s * 1e9)
+        self.future_ns = max(int(5e9), 10 * self.max_age_ns)
         self._lags: deque[int] = deque(maxlen=window)
         self._last_stamp: int | None = None
         self._run: list[tuple[int, int, int]] = []  # consecutive refused frames: (stamp, lag, now)
@@ -247,8 +251,11 @@ class LagGate:
         dev = lag - base
         if abs(dev) <= self.max_age_ns:
             return self._accept(stamp_ns, lag, max(dev, 0), event, message)
-        if dev < 0 and len(self._lags) < 3 and lag >= -self.max_age_ns:
-            self._lags.clear()  # start-up: faster than the first frames, and not ahead of our clock
+        if dev < 0 and lag >= -self.max_age_ns and dev >= -self.future_ns:
+            # Sooner than usual but not ahead of our clock (a pipeline past its slow first frames, a queue
+            # drained): used, and in the window, whose median follows only if it lasts.
+            if len(self._lags) < 3:
+                self._lags.clear()  # start-up: the first frames arrive slowest
             return self._accept(stamp_ns, lag, 0, event, message)
         if self._confirms(stamp_ns, lag, now_ns, back):
             self._lags.clear()
