@@ -23,9 +23,11 @@ import yaml
 from minebl_ros.benchmarks import centre_error as centre_error_benchmark
 from minebl_ros.benchmarks import detection as detection_benchmark
 from minebl_ros.benchmarks import guided as guided_benchmark
+from minebl_ros.benchmarks import large_map as large_map_benchmark
 from minebl_ros.benchmarks import live as live_benchmark
 from minebl_ros.benchmarks import ranging as ranging_benchmark
 from minebl_ros.benchmarks import ranging_heldout as ranging_heldout_benchmark
+from minebl_ros.benchmarks import restart as restart_benchmark
 from minebl_ros.benchmarks import solvers as solver_benchmarks
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.offline import OfflineConfig, run_offline
@@ -504,6 +506,8 @@ def run(out_root: Path) -> int:
     centre_error = centre_error_benchmark.run()
     guided = guided_benchmark.run()
     transport_soak = live_benchmark.run()
+    restart = restart_benchmark.run()
+    large_map = large_map_benchmark.run()
     machine = _machine()
     commit = _commit(out_root)
     results = {
@@ -528,6 +532,8 @@ def run(out_root: Path) -> int:
         "centre_error": centre_error,
         "guided_detection": guided,
         "transport_soak_dds": transport_soak,
+        "restart_sigkill": restart,
+        "large_anchor_map": large_map,
     }
     (out_root / "bench").mkdir(exist_ok=True)
     (out_root / "bench" / "results.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -616,6 +622,8 @@ def write_markdown(results: dict, out_root: Path) -> None:
         *(centre_error_benchmark.markdown(results["centre_error"]) if "centre_error" in results else []),
         *(guided_benchmark.markdown(results["guided_detection"]) if "guided_detection" in results else []),
         *(live_benchmark.markdown(results["transport_soak_dds"]) if "transport_soak_dds" in results else []),
+        *(restart_benchmark.markdown(results["restart_sigkill"]) if "restart_sigkill" in results else []),
+        *(large_map_benchmark.markdown(results["large_anchor_map"]) if "large_anchor_map" in results else []),
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
@@ -627,12 +635,8 @@ RERUNNABLE = {
     "detection_heldout": detection_benchmark.run,
     "ranging_denoise": ranging_benchmark.bench,
     "transport_soak_dds": live_benchmark.run,
-}
-
-
-# The scene-family sections (issue 21), rerunnable the same way; to join RERUNNABLE once the CLI's --only
-# help names them (cli.py).
-FAMILY_SECTIONS = {
+    "restart_sigkill": restart_benchmark.run,
+    "large_anchor_map": large_map_benchmark.run,
     "ranging_heldout": ranging_heldout_benchmark.run,
     "centre_error": centre_error_benchmark.run,
     "guided_detection": guided_benchmark.run,
@@ -641,7 +645,7 @@ FAMILY_SECTIONS = {
 
 def rerun(out_root: Path, section: str) -> int:
     """Measure one section again into the existing bench/results.json; meta.reruns records when and where."""
-    sections = {**RERUNNABLE, **FAMILY_SECTIONS}
+    sections = RERUNNABLE
     if section not in sections:
         raise BenchError(f"section {section!r} cannot be rerun alone; one of {sorted(sections)}")
     path = out_root / "bench" / "results.json"

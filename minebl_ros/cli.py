@@ -271,6 +271,18 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bag_reindex(args: argparse.Namespace) -> int:
+    from minebl_ros.ros.recorder import reindex
+
+    got = reindex(Path(args.bag), force=args.force)
+    if not got.rebuilt:
+        print(f"bag reindex: {args.bag} opens as it is ({got.total} messages); nothing to do (--force rebuilds)")
+        return 0
+    cut = "; the end of the file, cut off mid-record, was dropped" if got.truncated else ""
+    print(f"bag reindex: rebuilt {args.bag}: {got.total} messages on {len(got.counts)} topics{cut}")
+    return 0
+
+
 def _param_value(files: list[Path], node: str, key: str):
     """A parameter as the node would get it from these files (later files and node sections win)."""
     import yaml
@@ -513,6 +525,12 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: Ctrl-C)")
     record.set_defaults(func=cmd_record)
 
+    bag = sub.add_parser("bag", help="bag tools").add_subparsers(dest="bag_command", required=True)
+    reidx = bag.add_parser("reindex", help="rebuild a killed recording's index and metadata.yaml from its MCAP")
+    reidx.add_argument("bag", help="bag directory (written by minebl record)")
+    reidx.add_argument("--force", action="store_true", help="rebuild even when the bag opens")
+    reidx.set_defaults(func=cmd_bag_reindex)
+
     ev = sub.add_parser("eval", help="replay a bag through the nodes, record and score them against ground truth")
     ev.add_argument("bag", help="bag directory with camera topics (and ground truth to score against)")
     ev.add_argument("--params", action="append", help="parameter file (repeatable; default: from the bag)")
@@ -551,8 +569,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--only",
         default=None,
         metavar="SECTION",
-        help="measure one section again (detection_heldout, ranging_denoise, transport_soak_dds) into the"
-        " existing bench/results.json",
+        help="measure one section again (detection_heldout, ranging_denoise, transport_soak_dds, restart_sigkill,"
+        " large_anchor_map, ranging_heldout, centre_error, guided_detection) into the existing bench/results.json",
     )
     bench.set_defaults(func=cmd_bench)
     return p

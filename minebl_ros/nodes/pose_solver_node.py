@@ -49,7 +49,7 @@ from minebl_ros.ros.inputs import InputError, LagGate
 from minebl_ros.ros.localization import LOCALIZATION_SPECS, Localization, LocalizationConfig
 from minebl_ros.ros.markers import anchor_markers, pose_and_target_markers
 from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty, workspace_from
-from minebl_ros.ros.runtime import spin_node
+from minebl_ros.ros.runtime import LAST_POSE_TOPIC, BackgroundPublisher, spin_node
 
 SPECS = [
     ParamSpec("anchor_ids", TypedEmpty(Parameter.Type.STRING_ARRAY), "Anchor ids, one per anchor."),
@@ -114,12 +114,15 @@ class PoseSolverNode(LifecycleNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("pose_solver_node", **kwargs)
         self._anchor_pub = self._pose_pub = self._target_pub = self._marker_pub = self._anchor_marker_pub = None
+        # The latest pose, latched: a restarted ranging node resumes tracking from it (no global search).
+        self._last_pose_pub = None
         self._ranges_sub = None
         self._active = False
         self._guard_change_state()
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
         self.health = diag.NodeHealth(f"{self.get_name()}: pose", self.get_logger(), ("/minebl/ranges",))
         self._map_state = "none"
+        self._map_publisher = BackgroundPublisher("anchor_map_publisher")  # a 10,000-anchor map: seconds
         autostart = self.declare_parameter(
             "autostart",
             False,
@@ -162,6 +165,7 @@ class PoseSolverNode(LifecycleNode):
         self._target_pub = self.create_lifecycle_publisher(TargetArray, "minebl/targets", qos.RELIABLE)
         self._marker_pub = self.create_lifecycle_publisher(MarkerArray, "minebl/markers", qos.RELIABLE)
         self._anchor_marker_pub = self.create_lifecycle_publisher(MarkerArray, "minebl/markers/anchors", qos.LATCHED)
+        self._last_pose_pub = self.create_lifecycle_publisher(PoseWithCovarianceStamped, LAST_POSE_TOPIC, qos.LATCHED)
         self._ranges_sub = self.create_subscription(RangeArray, "minebl/ranges", self._on_ranges, qos.RELIABLE)
         return TransitionCallbackReturn.SUCCESS
 
@@ -185,13 +189,14 @@ class PoseSolverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _destroy_entities(self) -> None:
-        for pub in (self._anchor_pub, self._pose_pub, self._target_pub, self._marker_pub, self._anchor_marker_pub):
+        pubs = (self._anchor_pub, self._pose_pub, self._target_pub, self._marker_pub, self._anchor_marker_pub)
+        for pub in (*pubs, self._last_pose_pub):
             if pub is not None:
                 self.destroy_lifecycle_publisher(pub)
         if self._ranges_sub is not None:
             self.destroy_subscription(self._ranges_sub)
         self._anchor_pub = self._pose_pub = self._target_pub = self._marker_pub = self._anchor_marker_pub = None
-        self._ranges_sub = None
+        self._last_pose_pub = self._ranges_sub = None
 
     def _publish_markers(self) -> None:
         due, self._markers_due = self._markers_due, None
@@ -219,8 +224,13 @@ class PoseSolverNode(LifecycleNode):
         if not self._active:
             return
         header = Header(frame_id=cfg.map_frame, stamp=self.get_clock().now().to_msg())
-        self._anchor_pub.publish(anchor_map_msg(cfg.anchors, header))
-        self._anchor_marker_pub.publish(anchor_markers(cfg.anchors, header))
+        anchors = cfg.anchors
+
+        def publish_map() -> None:  # off the executor: the map is in force for the solver already
+            self._anchor_pub.publish(anchor_map_msg(anchors, header))
+            self._anchor_marker_pub.publish(anchor_markers(anchors, header))
+
+        self._map_publisher.submit(publish_map)
         self.get_logger().info(f"anchor map in force: {len(cfg.anchors)} anchors")
 
     def _on_ranges(self, msg: RangeArray) -> None:
@@ -234,7 +244,9 @@ class PoseSolverNode(LifecycleNode):
             self.health.fault("no_anchor_map", "no pose: no anchor map is set", diag.ERROR)
             return
         try:
-            self._lag.check(stamp_to_ns(msg.header.stamp), self.get_clock().now().nanoseconds)
+            verdict = self._lag.check(stamp_to_ns(msg.header.stamp), self.get_clock().now().nanoseconds)
+            if verdict.event is not None:  # a bag loop or a jump: nothing here is predicted over time
+                self.health.fault(verdict.event, verdict.message)
             nodes, ranges = range_array_from_msg(msg)
         except (InputError, ConversionError) as exc:
             self.health.fault(getattr(exc, "fault", "bad_ranges"), f"no pose: {exc}")
@@ -249,7 +261,9 @@ class PoseSolverNode(LifecycleNode):
             state = self.localization.on_frame(stamp, nodes, cfg.anchors, fix, msg.header.frame_id)
             if state is None:
                 return False
-            self._pose_pub.publish(pose_with_covariance(state.base_in_map, state.covariance, header))
+            out = pose_with_covariance(state.base_in_map, state.covariance, header)
+            self._pose_pub.publish(out)
+            self._last_pose_pub.publish(out)
             self.health.output("/minebl/pose")
             return True
 
@@ -293,6 +307,10 @@ class PoseSolverNode(LifecycleNode):
         self.health.values["anchors visible"] = pose.num_anchors
         self.health.values["solver residual (m)"] = float(pose.residual)
         self.health.values["targets"] = len(targets)
+
+    def destroy_node(self) -> None:
+        self._map_publisher.stop()
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:

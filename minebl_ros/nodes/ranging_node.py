@@ -19,6 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
 from sensor_msgs.msg import CameraInfo, Image
 
 from minebl_msgs.msg import AnchorMap, NodeDetectionArray, RangeArray
@@ -44,8 +45,9 @@ from minebl_ros.ros.convert import (
     range_array_msg,
     stamp_to_ns,
 )
+from minebl_ros.ros.mapsource import AnchorMapSource
 from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty, workspace_from
-from minebl_ros.ros.runtime import spin_node
+from minebl_ros.ros.runtime import LAST_POSE_TOPIC, spin_node
 from minebl_ros.ros.sync import StampSynchronizer
 
 SPECS = [
@@ -67,6 +69,12 @@ SPECS = [
     ParamSpec("target_confirm_hits", 3, "A target track is published after this many hits ...", (1, 100)),
     ParamSpec("target_confirm_window", 5, "... within this many frames.", (1, 100)),
     ParamSpec("target_timeout_s", 1.0, "A target unseen this long is dropped (s).", (0.05, 60.0)),
+    ParamSpec(
+        "max_input_age",
+        60.0,
+        "Detections stamped this much (s) ahead of or behind their usual lag are refused (a clock glitch).",
+        (0.05, 3600.0),
+    ),
     ParamSpec("sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)),
     ParamSpec("disparity_corr_px", 1.0, "Correlation length of the matcher's disparity noise (px).", (0.0, 10.0)),
     ParamSpec(
@@ -108,6 +116,7 @@ class RangingConfig:
     publish_denoised: bool
     centre_error_model: str
     sync_slop_ns: int
+    max_input_age: float
 
     @classmethod
     def build(cls, v: dict[str, Any]) -> RangingConfig:
@@ -152,6 +161,7 @@ class RangingConfig:
                 initial_position_sigma=pos_sigma if pos_sigma > 0 else None,
                 initial_rotation_sigma=float(v["initial_rotation_sigma"]) if pos_sigma > 0 else None,
                 workspace=workspace_from(list(v["workspace_min"]), list(v["workspace_max"])),
+                max_pair_distance=2.0 * float(v["max_depth"]),  # no two balls in view are farther apart
             ),
             tracker=TrackerConfig(
                 confirm_hits=int(v["target_confirm_hits"]),
@@ -159,6 +169,7 @@ class RangingConfig:
                 timeout_s=float(v["target_timeout_s"]),
             ),
             sync_slop_ns=int(float(v["sync_slop_ms"]) * 1e6),
+            max_input_age=float(v["max_input_age"]),
         )
 
 
@@ -186,6 +197,8 @@ class RangingNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("ranging_node", **kwargs)
         self._anchors: CoreAnchorMap | None = None
+        self._map_source = AnchorMapSource(self, self._use_anchors)
+        self._pending_pose: PoseWithCovarianceStamped | None = None
         self._identifier: AnchorIdentifier | None = None
         self._view: tuple[CameraIntrinsics, ViewModel] | None = None
         self.health = diag.NodeHealth(f"{self.get_name()}: ranging", self.get_logger(), ("det", "depth", "info"))
@@ -199,7 +212,13 @@ class RangingNode(Node):
         self.create_subscription(Image, f"{depth_ns}/image_raw", self._on_serialized_depth, qos.SENSOR, raw=True)
         self.create_subscription(CameraInfo, f"{depth_ns}/camera_info", self._on_info, qos.SENSOR)
         self.create_subscription(PoseWithCovarianceStamped, "minebl/pose", self._on_pose, qos.RELIABLE)
-        self.create_subscription(AnchorMap, "minebl/anchors", self._on_anchors, qos.LATCHED)
+        # After a restart: the pose solver's latest pose (latched) seeds the track, so the first frames are
+        # tracked rather than searched from the dock's prior (seconds on a loaded machine, or no fix at all).
+        self.create_subscription(PoseWithCovarianceStamped, LAST_POSE_TOPIC, self._on_last_pose, qos.LATCHED)
+        # Depth 10: two latched maps (the pose solver's and a bag's) reach a new reader at once; with depth 1
+        # the reader would keep one of them and could not tell there were two.
+        anchors_qos = QoSProfile(depth=10, reliability=qos.LATCHED.reliability, durability=qos.LATCHED.durability)
+        self.create_subscription(AnchorMap, "minebl/anchors", self._on_anchors, anchors_qos)
         # Input validation and diagnostics (ros.inputs, ros.diagnostics): colour size for the alignment check.
         self.create_subscription(CameraInfo, "camera/camera/color/camera_info", self._on_color_info, qos.SENSOR)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
@@ -217,12 +236,21 @@ class RangingNode(Node):
             ["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns, on_event=self._on_sync_event
         )
         self._view = None
+        self._lag = inputs.LagGate(cfg.max_input_age)
         if self._anchors is not None:
             self._identifier = AnchorIdentifier(self._anchors, cfg.camera_in_base, cfg.identifier, cfg.initial_pose)
 
     def _on_det(self, msg: NodeDetectionArray) -> None:
         self.health.input("det")
-        self._sync.add("det", stamp_to_ns(msg.header.stamp), msg)
+        stamp = stamp_to_ns(msg.header.stamp)
+        try:  # a frame stamped far ahead (a clock glitch) is refused here and moves no state
+            verdict = self._lag.check(stamp, self.get_clock().now().nanoseconds)
+        except inputs.InputError as exc:
+            self.health.fault(exc.fault, f"frame skipped: {exc}")
+            return
+        if verdict.event is not None:
+            self._on_sync_event(verdict.event, verdict.message)
+        self._sync.add("det", stamp, msg)
 
     def _on_serialized_depth(self, data: bytes) -> None:
         """Raw, decoded by image_from_cdr (a tenth of rclpy's conversion time for a depth image)."""
@@ -255,10 +283,22 @@ class RangingNode(Node):
                 self._identifier.reset()
 
     def _publish_diagnostics(self) -> None:
+        conflict = self._map_source.check()
+        if conflict is not None:  # held as an ERROR while the other publisher is there
+            self.health.fault("anchor_map_conflict", conflict.message(self._map_source.source), diag.ERROR)
+        if self._anchors is not None:
+            self.health.values["anchor map"] = f"{len(self._anchors)} anchors, id {self._anchors.map_id}"
         self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), self.health.status()))
 
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         if self._identifier is None:
+            return
+        stamp = stamp_to_ns(msg.header.stamp) * 1e-9
+        if self._last_stamp is not None and stamp > self._last_stamp + 1.0:
+            # No pose can be newer than the frames it was computed from: one stamped ahead would stop prediction.
+            self.health.fault(
+                "future_pose", f"/minebl/pose stamped {stamp - self._last_stamp:.3f} s after the last frame: ignored"
+            )
             return
         try:
             base = pose_to_transform(msg.pose.pose)
@@ -266,7 +306,13 @@ class RangingNode(Node):
         except ValueError as exc:
             self.get_logger().warning(f"/minebl/pose ignored: {exc}", throttle_duration_sec=5.0)
             return
-        self._identifier.update_pose(base, cov, stamp_to_ns(msg.header.stamp) * 1e-9)
+        self._identifier.update_pose(base, cov, stamp)
+
+    def _on_last_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        if self._identifier is None:
+            self._pending_pose = msg  # taken in once the anchor map (and with it the identifier) is there
+        elif self._identifier.predictor.stamp is None:
+            self._on_pose(msg)
 
     def _on_anchors(self, msg: AnchorMap) -> None:
         try:
@@ -274,10 +320,18 @@ class RangingNode(Node):
         except ValueError as exc:
             self.get_logger().error(f"anchor map on /minebl/anchors rejected: {exc}")
             return
+        self._map_source.received(anchors)
+
+    def _use_anchors(self, anchors: CoreAnchorMap) -> None:
+        """The map in force from now on (AnchorMapSource decides: the pose solver's one)."""
+        self.get_logger().info(f"anchor map in force: {len(anchors)} anchors, id {anchors.map_id}")
         self._anchors = anchors
         if self._identifier is None:
             cfg = self._params.snapshot
             self._identifier = AnchorIdentifier(anchors, cfg.camera_in_base, cfg.identifier, cfg.initial_pose)
+            if self._pending_pose is not None:
+                self._on_pose(self._pending_pose)
+                self._pending_pose = None
         else:
             self._identifier.set_anchors(anchors)
 
@@ -301,6 +355,9 @@ class RangingNode(Node):
             if kept.dropped:
                 self.health.fault("detection_outside", kept.reason)
             stamp = stamp_to_ns(det.header.stamp) * 1e-9
+            track = self._identifier.predictor.stamp
+            if track is not None and track > stamp + 1.0:  # a pose track from the future predicts nothing
+                self._on_sync_event("time_backwards", f"pose track {track - stamp:.3f} s ahead of the frame: reset")
             motion = camera_motion(self._identifier, self._last_stamp, stamp)
             model = CENTRE_ERROR_MODELS.get(cfg.centre_error_model)
             measured = self._ranger.measure(kept.uvr, depth_m, intr, stamp, motion, model)
@@ -320,7 +377,12 @@ class RangingNode(Node):
         labels = label_frame(measured, ident, self._tracker, stamp)
         self._ranger.set_velocities(target_velocities(labels, measured))
         ranges = node_ranges(labels.nodes, set(self._anchors.ids))
-        self._pub.publish(range_array_msg(labels.nodes, ranges, det.header))
+        try:
+            out = range_array_msg(labels.nodes, ranges, det.header)
+        except ConversionError as exc:  # a node labelled twice: published once would count twice
+            self.health.fault(getattr(exc, "fault", "bad_frame"), f"ranges not published: {exc}")
+            return
+        self._pub.publish(out)
         self.health.output("/minebl/ranges")
         self.health.processing(time.perf_counter() - t0)
         self.health.values.update(detections=len(kept.uvr), measured=len(measured), anchors=ident.num_anchors)

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import os
+import queue
 import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+
+LAST_POSE_TOPIC = "minebl/pose/latest"
+"""The pose solver's latest pose, latched (transient local, depth 1): what a restarted node resumes from."""
 
 SUPERVISOR_PID_ENV = "MINEBL_SUPERVISOR_PID"
 """Set by Pipeline for its node processes: the pid of the process that started them."""
@@ -34,14 +39,84 @@ def die_with_supervisor() -> None:
         sys.exit(0)
 
 
+class BackgroundPublisher:
+    """Runs slow message building (a 10,000-anchor map and its markers) off the executor, in order.
+
+    One daemon thread takes jobs in the order given; ``submit`` returns at once, so a parameter call
+    that changes the map returns before its messages are built. ``idle()`` is True when nothing waits.
+    """
+
+    def __init__(self, name: str = "minebl_background") -> None:
+        self._jobs: queue.Queue[Callable[[], None] | None] = queue.Queue()
+        self._busy = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            try:
+                job()
+            except Exception as exc:  # noqa: BLE001 - a node being destroyed under a publish; say so, go on
+                print(f"background publishing failed: {exc}", file=sys.stderr)
+            finally:
+                if self._jobs.empty():
+                    self._busy.clear()
+
+    def submit(self, job: Callable[[], None]) -> None:
+        self._busy.set()
+        self._jobs.put(job)
+
+    def idle(self) -> bool:
+        return not self._busy.is_set()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._jobs.put(None)
+        self._thread.join(timeout)
+
+
+_placeholder: Node | None = None
+
+
+def hold_participant(args: Sequence[str]) -> None:
+    """rclpy.init with the node's arguments and a hidden placeholder node: the DDS participant exists
+    (and is discovered by the others) before the real node is created in it (ros.warm's spares)."""
+    global _placeholder
+    rclpy.init(args=list(args))
+    _placeholder = Node(
+        f"_minebl_spare_{os.getpid()}",
+        start_parameter_services=False,
+        enable_rosout=False,
+        parameter_overrides=[],
+        automatically_declare_parameters_from_overrides=False,
+    )
+
+
+def release_participant(shutdown: bool = False) -> None:
+    """Destroy the placeholder (the real node now holds the participant), or shut rclpy down with it."""
+    global _placeholder
+    if _placeholder is not None:
+        _placeholder.destroy_node()
+        _placeholder = None
+    if shutdown:
+        rclpy.try_shutdown()
+
+
 def spin_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """Create the node after rclpy.init, spin it, and shut down without a traceback."""
+    """Create the node after rclpy.init, spin it, and shut down without a traceback.
+
+    In a warm spare rclpy is initialised already (hold_participant): the node joins that participant.
+    """
     die_with_supervisor()
-    rclpy.init(args=list(args) if args is not None else sys.argv)
+    if _placeholder is None:
+        rclpy.init(args=list(args) if args is not None else sys.argv)
     node = None
     code = 0
     try:
         node = factory()
+        release_participant()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
