@@ -1,5 +1,5 @@
 """The nodes' topic names are relative: in namespace "/" they resolve to the documented names (the
-realsense-ros camera topics, /minebl/...), and a namespace moves all of them except /diagnostics."""
+realsense-ros camera topics, /minebl/...), and a namespace moves all of them except /diagnostics, /tf and /tf_static."""
 
 from __future__ import annotations
 
@@ -22,15 +22,19 @@ EXPECTED = {
             "/camera/camera/aligned_depth_to_color/camera_info",
             "/camera/camera/color/camera_info",
             "/minebl/pose",
+            "/minebl/pose/latest",
             "/minebl/anchors",
         },
         {"/minebl/ranges", "/minebl/depth/denoised", "/diagnostics"},
     ),
     PoseSolverNode: (
-        {"/minebl/ranges"},
+        {"/minebl/ranges", "/odom", "/camera/camera/imu", "/initialpose", "/tf", "/tf_static"},
         {
             "/minebl/anchors",
             "/minebl/pose",
+            "/minebl/pose/latest",
+            "/minebl/odometry",
+            "/tf",
             "/minebl/targets",
             "/minebl/markers",
             "/minebl/markers/anchors",
@@ -38,6 +42,10 @@ EXPECTED = {
         },
     ),
 }
+
+
+ABSOLUTE = ("/diagnostics", "/tf", "/tf_static")
+"""Stay absolute in a namespace, as in tf2_ros and diagnostic_updater (remap them per robot)."""
 
 
 def _names(ros, node, kind: str) -> set[str]:
@@ -63,7 +71,7 @@ def test_topics_resolve_relative_to_the_namespace(ros, cls, namespace) -> None:
 
     def moved(topics: set[str]) -> set[str]:
         prefix = "" if namespace == "/" else namespace
-        return {t if t == "/diagnostics" else prefix + t for t in topics}
+        return {t if t in ABSOLUTE else prefix + t for t in topics}
 
     assert _names(ros, node, "sub") == moved(subs)
     assert _names(ros, node, "pub") == moved(pubs)

@@ -78,6 +78,7 @@ def make_node(ros, **extra):
         Parameter("anchor_ids", value=IDS),
         Parameter("anchor_positions", value=[float(x) for x in POS]),
         Parameter("camera_in_base", value=CAMERA_IN_BASE),
+        Parameter("autostart", value=True),
         *(Parameter(k, value=v) for k, v in extra.items()),
     ]
     return ros.add(PoseSolverNode(context=ros.context, parameter_overrides=overrides))

@@ -132,6 +132,7 @@ class PoseSolverNode(LifecycleNode):
         cfg = self._params.snapshot
         # The estimator between and across fixes: /minebl/pose at every frame, map->odom on /tf.
         self.localization = Localization(self, cfg.localization, cfg.camera_in_base)
+        self.localization.enabled = False  # until activated
         self._on_config(cfg)
         # 4 Hz, so STALE shows within stale_after + 0.25 s of the last input.
         self.create_timer(0.25, self._publish_diagnostics)
@@ -171,12 +172,12 @@ class PoseSolverNode(LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         result = super().on_activate(state)
-        self._active = True
+        self._active = self.localization.enabled = True
         self._on_config(self._params.snapshot)  # latch the anchor map now that the publishers are enabled
         return result
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._active = False
+        self._active = self.localization.enabled = False
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -184,7 +185,7 @@ class PoseSolverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._active = False
+        self._active = self.localization.enabled = False
         self._destroy_entities()
         return TransitionCallbackReturn.SUCCESS
 

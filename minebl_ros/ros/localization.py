@@ -104,6 +104,8 @@ class Localization:
         self.on_reinitialise = on_reinitialise
         self.map_to_odom: Transform | None = None
         self.tf_sent = 0
+        self.enabled = True
+        """False while a lifecycle node is inactive: map->odom and minebl/odometry are not published."""
         self.status = "waiting for a fix"
         self.refusals: list[str] = []
         """Why each refused /initialpose was refused (also logged)."""
@@ -113,7 +115,7 @@ class Localization:
         self._odom_pub = node.create_publisher(Odometry, "minebl/odometry", qos.RELIABLE)
         node.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
         node.create_subscription(Imu, "camera/camera/imu", self._on_imu, IMU_QOS)
-        node.create_subscription(PoseWithCovarianceStamped, "/initialpose", self._on_initialpose, qos.RELIABLE)
+        node.create_subscription(PoseWithCovarianceStamped, "initialpose", self._on_initialpose, qos.RELIABLE)
         self._timer = node.create_timer(1.0 / config.tf_rate, self.publish_tf)
 
     def set_config(self, config: LocalizationConfig, camera_in_base: Transform) -> None:
@@ -152,7 +154,7 @@ class Localization:
             self._warn_once("bad_odom", f"odometry dropped: {exc}")
             return
         st = self.estimator.state_at(stamp)
-        if st is not None:
+        if st is not None and self.enabled:
             self._odom_pub.publish(self.odometry_msg(st))
 
     def _on_imu(self, msg: Imu) -> None:
@@ -281,7 +283,7 @@ class Localization:
     def publish_tf(self) -> None:
         """map->odom, stamped transform_tolerance ahead of the newest input (or now); nothing before a fix."""
         cfg = self.config
-        if not cfg.publish_tf or self.map_to_odom is None or not self.estimator.initialized:
+        if not (self.enabled and cfg.publish_tf) or self.map_to_odom is None or not self.estimator.initialized:
             return
         latest = self.estimator.latest_input
         now = self.node.get_clock().now().nanoseconds * 1e-9
