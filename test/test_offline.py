@@ -64,10 +64,12 @@ def test_pose_covariance_is_calibrated_at_camera_rate(scene: str) -> None:
 def test_clutter_half_hidden_anchor_is_still_identified() -> None:
     """Clutter, 2.7-3.7 s, started there from a prior off by its 1 m / 0.35 rad sigmas: a worker hides about
     a third of an anchor 9.7 m away, whose centroid then sits 0.8-1 px off its centre. Every frame
-    with four or more anchors measured is labelled correctly (frames 88, 92, 93 and 101 were
-    refused before the occluder model), and no pose is wrong: the second frame, with three anchors
+    with four or more anchors measured is labelled correctly (frames 88, 92 and 93 were refused
+    before the occluder model), and no pose is wrong: the second frame, with three anchors
     and lamps every 4 m, had a four-point fit 3.8 m off the prior that passed the alignment and
-    the prior tests each alone, not both together."""
+    the prior tests each alone, not both together. Frame 101 (also refused before the occluder model)
+    is not required since the guarded default: anchor A11 enters there at 9.5 m, and its first
+    single-frame raw range is 17 cm off (per_node's spatial smoothing happened to give 5 cm)."""
     from minebl_ros.bench import _labels_verdict
 
     sim, amap = scenario_simulator("clutter")
@@ -76,7 +78,7 @@ def test_clutter_half_hidden_anchor_is_still_identified() -> None:
     assert len(err) >= 15 and max(err) < 0.1, err
     verdicts = {r.frame.index: _labels_verdict(r, amap) for r in results}
     counted = {k: v for k, v in verdicts.items() if v is not None}
-    assert {88, 92, 93, 101} <= set(counted) and len(counted) >= 12, counted
+    assert {88, 92, 93} <= set(counted) and len(counted) >= 12, counted
     assert all(v == "correct" for v in counted.values()), counted
 
 
