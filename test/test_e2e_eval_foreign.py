@@ -23,6 +23,8 @@ from minebl_ros.bag.reader import open_reader, read_bag
 from minebl_ros.bag.types import typestore
 from minebl_ros.pipeline import scenario_setup
 
+AGREE_FUSED_STAMP_M = 0.02
+"""Per frame, live (fix fused with odometry by the estimator) against offline (the fix alone)."""
 VENDOR = "acme_camera_msgs/msg/DeviceStatus"
 VENDOR_DEF = "std_msgs/Header header\nstring serial\nfloat32 temperature\n"
 TRUTH_TOPIC = "/mocap/base_link"
@@ -175,7 +177,7 @@ def test_foreign_bag_offline_gives_the_bundled_summary(foreign, bundled_offline,
 
 def test_foreign_bag_live_agrees_with_the_bundled_summary(foreign, bundled_offline, tmp_path) -> None:
     summary, stdout = _eval(tmp_path / "out", *_foreign_args(foreign))
-    # The TF topics (no tf2_msgs wheel) and the vendor's type are left out, named on one line.
+    # The vendor's type is left out, named on one line (/tf and /tf_static play: compat/tf2_msgs).
     notes = [line for line in stdout.splitlines() if "not played" in line]
     assert len(notes) == 1 and VENDOR in notes[0], stdout
     assert summary["frames"] == bundled_offline["frames"]
@@ -186,7 +188,9 @@ def test_foreign_bag_live_agrees_with_the_bundled_summary(foreign, bundled_offli
     off = dict(zip(bundled_offline["series"]["t_s"], bundled_offline["series"]["position_error_m"], strict=True))
     common = set(live) & set(off)
     assert len(common) >= len(off) - 1
-    assert max(abs(live[t] - off[t]) for t in common) <= AGREE_STAMP_M
+    # Live, the pose solver's estimator fuses the bag's /odom with each fix; the offline evaluation
+    # scores the fixes alone (it runs no estimator for bags yet), so frames differ by the fusion.
+    assert max(abs(live[t] - off[t]) for t in common) <= AGREE_FUSED_STAMP_M
 
 
 def test_truth_from_a_tf_child_frame_and_from_a_file(foreign, bundled_offline, tmp_path) -> None:
