@@ -425,6 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=cmd_eval)
 
     sub.add_parser("sim-bag", help="write a simulator scenario to a rosbag2 MCAP bag (minebl sim-bag --help)")
+    sub.add_parser("survey", help="extend the anchor map from drives: new balls and distractors (minebl survey --help)")
 
     bench = sub.add_parser("bench", help="benchmarks -> BENCHMARKS.md and bench/results.json")
     bench.add_argument("--out", default=".", help="directory to write BENCHMARKS.md and bench/ into")
@@ -439,7 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-PASSTHROUGH = {"sim-bag": "minebl_ros.bag.simbag"}
+PASSTHROUGH = {"sim-bag": "minebl_ros.bag.simbag", "survey": "minebl_ros.survey_cli"}
 """Subcommands whose arguments belong to the module that implements them."""
 
 

@@ -1,0 +1,189 @@
+"""`minebl survey BAG [BAG ...] --params FILE --out new_map.yaml`: extend the anchor map from drives.
+
+Runs the in-process pipeline of ``minebl eval --offline`` (the bag's frames through the classical
+detector, :class:`~minebl_ros.core.offline.OfflinePipeline`'s ranging, identification and pose)
+to collect each frame's camera pose and measured ball centres, hands them to
+:func:`minebl_ros.core.survey.survey`, and writes a parameter file that ``--params`` accepts: the
+old anchors unchanged, the well-determined new balls as ``S001``..., the distractors as
+``distractor_positions`` (the ranging node's parameter), and the per-ball report as comments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from minebl_ros.core.anchors import AnchorMap
+from minebl_ros.core.camera_model import CameraIntrinsics
+from minebl_ros.core.survey import BallObservation, SurveyConfig, SurveyError, SurveyFrame, SurveyResult, survey
+
+
+def frame_observations(pipe, dets: Sequence, depth_m: np.ndarray, intr: CameraIntrinsics, stamp: float, drive: int = 0):
+    """One frame through ``pipe`` (an OfflinePipeline): its StepResult and SurveyFrame (None without a pose).
+
+    ``dets``: the detector's detections (u, v, radius, ...). Each measured centre keeps the
+    apparent radius of its detection (image radius times range over the focal length).
+    """
+    uvr = np.array([(d.u, d.v, d.radius) for d in dets], dtype=float).reshape(-1, 3)
+    measured = pipe.measure(uvr, depth_m, intr, stamp)
+    step = pipe.process(stamp, measured)
+    if step.pose is None or not step.identification.ok or step.pose.camera_covariance is None:
+        return step, None
+    radius_at = {(round(float(u), 4), round(float(v), 4)): float(r) for u, v, r in uvr}
+    balls = []
+    for m, label in zip(measured, step.identification.labels, strict=True):
+        r_px = radius_at.get((round(float(m.u), 4), round(float(m.v), 4)), float("nan"))
+        radius_m = r_px * float(np.linalg.norm(m.position)) / intr.fx if math.isfinite(r_px) else float("nan")
+        balls.append(BallObservation(np.asarray(m.position), np.asarray(m.covariance), label, radius_m))
+    frame = SurveyFrame(stamp, step.pose.camera_in_map, np.asarray(step.pose.camera_covariance), tuple(balls), drive)
+    return step, frame
+
+
+def bag_frames(bag: Path, setup, drive: int = 0, config=None) -> list[SurveyFrame]:
+    """The SurveyFrames of one bag (``setup``: an evaluate.OfflineSetup, as ``minebl eval --offline`` builds)."""
+    from minebl_ros.bag.reader import iter_frames
+    from minebl_ros.core import offline
+    from minebl_ros.core.detection.classical import detect_nodes
+
+    cfg = config if config is not None else offline.OfflineConfig()
+    pipe = None
+    out = []
+    for f in iter_frames(bag):
+        dets = [d for d in detect_nodes(f.color, cfg.detector) if d.score >= setup.min_score]
+        dets = sorted(dets, key=lambda d: -d.score)[: setup.max_detections]
+        if pipe is None:
+            pipe = offline.OfflinePipeline(setup.anchors, setup.camera_in_base, setup.initial_pose, cfg, f.intrinsics)
+        _, frame = frame_observations(
+            pipe, dets, offline.depth_mm_to_m(f.depth_mm), f.intrinsics, f.stamp_ns * 1e-9, drive
+        )
+        if frame is not None:
+            out.append(frame)
+    return out
+
+
+def report_lines(result: SurveyResult) -> list[str]:
+    """The per-ball report (and the distractors), one line each."""
+    lines = [
+        f"{len(result.balls)} new balls ({sum(b.well_determined for b in result.balls)} well determined), "
+        f"{len(result.distractors)} distractors, {len(result.moving)} moving tracks excluded, "
+        f"from {result.frames} frames (error correlation factor {result.correlation:.2f})"
+    ]
+    for b in result.balls:
+        x, y, z = b.position
+        lines.append(
+            f"{b.id}: ({x:.3f}, {y:.3f}, {z:.3f}) m  sigma {100 * b.sigma:.1f} cm  frames {b.frames}  "
+            f"baseline {b.baseline_m:.1f} m  view angle {b.view_angle_deg:.1f} deg  "
+            f"{'well determined' if b.well_determined else 'NOT well determined (not written)'}"
+        )
+    for i, d in enumerate(result.distractors):
+        x, y, z = d.position
+        lines.append(f"distractor {i + 1}: ({x:.3f}, {y:.3f}, {z:.3f}) m  frames {d.frames}  {d.reason}")
+    for m in result.moving:
+        lines.append(f"moving: {m.frames} frames at {m.speed:.2f} m/s (excluded)")
+    return lines
+
+
+def map_yaml(anchors: AnchorMap, result: SurveyResult, command: str = "") -> str:
+    """A ROS parameter file (``/**``) with the extended map and the distractor positions."""
+    ext = result.extended_map(anchors)
+    ids = ", ".join(f'"{i}"' for i in ext.ids)
+    pos = "\n".join(
+        f"        {p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f},  # {i}" for i, p in zip(ext.ids, ext.positions, strict=True)
+    )
+    dist = "\n".join(
+        f"        {d.position[0]:.4f}, {d.position[1]:.4f}, {d.position[2]:.4f},  # distractor {k + 1}"
+        for k, d in enumerate(result.distractors)
+    )
+    head = [f"# Written by minebl survey{(': ' + command) if command else ''}"]
+    head += [f"# {line}" for line in report_lines(result)]
+    body = [
+        "/**:",
+        "  ros__parameters:",
+        f"    anchor_ids: [{ids}]",
+        "    anchor_positions: [  # x, y, z per anchor",
+        pos,
+        "    ]",
+        f"    anchor_radius: {anchors.radius}",
+    ]
+    if result.distractors:
+        body += ["    distractor_positions: [  # x, y, z per distractor", dist, "    ]"]
+    return "\n".join(head + body) + "\n"
+
+
+def _anchor_map_from_params(files: Sequence[Path]) -> AnchorMap | None:
+    from minebl_ros.cli import _param_value
+
+    ids = _param_value(list(files), "pose_solver_node", "anchor_ids")
+    pos = _param_value(list(files), "pose_solver_node", "anchor_positions")
+    if ids is None or pos is None:
+        return None
+    radius = _param_value(list(files), "pose_solver_node", "anchor_radius")
+    return AnchorMap.from_flat([str(i) for i in ids], [float(x) for x in pos], radius=float(radius or 0.035))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="minebl survey", description=__doc__.split("\n\n")[0])
+    p.add_argument("bags", nargs="+", help="bag directories of drives (each with some surveyed anchors in view)")
+    p.add_argument("--params", action="append", required=True, help="parameter file(s) with the anchor map to extend")
+    p.add_argument("--out", required=True, help="map file to write (ROS parameter YAML)")
+    p.add_argument("--max-sigma", type=float, default=0.02, help="well determined below this sigma (m)")
+    p.add_argument("--scenario", default=None, help="scenario for the dock pose (default: the bag's)")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from minebl_ros.bag.types import BagError
+    from minebl_ros.cli import CliError, _offline_setup
+
+    files = [Path(p) for p in args.params]
+    for f in files:
+        if not f.is_file():
+            raise CliError(f"parameter file '{f}' does not exist")
+    anchors = _anchor_map_from_params(files)
+    if anchors is None:
+        raise CliError(f"no anchor_ids/anchor_positions in {', '.join(map(str, files))}: nothing to extend")
+    out = Path(args.out)
+    if out.exists() and out.is_dir():
+        raise CliError(f"--out '{out}' is a directory; give a file name")
+    cfg = SurveyConfig(max_sigma=args.max_sigma)
+    frames: list[SurveyFrame] = []
+    for drive, bag in enumerate(Path(b) for b in args.bags):
+        if not bag.exists():
+            raise CliError(f"bag '{bag}' does not exist")
+        try:
+            setup = _offline_setup(args, bag)
+            from dataclasses import replace
+
+            got = bag_frames(bag, replace(setup, anchors=anchors), drive)
+        except BagError as exc:
+            raise CliError(str(exc)) from exc
+        print(f"{bag}: {len(got)} frames with a pose")
+        frames += got
+    result = survey(frames, anchors, cfg)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(map_yaml(anchors, result, " ".join(["minebl survey", *sys.argv[2:]])))
+    print("\n".join(report_lines(result)))
+    print(f"wrote {out}")
+    return 0
+
+
+def main(argv: Iterable[str] | None = None) -> int:
+    from minebl_ros.cli import CliError
+
+    args = build_parser().parse_args(list(argv) if argv is not None else None)
+    try:
+        return run(args)
+    except (CliError, SurveyError, FileNotFoundError, ValueError, OSError) as exc:
+        print(f"minebl survey: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
