@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from test_association import ANCHORS, camera, default_run, point_cov
 
 from minebl_ros.core.association import Identification
 from minebl_ros.core.localizer import (
     CAMERA_ID,
+    DistractorMap,
     LabelledNode,
     label_frame,
     node_ranges,
@@ -105,7 +107,7 @@ def test_label_frame_publishes_anchors_and_confirmed_targets_only() -> None:
     meas = [n.measurement for n in nodes]
     labels = [n.id for n in nodes[:-1]] + [None]
     ident = Identification(labels, "tracked", camera_in_map=CAM, covariance=np.eye(6) * 1e-6)
-    tracker = TargetTracker(TrackerConfig(confirm_hits=2, confirm_window=3))
+    tracker = TargetTracker(TrackerConfig(confirm_hits=2, confirm_window=3, require_evidence=False))
     first = label_frame(meas, ident, tracker, 0.0)
     assert [n.id for n in first.nodes] == list(ANCHORS.ids)  # the target's track is tentative
     assert first.target_indices == [5] and not first.tracks[0].confirmed
@@ -158,3 +160,21 @@ def test_solve_frame_hands_over_the_pose_before_the_targets(monkeypatch) -> None
     pose, targets = solve_frame(nodes, ranges, ANCHORS, Transform.identity(), on_pose=lambda p: events.append(p))
     assert events == [pose, "targets"]
     assert [t.id for t in targets] == ["target_1"]
+
+
+def test_label_frame_does_not_track_a_ball_at_a_mapped_distractor() -> None:
+    nodes, _ = noisy_frame(np.random.default_rng(6))
+    meas = [n.measurement for n in nodes]
+    labels = [n.id for n in nodes[:-1]] + [None]
+    ident = Identification(labels, "tracked", camera_in_map=CAM, covariance=np.eye(6) * 1e-6)
+    at_target = DistractorMap.from_flat([*TARGET.tolist(), 30.0, 0.0, 3.0])
+    tracker = TargetTracker(TrackerConfig(confirm_hits=1, confirm_window=1, require_evidence=False))
+    out = label_frame(meas, ident, tracker, 0.0, at_target)
+    assert out.tracks == [] and out.target_indices == [] and [n.id for n in out.nodes] == list(ANCHORS.ids)
+    elsewhere = DistractorMap.from_flat([30.0, 0.0, 3.0])
+    out = label_frame(meas, ident, tracker, 0.1, elsewhere)
+    assert out.target_indices == [5] and out.nodes[-1].id == "target_1"
+    with pytest.raises(ValueError, match="x, y, z per distractor"):
+        DistractorMap.from_flat([1.0, 2.0])
+    with pytest.raises(ValueError, match="NaN"):
+        DistractorMap.from_flat([1.0, 2.0, np.nan])

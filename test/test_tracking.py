@@ -24,7 +24,7 @@ def walk(tr: TargetTracker, starts, velocities, stamps, rng, sigma=0.02):
 
 
 def test_ids_persist_through_a_crossing_and_confirm_after_m_of_n() -> None:
-    tr = TargetTracker(TrackerConfig(confirm_hits=3, confirm_window=5))
+    tr = TargetTracker(TrackerConfig(confirm_hits=3, confirm_window=5, require_evidence=False))
     rng = np.random.default_rng(0)
     # Two people passing each other 0.6 m apart at 0.5 m/s each, 10 Hz.
     stamps = np.arange(0, 8, 0.1)
@@ -42,7 +42,7 @@ def test_ids_persist_through_a_crossing_and_confirm_after_m_of_n() -> None:
 
 
 def test_single_frame_clutter_is_never_confirmed_and_is_dropped() -> None:
-    tr = TargetTracker(TrackerConfig(confirm_hits=3, confirm_window=5, timeout_s=1.0))
+    tr = TargetTracker(TrackerConfig(confirm_hits=3, confirm_window=5, timeout_s=1.0, require_evidence=False))
     rng = np.random.default_rng(1)
     for k in range(30):
         t = 0.1 * k
@@ -67,7 +67,7 @@ def test_a_target_seen_twice_in_five_frames_stays_tentative() -> None:
 
 
 def test_a_lost_target_times_out_and_returns_with_a_new_id() -> None:
-    tr = TargetTracker(TrackerConfig(confirm_hits=2, confirm_window=3, timeout_s=0.5))
+    tr = TargetTracker(TrackerConfig(confirm_hits=2, confirm_window=3, timeout_s=0.5, require_evidence=False))
     p = np.array([[2.0, 0.0, 1.4]])
     for k in range(5):
         (s,) = tr.update(p, 0.1 * k, COV[None])
@@ -140,3 +140,58 @@ def test_default_run_keeps_each_target_under_one_id() -> None:
     assert not spurious
     for k in seq:
         assert first_confirmed[k] - first_seen[k] <= cfg.tracker.confirm_window - 1
+
+
+def _static_views(point, bias, frames=90, rate=30.0, sigma=0.01, seed=3):
+    """A camera driving along x at 0.5 m/s past ``point``; ``bias(d)``: the measured centre's shift for
+    the unit line of sight d (zero for a ball). Yields (stamp, measured position, camera position)."""
+    rng = np.random.default_rng(seed)
+    for k in range(frames):
+        t = k / rate
+        cam = np.array([0.5 * t, 0.0, 0.5])
+        d = (point - cam) / np.linalg.norm(point - cam)
+        yield t, point + bias(d) + rng.normal(scale=sigma, size=3), cam
+
+
+def test_a_static_ball_is_confirmed_once_seen_from_lines_of_sight_apart() -> None:
+    cfg = TrackerConfig(evidence_view_deg=5.0)
+    tr = TargetTracker(cfg)
+    ball = np.array([6.0, 2.0, 1.5])
+    confirmed_at = None
+    for t, z, cam in _static_views(ball, lambda d: np.zeros(3)):
+        (s,) = tr.update(z[None], t, (0.01**2 * np.eye(3))[None], viewpoints=cam)
+        if s.confirmed and confirmed_at is None:
+            confirmed_at = t
+    # 5 degrees of view from 6 m away at 0.5 m/s take about a second; M of N alone would take 0.1 s.
+    assert confirmed_at is not None and 0.3 < confirmed_at < 2.5
+
+
+def test_a_lamp_that_never_ranges_consistently_is_never_confirmed() -> None:
+    """A saturated disc: its measured centre scatters four times beyond the covariance the ranging gives it."""
+    tr = TargetTracker(TrackerConfig())
+    lamp = np.array([6.0, 2.0, 2.7])
+    for t, z, cam in _static_views(lamp, lambda d: -0.05 * d, frames=150, sigma=0.04):
+        (s,) = tr.update(z[None], t, (0.01**2 * np.eye(3))[None], viewpoints=cam)
+        assert not s.confirmed, f"lamp confirmed at {t:.2f} s"
+
+
+def test_a_walking_target_is_confirmed_by_its_motion_without_viewpoints() -> None:
+    tr = TargetTracker(TrackerConfig())
+    rng = np.random.default_rng(4)
+    confirmed_at = None
+    for k in range(60):
+        t = k / 30.0
+        z = np.array([2.0 + 0.5 * t, 0.5, 1.4]) + rng.normal(scale=0.02, size=3)
+        (s,) = tr.update(z[None], t, COV[None])
+        if s.confirmed and confirmed_at is None:
+            confirmed_at = t
+    assert confirmed_at is not None and confirmed_at < 1.0
+
+
+def test_evidence_parameters_are_validated() -> None:
+    with pytest.raises(TrackingError, match="evidence_p"):
+        TrackerConfig(evidence_p=0.0)
+    with pytest.raises(TrackingError, match="evidence_view_deg"):
+        TrackerConfig(evidence_view_deg=180.0)
+    with pytest.raises(TrackingError, match="viewpoints"):
+        TargetTracker(TrackerConfig()).update(np.zeros((1, 3)), 0.0, COV[None], viewpoints=np.full(3, np.nan))

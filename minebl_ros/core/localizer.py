@@ -107,6 +107,41 @@ class FrameLabels(NamedTuple):
     target_indices: list[int]
 
 
+@dataclass(frozen=True, eq=False)
+class DistractorMap:
+    """Static bright things that are not balls (lamps), where the ranging places them (map frame, (N, 3)).
+
+    A measured ball matches one when their difference is within the chi-square gate (3 dof,
+    ``gate_probability``) of the measurement's covariance plus ``sigma`` squared per axis (how far
+    a distractor's measured centre slides with the viewpoint).
+    """
+
+    positions: np.ndarray
+    sigma: float = 0.05
+    gate_probability: float = 0.9999
+
+    @classmethod
+    def from_flat(cls, flat: Sequence[float], sigma: float = 0.05) -> DistractorMap:
+        v = np.asarray(flat, dtype=float).reshape(-1)
+        if v.size % 3:
+            raise ValueError(f"distractor_positions needs x, y, z per distractor, got {v.size} values")
+        if not np.all(np.isfinite(v)):
+            raise ValueError("distractor_positions contain NaN or inf")
+        if not (np.isfinite(sigma) and sigma > 0):
+            raise ValueError(f"distractor sigma must be finite and positive, got {sigma}")
+        return cls(v.reshape(-1, 3), float(sigma))
+
+    def matches(self, positions: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+        """Which points (M, 3) with covariances (M, 3, 3) lie at a distractor (M,) bool."""
+        p = np.asarray(positions, dtype=float).reshape(-1, 3)
+        if not len(self.positions) or not len(p):
+            return np.zeros(len(p), bool)
+        S = np.asarray(covariances, dtype=float).reshape(-1, 3, 3) + self.sigma**2 * np.eye(3)
+        e = p[:, None, :] - self.positions[None, :, :]
+        d2 = np.einsum("nmi,nij,nmj->nm", e, np.linalg.inv(S), e)
+        return np.any(d2 <= chi2_isf(1.0 - self.gate_probability, 3), axis=1)
+
+
 def target_velocities(
     labels: FrameLabels, measurements: Sequence[NodeMeasurement]
 ) -> list[tuple[NodeMeasurement, np.ndarray]]:
@@ -125,12 +160,15 @@ def label_frame(
     identification: Identification,
     tracker: TargetTracker,
     stamp: float,
+    distractors: DistractorMap | None = None,
 ) -> FrameLabels:
     """Anchor labels from the identification; balls that are not anchors tracked in the map frame.
 
     Target positions are mapped through the identification's camera pose, with its uncertainty
-    added to each point's covariance. Only confirmed tracks become labelled nodes. When the
-    identification failed (or was ambiguous) nothing is labelled and the tracker is not updated.
+    added to each point's covariance, and tracked with the camera position as their viewpoint (the
+    tracker's evidence of a static ball). A ball at a mapped distractor (``distractors``) is no
+    target: it is neither tracked nor labelled. Only confirmed tracks become labelled nodes. When
+    the identification failed (or was ambiguous) nothing is labelled and the tracker is not updated.
     """
     if not identification.ok or not measurements:
         return FrameLabels([], identification, [], [])
@@ -143,7 +181,10 @@ def label_frame(
         pts = np.array([measurements[i].position for i in free])
         covs = np.array([measurements[i].covariance for i in free])
         pos, cov = points_to_map(pts, covs, identification.camera_in_map, identification.covariance)
-        tracks = tracker.update(pos, stamp, cov)
+        if distractors is not None and len(distractors.positions):
+            keep = ~distractors.matches(pos, cov)
+            free, pos, cov = [i for i, k in zip(free, keep, strict=True) if k], pos[keep], cov[keep]
+        tracks = tracker.update(pos, stamp, cov, viewpoints=identification.camera_in_map.translation)
         nodes += [LabelledNode(t.id, measurements[i]) for i, t in zip(free, tracks, strict=True) if t.confirmed]
     return FrameLabels(nodes, identification, tracks, free)
 

@@ -28,6 +28,7 @@ from minebl_ros.core.association import (
 from minebl_ros.core.camera_model import CameraIntrinsics
 from minebl_ros.core.detection.classical import ClassicalParams, detect_nodes
 from minebl_ros.core.localizer import (
+    DistractorMap,
     FrameLabels,
     LocalizerError,
     PoseSolution,
@@ -117,8 +118,10 @@ class OfflinePipeline:
         initial_pose: Transform | None = None,
         config: OfflineConfig = OfflineConfig(),
         intrinsics: CameraIntrinsics | None = None,
+        distractors: DistractorMap | None = None,
     ) -> None:
         self.anchors = anchors
+        self.distractors = distractors
         self.camera_in_base = camera_in_base
         self.config = config
         idc = config.identifier
@@ -152,7 +155,7 @@ class OfflinePipeline:
         t0 = time.perf_counter()
         ident = self.identifier.identify(measurements, stamp, view=self.view)
         t1 = time.perf_counter()
-        labels = label_frame(measurements, ident, self.tracker, stamp)
+        labels = label_frame(measurements, ident, self.tracker, stamp, self.distractors)
         self.ranger.set_velocities(target_velocities(labels, measurements))
         ranges = node_ranges(labels.nodes, set(self.anchors.ids))
         if labels.nodes:

@@ -23,6 +23,9 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.special import gammaincinv
 
+EVIDENCE_MIN_HITS = 5
+"""Hits before a track's evidence is weighed: a constant-velocity fit (6 unknowns) needs 9 more values to be tested."""
+
 
 class TrackingError(ValueError):
     """Tracker parameters or inputs that cannot be used."""
@@ -40,6 +43,15 @@ class TrackerConfig:
     used when no covariance is given. ``merge_distance`` (m): two tracks closer than this (and
     within each other's gate) follow the same ball, since two balls cannot overlap (default: one
     ball diameter); the younger is dropped.
+
+    ``require_evidence``: a track is confirmed only once, besides M of N hits, it shows that it is a
+    target: either it moves (its velocity differs from zero at significance ``evidence_p``,
+    F test against the residual scatter of a constant-velocity fit, and exceeds ``static_speed``
+    m/s, the most a static object's measured centre slides as the viewpoint changes), or it
+    ranges like a ball, a fixed point consistent with all its measurements (chi-square at
+    ``evidence_p``) seen over lines of sight at least ``evidence_view_deg`` apart. A saturated lamp
+    whose measured centre scatters beyond its covariance fails both; without viewpoints
+    (``update(..., viewpoints=None)``) only the motion counts.
     """
 
     gate_probability: float = 0.9999
@@ -51,6 +63,10 @@ class TrackerConfig:
     default_sigma: float = 0.05
     merge_distance: float = 0.07
     prefix: str = "target_"
+    require_evidence: bool = True
+    evidence_p: float = 1e-3
+    static_speed: float = 0.05
+    evidence_view_deg: float = 5.0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.gate_probability < 1.0:
@@ -63,6 +79,12 @@ class TrackerConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise TrackingError(f"{name} must be finite and positive, got {v}")
+        if not 0.0 < self.evidence_p < 1.0:
+            raise TrackingError(f"evidence_p must lie in (0, 1), got {self.evidence_p}")
+        if not (math.isfinite(self.static_speed) and self.static_speed >= 0.0):
+            raise TrackingError(f"static_speed must be finite and >= 0, got {self.static_speed}")
+        if not (math.isfinite(self.evidence_view_deg) and 0.0 <= self.evidence_view_deg < 180.0):
+            raise TrackingError(f"evidence_view_deg must lie in [0, 180), got {self.evidence_view_deg}")
         if not (math.isfinite(self.accel_sigma) and self.accel_sigma >= 0.0):
             raise TrackingError(f"accel_sigma must be finite and >= 0, got {self.accel_sigma}")
 
@@ -70,6 +92,21 @@ class TrackerConfig:
     def gate(self) -> float:
         """Chi-square gate (3 dof) on the innovation's squared Mahalanobis distance."""
         return _chi2_ppf3(self.gate_probability)
+
+
+@functools.lru_cache(maxsize=256)
+def _chi2_isf(p: float, dof: int) -> float:
+    from scipy.special import chdtri
+
+    return float(chdtri(dof, p))
+
+
+@functools.lru_cache(maxsize=256)
+def _f_isf(p: float, dof: int) -> float:
+    """x with P(F(3, dof) > x) = p."""
+    from scipy.special import fdtri
+
+    return float(fdtri(3, dof, 1.0 - p))
 
 
 @functools.lru_cache(maxsize=64)
@@ -102,6 +139,58 @@ class _Track:
     history: deque = field(default_factory=deque)
     hits: int = 1
     confirmed: bool = False
+    # Evidence that it is a target: information sums of a fixed-point and of a constant-velocity fit
+    # (block [[sum W, sum W t], [sum W t, sum W t^2]] and [sum W z, sum W z t], t from the track's
+    # birth), and the lines of sight.
+    info: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
+    info_z: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    info_c: float = 0.0
+    sight: np.ndarray | None = None  # first unit line of sight
+    view_cos: float = 1.0  # smallest cosine between it and a later one
+
+    def observe(self, z: np.ndarray, R: np.ndarray, stamp: float, viewpoint: np.ndarray | None) -> None:
+        W = np.linalg.inv(R)
+        t = stamp - self.born
+        self.info[:3, :3] += W
+        self.info[:3, 3:] += W * t
+        self.info[3:, :3] += W * t
+        self.info[3:, 3:] += W * (t * t)
+        Wz = W @ z
+        self.info_z[:3] += Wz
+        self.info_z[3:] += Wz * t
+        self.info_c += float(z @ Wz)
+        if viewpoint is not None:
+            d = z - viewpoint
+            n = math.sqrt(float(d @ d))
+            if n > 0:
+                d = d / n
+                if self.sight is None:
+                    self.sight = d
+                else:
+                    self.view_cos = min(self.view_cos, float(d @ self.sight))
+
+    def evidence(self, cfg: TrackerConfig) -> bool:
+        """It moves, or it ranges as one fixed ball from lines of sight evidence_view_deg apart."""
+        if self.hits < EVIDENCE_MIN_HITS:
+            return False
+        try:
+            chi_static = self.info_c - float(self.info_z[:3] @ np.linalg.solve(self.info[:3, :3], self.info_z[:3]))
+            theta = np.linalg.solve(self.info, self.info_z)
+            chi_moving = self.info_c - float(self.info_z @ theta)
+        except np.linalg.LinAlgError:
+            return False
+        v = theta[3:]
+        # F test of the velocity: the improvement over the residual scatter, which a swaying walker or a
+        # scattering lamp makes larger than the covariances say (never taken below them).
+        dof = 3 * (self.hits - 2)
+        scale = max(chi_moving / dof, 1.0)
+        if (chi_static - chi_moving) / (3.0 * scale) > _f_isf(cfg.evidence_p, dof) and math.sqrt(
+            float(v @ v)
+        ) > cfg.static_speed:
+            return True
+        if self.view_cos > math.cos(math.radians(cfg.evidence_view_deg)):
+            return False
+        return chi_static <= _chi2_isf(cfg.evidence_p, 3 * (self.hits - 1))
 
     def state(self) -> TrackState:
         return TrackState(
@@ -166,11 +255,13 @@ class TargetTracker:
         positions_map: np.ndarray,
         stamp: float,
         covariances_map: np.ndarray | Sequence[np.ndarray] | None = None,
+        viewpoints: np.ndarray | None = None,
     ) -> list[TrackState]:
         """Assign this frame's target positions (M, 3) to tracks; one TrackState per position, in order.
 
         ``covariances_map`` (M, 3, 3): measurement covariances in the map frame (default
-        isotropic ``default_sigma``). Time going back resets the tracker first.
+        isotropic ``default_sigma``). ``viewpoints``: the camera position (3,) or one per
+        measurement (M, 3), for the evidence of a static ball. Time going back resets the tracker first.
         """
         cfg = self.config
         z = np.asarray(positions_map, dtype=float).reshape(-1, 3)
@@ -182,6 +273,11 @@ class TargetTracker:
             Rz = np.asarray(covariances_map, dtype=float).reshape(-1, 3, 3)
             if len(Rz) != len(z):
                 raise TrackingError(f"{len(Rz)} covariances for {len(z)} positions")
+        vp = None
+        if viewpoints is not None:
+            vp = np.broadcast_to(np.asarray(viewpoints, dtype=float), z.shape)
+            if not np.all(np.isfinite(vp)):
+                raise TrackingError("viewpoints contain NaN or inf")
         if self._stamp is not None and stamp < self._stamp - 1e-6:
             self.reset()
         self._stamp = stamp
@@ -213,6 +309,7 @@ class TargetTracker:
             tr.P = 0.5 * (P + P.T)
             tr.stamp = tr.seen = stamp
             tr.hits += 1
+            tr.observe(z[i], Rz[i], stamp, None if vp is None else vp[i])
             hit[j] = True
         for j, tr in enumerate(self._tracks):
             if not hit[j]:
@@ -222,7 +319,7 @@ class TargetTracker:
             while len(tr.history) > cfg.confirm_window:
                 tr.history.popleft()
             if not tr.confirmed and sum(tr.history) >= cfg.confirm_hits:
-                tr.confirmed = True
+                tr.confirmed = not cfg.require_evidence or tr.evidence(cfg)
         # A tentative track that can no longer reach confirm_hits within its first confirm_window updates
         # is dropped (this only happens on a miss, so no measurement loses its track here).
         keep = []
@@ -237,7 +334,8 @@ class TargetTracker:
             P[3:, 3:] = cfg.initial_speed_sigma**2 * np.eye(3)
             tr = _Track(f"{cfg.prefix}{self._next}", np.concatenate([z[i], np.zeros(3)]), P, stamp, stamp, stamp)
             tr.history.append(True)
-            tr.confirmed = cfg.confirm_hits <= 1
+            tr.observe(z[i], Rz[i], stamp, None if vp is None else vp[i])
+            tr.confirmed = cfg.confirm_hits <= 1 and not cfg.require_evidence
             self._next += 1
             keep.append(tr)
             out[i] = tr.state()

@@ -26,7 +26,7 @@ from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.association import AnchorIdentifier, IdentifierConfig, ViewModel, camera_motion
 from minebl_ros.core.camera_model import CameraIntrinsics
 from minebl_ros.core.denoise import DenoiseChain, DenoiseParams
-from minebl_ros.core.localizer import label_frame, labelled_anchors, node_ranges, target_velocities
+from minebl_ros.core.localizer import DistractorMap, label_frame, labelled_anchors, node_ranges, target_velocities
 from minebl_ros.core.ranging import DENOISE_MODES, NodeRanger, RangingParams
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
@@ -66,6 +66,16 @@ SPECS = [
     ParamSpec("target_confirm_hits", 3, "A target track is published after this many hits ...", (1, 100)),
     ParamSpec("target_confirm_window", 5, "... within this many frames.", (1, 100)),
     ParamSpec("target_timeout_s", 1.0, "A target unseen this long is dropped (s).", (0.05, 60.0)),
+    ParamSpec("target_require_evidence", True, "Publish a track only once it moves or ranges as one ball."),
+    ParamSpec("target_evidence_view_deg", 5.0, "Lines of sight a static ball's evidence needs (deg).", (0.0, 179.0)),
+    ParamSpec(
+        "distractor_positions",
+        TypedEmpty(Parameter.Type.DOUBLE_ARRAY),
+        "Static bright things that are no balls (lamps), x y z each in map (minebl survey): never targets.",
+    ),
+    ParamSpec(
+        "distractor_sigma", 0.05, "How far a distractor's measured centre slides with the view (m).", (1e-3, 1.0)
+    ),
     ParamSpec("sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)),
     ParamSpec("disparity_corr_px", 1.0, "Correlation length of the matcher's disparity noise (px).", (0.0, 10.0)),
     ParamSpec("centre_sigma_px", 0.12, "Detector's ball-centre error per image axis (px).", (0.0, 10.0)),
@@ -96,6 +106,7 @@ class RangingConfig:
     tracker: TrackerConfig
     publish_denoised: bool
     sync_slop_ns: int
+    distractors: DistractorMap | None = None
 
     @classmethod
     def build(cls, v: dict[str, Any]) -> RangingConfig:
@@ -142,8 +153,13 @@ class RangingConfig:
                 confirm_hits=int(v["target_confirm_hits"]),
                 confirm_window=int(v["target_confirm_window"]),
                 timeout_s=float(v["target_timeout_s"]),
+                require_evidence=bool(v["target_require_evidence"]),
+                evidence_view_deg=float(v["target_evidence_view_deg"]),
             ),
             sync_slop_ns=int(float(v["sync_slop_ms"]) * 1e6),
+            distractors=DistractorMap.from_flat(list(v["distractor_positions"]), float(v["distractor_sigma"]))
+            if len(v["distractor_positions"])
+            else None,
         )
 
 
@@ -301,7 +317,7 @@ class RangingNode(Node):
         ident = self._identifier.identify(measured, stamp, view=self._view_model(intr, cfg))
         if not ident.ok:
             self.get_logger().info(f"anchors not identified: {ident.reason}", throttle_duration_sec=5.0)
-        labels = label_frame(measured, ident, self._tracker, stamp)
+        labels = label_frame(measured, ident, self._tracker, stamp, cfg.distractors)
         self._ranger.set_velocities(target_velocities(labels, measured))
         ranges = node_ranges(labels.nodes, set(self._anchors.ids))
         self._pub.publish(range_array_msg(labels.nodes, ranges, det.header))
