@@ -24,6 +24,7 @@ from minebl_ros.benchmarks import detection as detection_benchmark
 from minebl_ros.benchmarks import live as live_benchmark
 from minebl_ros.benchmarks import ranging as ranging_benchmark
 from minebl_ros.benchmarks import solvers as solver_benchmarks
+from minebl_ros.benchmarks import survey as survey_benchmark
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.offline import OfflineConfig, run_offline
 from minebl_ros.core.sim.render import TunnelSimulator
@@ -498,6 +499,7 @@ def run(out_root: Path) -> int:
     detection = detection_benchmark.run()
     ranging = ranging_benchmark.bench()
     transport_soak = live_benchmark.run()
+    survey = survey_benchmark.run()
     machine = _machine()
     commit = _commit(out_root)
     results = {
@@ -519,6 +521,7 @@ def run(out_root: Path) -> int:
         "detection_heldout": detection,
         "ranging_denoise": ranging,
         "transport_soak_dds": transport_soak,
+        "survey": survey,
     }
     (out_root / "bench").mkdir(exist_ok=True)
     (out_root / "bench" / "results.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -604,6 +607,7 @@ def write_markdown(results: dict, out_root: Path) -> None:
         *(detection_benchmark.markdown(results["detection_heldout"]) if "detection_heldout" in results else []),
         *(ranging_benchmark.markdown(results["ranging_denoise"]) if "ranging_denoise" in results else []),
         *(live_benchmark.markdown(results["transport_soak_dds"]) if "transport_soak_dds" in results else []),
+        *(survey_benchmark.markdown(results["survey"]) if "survey" in results else []),
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
@@ -615,6 +619,7 @@ RERUNNABLE = {
     "detection_heldout": detection_benchmark.run,
     "ranging_denoise": ranging_benchmark.bench,
     "transport_soak_dds": live_benchmark.run,
+    "survey": survey_benchmark.run,
 }
 
 

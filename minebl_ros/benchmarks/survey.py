@@ -19,6 +19,7 @@ each with its own state), so the variants see the same frames:
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -43,8 +44,8 @@ MIN_BASELINE_M = 2.0
 DOCK_VIEW_M = 5.0
 """Anchors within this distance ahead of the dock stay in the map: the start-up identification needs them."""
 
-SURVEY_SCENES = ("tunnel", "clutter", "default")
-PHANTOM_SCENES = ("default", "tunnel", "corridor", "far", "dark", "clutter")
+SURVEY_SCENES = ("tunnel", "clutter")
+PHANTOM_SCENES = ("tunnel", "clutter", "default", "corridor", "far", "dark")
 
 
 def _scene(name: str, second: bool = False) -> tuple[TunnelSimulator, AnchorMap]:
@@ -222,6 +223,7 @@ def run(survey_scenes: Sequence[str] = SURVEY_SCENES, phantom_scenes: Sequence[s
     out = {}
     for name in phantom_scenes:
         out[name] = bench_scene(name, with_survey=name in survey_scenes)
+        print(f"survey benchmark, {name}: {json.dumps(out[name])}", flush=True)
     return out
 
 

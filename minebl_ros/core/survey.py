@@ -86,7 +86,8 @@ class SurveyConfig:
     a static object's viewpoint-dependent error can show (a lamp's measured centre slides by a few cm
     as the robot passes), above which a significant velocity means a moving ball. ``size_sigmas``:
     how far (robust sigmas of the anchors' apparent radii, log scale) a ball's apparent radius may
-    lie from the anchors'. ``outlier_p``: an observation whose residual is this improbable after
+    lie from the anchors' at the same range (a lamp is larger; a real ball fails this about once in 80).
+    ``outlier_p``: an observation whose residual is this improbable after
     the first solve is dropped. ``known_distance`` (m): a track this close to a map anchor is that
     anchor (a frame where it was not labelled). ``conflict_distance`` (m): a ball this close to a
     distractor is not written as an anchor. ``max_lag``: frames over which the error correlation
@@ -98,7 +99,7 @@ class SurveyConfig:
     static_p: float = 1e-3
     motion_p: float = 1e-3
     max_static_speed: float = 0.05
-    size_sigmas: float = 4.0
+    size_sigmas: float = 2.5
     size_floor: float = 0.05
     outlier_p: float = 1e-4
     known_distance: float = 0.1
@@ -187,6 +188,7 @@ class _Track:
     S: np.ndarray  # (n, 3, 3)
     t: np.ndarray  # (n,) stamps
     radius: np.ndarray  # (n,)
+    range: np.ndarray  # (n,) camera to centre (m)
     mean: np.ndarray | None = None
     cov: np.ndarray | None = None
 
@@ -221,7 +223,10 @@ def _associate(frames: Sequence[SurveyFrame], config: SurveyConfig) -> list[_Tra
             covs = np.array([f.balls[j].covariance for j in free], dtype=float)
             x, S = points_to_map(pts, covs, f.camera_in_map, f.camera_covariance)
             for j, st, xi, Si in zip(free, tracker.update(x, f.stamp, S), x, S, strict=True):
-                tracks.setdefault((drive, st.id), []).append((k, j, xi, Si, f.stamp, f.balls[j].radius_m))
+                b = f.balls[j]
+                tracks.setdefault((drive, st.id), []).append(
+                    (k, j, xi, Si, f.stamp, b.radius_m, float(np.linalg.norm(b.position)))
+                )
     out = []
     for key, rows in tracks.items():
         out.append(
@@ -232,6 +237,7 @@ def _associate(frames: Sequence[SurveyFrame], config: SurveyConfig) -> list[_Tra
                 np.array([r[3] for r in rows]),
                 np.array([r[4] for r in rows]),
                 np.array([r[5] for r in rows], dtype=float),
+                np.array([r[6] for r in rows], dtype=float),
             )
         )
     return out
@@ -321,19 +327,37 @@ def _correlation(frames: Sequence[SurveyFrame], anchors: AnchorMap, max_lag: int
     return kappa
 
 
-def _size_reference(frames: Sequence[SurveyFrame], anchors: AnchorMap, min_frames: int) -> tuple[float, float] | None:
-    """Median and robust spread of log apparent radius over the identified anchors (each its median)."""
+def _size_trend(z: np.ndarray) -> np.ndarray:
+    return np.column_stack([np.ones_like(z), z, z * z])
+
+
+def _size_reference(
+    frames: Sequence[SurveyFrame], anchors: AnchorMap, min_frames: int
+) -> tuple[np.ndarray, float, float] | None:
+    """What size a ball looks, learnt from the identified anchors: log apparent radius against range
+    (a quadratic: blooming grows a close ball, the detector's threshold shrinks a far one), the median
+    of each anchor's residuals, and the robust spread of those medians. None with fewer than 3 anchors."""
     ids = set(anchors.ids)
-    per: dict[str, list[float]] = {}
+    z, lr, who = [], [], []
     for f in frames:
         for b in f.balls:
             if b.label in ids and math.isfinite(b.radius_m) and b.radius_m > 0:
-                per.setdefault(b.label, []).append(math.log(b.radius_m))
+                z.append(float(np.linalg.norm(b.position)))
+                lr.append(math.log(b.radius_m))
+                who.append(b.label)
+    if len(set(who)) < 3:
+        return None
+    z, lr = np.array(z), np.array(lr)
+    coef = np.linalg.lstsq(_size_trend(z), lr, rcond=None)[0]
+    res = lr - _size_trend(z) @ coef
+    per: dict[str, list[float]] = {}
+    for w, r in zip(who, res, strict=True):
+        per.setdefault(w, []).append(float(r))
     med = np.array([np.median(v) for v in per.values() if len(v) >= min_frames])
     if len(med) < 3:
         return None
     c = float(np.median(med))
-    return c, float(1.4826 * np.median(np.abs(med - c)))
+    return coef, c, float(1.4826 * np.median(np.abs(med - c)))
 
 
 class _UnionFind:
@@ -412,13 +436,13 @@ def survey(
         dof = 3 * (n - 1)
         consistent = chi_s / kappa <= chi2_isf(cfg.static_p, max(1, round(dof / kappa)))
         reason = "" if consistent else f"inconsistent ranging (chi2/dof {chi_s / dof:.1f})"
-        rad = tr.radius[np.isfinite(tr.radius) & (tr.radius > 0)]
-        if size_ref is not None and len(rad) >= cfg.min_frames // 2:
-            c, s = size_ref
-            lr = float(np.median(np.log(rad)))
-            if abs(lr - c) > cfg.size_sigmas * max(s, cfg.size_floor):
+        ok = np.isfinite(tr.radius) & (tr.radius > 0)
+        if size_ref is not None and ok.sum() >= cfg.min_frames // 2:
+            coef, c, s = size_ref
+            r = float(np.median(np.log(tr.radius[ok]) - _size_trend(tr.range[ok]) @ coef))
+            if abs(r - c) > cfg.size_sigmas * max(s, cfg.size_floor):
                 reason = (reason + "; " if reason else "") + (
-                    f"apparent radius {100 * math.exp(lr):.1f} cm unlike the anchors' {100 * math.exp(c):.1f} cm"
+                    f"apparent radius {math.exp(r - c):.2f} times an anchor's at the same range"
                 )
         if reason:
             others.append((tr, reason))
