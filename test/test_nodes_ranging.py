@@ -71,9 +71,27 @@ def ranging_rig(ros, name: str, extra: list[Parameter], topic: str, msg_type, qo
     return node, probe, got, pubs
 
 
+def _three_frames(ros, got, pubs) -> None:
+    det_pub, depth_pub, info_pub = pubs
+    for k in (45, 46, 47):
+        f, _, depth, info = frame_messages(k)
+        dets = NodeDetectionArray(header=depth.header)
+        dets.detections = [NodeDetection(u=n.u, v=n.v, radius=n.radius_px, score=1.0, label="node") for n in f.visible]
+        depth_pub.publish(depth)
+        info_pub.publish(info)
+        det_pub.publish(dets)
+        assert ros.spin_until(lambda k=k: len(got) >= k - 44)
+
+
 def test_ranging_node_labels_anchors_and_ranges_them(ros) -> None:
+    # M of N alone here (3 hits of 5): the evidence a target needs besides is test_tracking's.
     _, _, got, (det_pub, depth_pub, info_pub) = ranging_rig(
-        ros, "probe_rng", [], "/minebl/ranges", RangeArray, qos.RELIABLE
+        ros,
+        "probe_rng",
+        [Parameter("target_require_evidence", value=False)],
+        "/minebl/ranges",
+        RangeArray,
+        qos.RELIABLE,
     )
     # Detections straight from the simulator's truth: this test is about ranging and labelling.
     # Three consecutive frames: a target is published once its track is confirmed (3 hits of 5).
@@ -124,3 +142,15 @@ def test_ranging_node_publishes_the_denoised_depth_when_asked(ros) -> None:
     rel = np.abs(out[both].astype(float) - raw[both]) / raw[both]
     assert np.median(rel) < 0.01  # smoothing, not a different scene
     assert np.count_nonzero(out) > np.count_nonzero(raw)  # small holes filled
+
+
+def test_ranging_node_publishes_no_target_at_a_mapped_distractor(ros) -> None:
+    f, _, _, _ = frame_messages(45)
+    at_targets = [float(x) for t in f.targets for x in t.position]
+    extra = [Parameter("target_require_evidence", value=False), Parameter("distractor_positions", value=at_targets)]
+    node, _, got, pubs = ranging_rig(ros, "probe_rng_d", extra, "/minebl/ranges", RangeArray, qos.RELIABLE)
+    _three_frames(ros, got, pubs)
+    assert not [n for m in got for n in m.nodes if n.id.startswith("target_")]
+    assert len([n for n in got[-1].nodes if n.id in bundled_anchors().ids]) >= 4
+    res = node.set_parameters([Parameter("distractor_positions", value=[1.0, 2.0])])[0]
+    assert not res.successful and "x, y, z per distractor" in res.reason

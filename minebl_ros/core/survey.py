@@ -105,7 +105,9 @@ class SurveyConfig:
     known_distance: float = 0.1
     conflict_distance: float = 0.15
     max_lag: int = 30
-    tracker: TrackerConfig = field(default_factory=lambda: TrackerConfig(confirm_hits=1, confirm_window=1))
+    tracker: TrackerConfig = field(
+        default_factory=lambda: TrackerConfig(confirm_hits=1, confirm_window=1, require_evidence=False)
+    )
 
     def __post_init__(self) -> None:
         for name in ("max_sigma", "max_static_speed", "size_sigmas", "known_distance", "conflict_distance"):
