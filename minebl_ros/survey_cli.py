@@ -19,8 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from minebl_ros.core.anchors import AnchorMap
+from minebl_ros.core.arrays import skew
 from minebl_ros.core.camera_model import CameraIntrinsics
 from minebl_ros.core.survey import BallObservation, SurveyConfig, SurveyError, SurveyFrame, SurveyResult, survey
+from minebl_ros.core.transforms import Transform
 
 
 def frame_observations(pipe, dets: Sequence, depth_m: np.ndarray, intr: CameraIntrinsics, stamp: float, drive: int = 0):
@@ -63,6 +65,94 @@ def bag_frames(bag: Path, setup, drive: int = 0, config=None) -> list[SurveyFram
         )
         if frame is not None:
             out.append(frame)
+    return out
+
+
+def camera_from_base(
+    base_in_map: Transform, cov_base: np.ndarray, camera_in_base: Transform
+) -> tuple[Transform, np.ndarray]:
+    """Camera optical frame in map and its 6x6 covariance from /minebl/pose's base_link (inverse of
+    :func:`~minebl_ros.core.pose.compose_base_pose`: d t_cam = d t_base - [l]_x d theta)."""
+    cam = base_in_map @ camera_in_base
+    G = np.eye(6)
+    G[:3, 3:] = -skew(cam.translation - base_in_map.translation)
+    P = G @ np.asarray(cov_base, dtype=float) @ G.T
+    return cam, 0.5 * (P + P.T)
+
+
+def live_frames(duration: float, anchors: AnchorMap, camera_in_base: Transform) -> list[SurveyFrame]:
+    """SurveyFrames from the running pipeline's topics for ``duration`` s: /minebl/ranges (anchors and
+    confirmed targets, camera frame) paired by stamp with /minebl/pose and /minebl/detections (radii).
+
+    Only balls the ranging node publishes count, so a lamp that never becomes a target is not mapped.
+    """
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from minebl_msgs.msg import NodeDetectionArray, RangeArray
+    from minebl_ros.cli import _close_context, _ros_context, _spin_until_done
+    from minebl_ros.ros import qos
+    from minebl_ros.ros.convert import pose_to_transform, stamp_to_ns
+
+    ctx, executor = _ros_context()
+    node = None
+    ranges: dict[int, object] = {}
+    poses: dict[int, object] = {}
+    dets: dict[int, object] = {}
+    fx = {"fx": 0.0}
+    try:
+        from rclpy.node import Node
+        from sensor_msgs.msg import CameraInfo
+
+        node = Node("minebl_survey", context=ctx)
+        node.create_subscription(
+            RangeArray, "/minebl/ranges", lambda m: ranges.update({stamp_to_ns(m.header.stamp): m}), qos.RELIABLE
+        )
+        node.create_subscription(
+            PoseWithCovarianceStamped,
+            "/minebl/pose",
+            lambda m: poses.update({stamp_to_ns(m.header.stamp): m}),
+            qos.RELIABLE,
+        )
+        node.create_subscription(
+            NodeDetectionArray,
+            "/minebl/detections",
+            lambda m: dets.update({stamp_to_ns(m.header.stamp): m}),
+            qos.RELIABLE,
+        )
+        node.create_subscription(
+            CameraInfo, "/camera/camera/color/camera_info", lambda m: fx.update(fx=float(m.k[0])), qos.SENSOR
+        )
+        executor.add_node(node)
+        print(
+            f"survey: listening to /minebl/ranges, /minebl/pose and /minebl/detections for {duration:g} s", flush=True
+        )
+        try:
+            _spin_until_done(executor, lambda: False, duration)
+        except KeyboardInterrupt:
+            pass
+    finally:
+        _close_context(ctx, executor, [node])
+    ids = set(anchors.ids)
+    out = []
+    for stamp in sorted(set(ranges) & set(poses)):
+        msg, pose = ranges[stamp], poses[stamp]
+        try:
+            base = pose_to_transform(pose.pose.pose)
+        except ValueError:
+            continue
+        cam, P = camera_from_base(
+            base, np.reshape(np.asarray(pose.pose.covariance, dtype=float), (6, 6)), camera_in_base
+        )
+        det = dets.get(stamp)
+        radius_at = {} if det is None else {(round(d.u, 3), round(d.v, 3)): d.radius for d in det.detections}
+        balls = []
+        for n in msg.nodes:
+            p = np.array([n.position.x, n.position.y, n.position.z])
+            r_px = radius_at.get((round(n.u, 3), round(n.v, 3)), float("nan"))
+            label = n.id if n.id in ids else None
+            radius_m = r_px * float(np.linalg.norm(p)) / fx["fx"] if fx["fx"] > 0 else float("nan")
+            balls.append(BallObservation(p, np.reshape(np.asarray(n.covariance, dtype=float), (3, 3)), label, radius_m))
+        out.append(SurveyFrame(stamp * 1e-9, cam, P, tuple(balls)))
     return out
 
 
@@ -128,7 +218,9 @@ def _anchor_map_from_params(files: Sequence[Path]) -> AnchorMap | None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="minebl survey", description=__doc__.split("\n\n")[0])
-    p.add_argument("bags", nargs="+", help="bag directories of drives (each with some surveyed anchors in view)")
+    p.add_argument("bags", nargs="*", help="bag directories of drives (each with some surveyed anchors in view)")
+    p.add_argument("--live", action="store_true", help="survey from the running pipeline's topics instead of bags")
+    p.add_argument("--duration", type=float, default=60.0, help="seconds to listen with --live")
     p.add_argument("--params", action="append", required=True, help="parameter file(s) with the anchor map to extend")
     p.add_argument("--out", required=True, help="map file to write (ROS parameter YAML)")
     p.add_argument("--max-sigma", type=float, default=0.02, help="well determined below this sigma (m)")
@@ -152,6 +244,17 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--out '{out}' is a directory; give a file name")
     cfg = SurveyConfig(max_sigma=args.max_sigma)
     frames: list[SurveyFrame] = []
+    if args.live == bool(args.bags):
+        raise CliError("give bags or --live (not both)")
+    if args.live:
+        if not (math.isfinite(args.duration) and args.duration > 0):
+            raise CliError(f"--duration must be positive, got {args.duration}")
+        from minebl_ros.cli import _param_value
+        from minebl_ros.pipeline import default_param_files
+
+        cib = _param_value([default_param_files()[1], *files], "ranging_node", "camera_in_base")
+        frames = live_frames(args.duration, anchors, Transform.from_xyzquat([float(x) for x in cib]))
+        print(f"live: {len(frames)} frames with a pose")
     for drive, bag in enumerate(Path(b) for b in args.bags):
         if not bag.exists():
             raise CliError(f"bag '{bag}' does not exist")

@@ -48,3 +48,25 @@ def test_survey_failures_are_one_line(tmp_path, capsys) -> None:
     assert "no anchor_ids" in capsys.readouterr().err
     assert cli.main(["survey", str(BAG), "--params", anchors, "--out", out, "--max-sigma", "-1"]) == 1
     assert "max_sigma" in capsys.readouterr().err
+
+
+def test_camera_from_base_inverts_compose_base_pose() -> None:
+    from minebl_ros.core.pose import compose_base_pose, rotvec_to_matrix
+    from minebl_ros.core.transforms import Transform
+    from minebl_ros.survey_cli import camera_from_base
+
+    rng = np.random.default_rng(2)
+    cam = Transform(rotvec_to_matrix(rng.normal(size=3)), rng.normal(size=3))
+    cib = Transform(rotvec_to_matrix(rng.normal(size=3)), np.array([0.2, 0.0, 0.5]))
+    A = rng.normal(size=(6, 6))
+    P = A @ A.T * 1e-4
+    base, Pb = compose_base_pose(cam, cib, P)
+    cam2, P2 = camera_from_base(base, Pb, cib)
+    assert np.allclose(cam2.translation, cam.translation) and np.allclose(cam2.rotation, cam.rotation)
+    assert np.allclose(P2, P, atol=1e-12)
+
+
+def test_survey_needs_bags_or_live(tmp_path, capsys) -> None:
+    anchors = str(params_dir() / "anchors_tunnel.yaml")
+    assert cli.main(["survey", "--params", anchors, "--out", str(tmp_path / "m.yaml")]) == 1
+    assert "give bags or --live" in capsys.readouterr().err
