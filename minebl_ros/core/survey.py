@@ -166,7 +166,8 @@ class SurveyResult:
     known: int
     """Tracks that were a map anchor left unlabelled in some frames."""
     correlation: float
-    """Variance inflation from the correlation of successive frames' errors, measured on the anchors."""
+    """Variance inflation from the correlation of successive frames' errors, measured on the anchors
+    (each drive its own; the largest)."""
     frames: int
     camera_poses: dict[int, Transform]
     """Refined camera poses (frame index in the input) of the frames the joint solve used."""
@@ -415,16 +416,20 @@ def survey(
             if not (math.isfinite(s) and s > 0):
                 raise SurveyError(f"anchor_sigmas[{aid!r}] must be finite and positive, got {s}")
     cfg = config
-    kappa = _correlation(frames, anchors, cfg.max_lag)
+    drives = sorted({f.drive for f in frames})
+    kappas = {d: _correlation([f for f in frames if f.drive == d], anchors, cfg.max_lag) for d in drives}
+    gate = chi2_isf(cfg.outlier_p, 3)
     size_ref = _size_reference(frames, anchors, cfg.min_frames)
     balls: list[_Track] = []
     others: list[tuple[_Track, str]] = []
     moving: list[MovingTrack] = []
     known = 0
     for tr in _associate(frames, cfg):
-        n = len(tr.obs)
-        if n < cfg.min_frames:
+        if len(tr.obs) < cfg.min_frames:
             continue
+        kappa = kappas[tr.key[0]]
+        tr = _trim(tr, gate * kappa)
+        n = len(tr.obs)
         m, P, chi_s = _static_fit(tr.x, tr.S)
         tr.mean, tr.cov = m, P * kappa
         if np.min(np.linalg.norm(anchors.positions - m, axis=1)) < cfg.known_distance:
@@ -450,23 +455,51 @@ def survey(
             others.append((tr, reason))
         else:
             balls.append(tr)
-    gate = chi2_isf(cfg.outlier_p, 3)
     ball_groups = _groups(balls, gate, 2.0 * anchors.radius)
     distractor_groups = _groups([t for t, _ in others], gate, cfg.conflict_distance)
     why = {id(t): r for t, r in others}
     distractors = []
     for g in distractor_groups:
         distractors.append(_distractor(g, [why[id(t)] for t in g]))
-    # A ball group near a distractor is not trusted as an anchor: it joins the distractors.
+    # A ball group near a distractor that is unlike a ball in size, or seen more often than the ball,
+    # is not trusted as an anchor: it joins the distractors. (An inconsistent stretch of a ball's own
+    # track, a partly hidden view, does not demote it.)
     kept = []
     for g in ball_groups:
         m = _group_mean(g)
-        if any(np.linalg.norm(m - d.position) < cfg.conflict_distance for d in distractors):
+        frames_seen = sum(len(t.obs) for t in g)
+        if any(
+            np.linalg.norm(m - d.position) < cfg.conflict_distance
+            and ("apparent radius" in d.reason or d.frames > frames_seen)
+            for d in distractors
+        ):
             distractors.append(_distractor(g, ["near a distractor"]))
         else:
             kept.append(g)
-    new, poses = _solve(frames, anchors, kept, cfg, kappa, anchor_sigmas or {}, id_prefix)
-    return SurveyResult(new, distractors, moving, known, kappa, len(frames), poses)
+    new, poses = _solve(frames, anchors, kept, cfg, kappas, anchor_sigmas or {}, id_prefix)
+    return SurveyResult(new, distractors, moving, known, max(kappas.values()), len(frames), poses)
+
+
+def _trim(tr: _Track, gate: float) -> _Track:
+    """The track's observations consistent with one fixed point, when they are most of it.
+
+    A tracker may carry a static object's track on to something nearby once the object leaves the
+    view (a lamp's track sliding to the next thing on the wall); the fixed point is found from the
+    median and the observations within ``gate`` (squared Mahalanobis) of it kept if at least half.
+    A moving ball's observations are mostly far from any one point and stay whole.
+    """
+    m = np.median(tr.x, axis=0)
+    inl = np.ones(len(tr.x), bool)
+    for _ in range(3):
+        e = tr.x - m
+        inl = np.einsum("ni,nij,nj->n", e, np.linalg.inv(tr.S), e) <= gate
+        if inl.sum() < 3:
+            return tr
+        m, _, _ = _static_fit(tr.x[inl], tr.S[inl])
+    if inl.all() or inl.sum() < 0.5 * len(inl):
+        return tr
+    idx = np.flatnonzero(inl)
+    return _Track(tr.key, [tr.obs[i] for i in idx], tr.x[idx], tr.S[idx], tr.t[idx], tr.radius[idx], tr.range[idx])
 
 
 def _group_mean(g: list[_Track]) -> np.ndarray:
@@ -486,7 +519,7 @@ def _solve(
     anchors: AnchorMap,
     groups: list[list[_Track]],
     cfg: SurveyConfig,
-    kappa: float,
+    kappas: Mapping[int, float],
     anchor_sigmas: Mapping[str, float],
     id_prefix: str,
 ) -> tuple[list[SurveyedBall], dict[int, Transform]]:
@@ -580,21 +613,26 @@ def _solve(
         )
         theta = res.x
         e2 = res.fun[: 3 * len(fi)].reshape(-1, 3)
-        bad = np.einsum("ni,ni->n", e2, e2) > chi2_isf(cfg.outlier_p, 3) * kappa
+        kap = np.array(
+            [kappas[frames[k].drive] for k, _, _ in obs_new] + [kappas[frames[k].drive] for k, _, _ in obs_anc]
+        )
+        bad = np.einsum("ni,ni->n", e2, e2) > chi2_isf(cfg.outlier_p, 3) * kap
         if not bad.any():
             break
         n_new = len(obs_new)
         obs_new = [o for o, b in zip(obs_new, bad[:n_new], strict=True) if not b]
         obs_anc = [o for o, b in zip(obs_anc, bad[n_new:], strict=True) if not b]
     d, X, _ = unpack(theta)
-    cov = _point_covariance(sp.csr_matrix(res.jac), K, M, A) * kappa
+    cov = _point_covariance(sp.csr_matrix(res.jac), K, M, A)
     R = np.matmul(rotvec_to_matrix(d[:, 3:]), R0)
     t = t0 + d[:, :3]
     poses = {k: Transform(R[i], t[i]) for k, i in fpos.items()}
     out = []
     for g in range(M):
         cams = np.array(sorted({fpos[k] for k, _, gg in obs_new if gg == g}))
-        C = cov[3 * g : 3 * g + 3, 3 * g : 3 * g + 3]
+        # The correlation of successive frames' errors, of the drives that saw it, scales its covariance.
+        scale = float(np.mean([kappas[frames[k].drive] for k, _, gg in obs_new if gg == g] or [1.0]))
+        C = cov[3 * g : 3 * g + 3, 3 * g : 3 * g + 3] * scale
         C = 0.5 * (C + C.T)
         centres = t[cams] if len(cams) else np.zeros((0, 3))
         sigma = math.sqrt(max(np.linalg.eigvalsh(C)[-1], 0.0))
