@@ -433,7 +433,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--only",
         default=None,
         metavar="SECTION",
-        help="measure one section again (detection_heldout, ranging_denoise, transport_soak_dds) into the"
+        help="measure one section again (detection_heldout, ranging_denoise, transport_soak_dds, survey) into the"
         " existing bench/results.json",
     )
     bench.set_defaults(func=cmd_bench)
