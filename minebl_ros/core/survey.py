@@ -91,7 +91,8 @@ class SurveyConfig:
     the first solve is dropped. ``known_distance`` (m): a track this close to a map anchor is that
     anchor (a frame where it was not labelled). ``conflict_distance`` (m): a ball this close to a
     distractor is not written as an anchor. ``max_lag``: frames over which the error correlation
-    is measured.
+    is measured. ``motion_window_s``: a ball walking to and fro has no mean velocity, so its
+    position is also compared from one window of this length to the next.
     """
 
     max_sigma: float = 0.02
@@ -105,12 +106,20 @@ class SurveyConfig:
     known_distance: float = 0.1
     conflict_distance: float = 0.15
     max_lag: int = 30
+    motion_window_s: float = 1.0
     tracker: TrackerConfig = field(
         default_factory=lambda: TrackerConfig(confirm_hits=1, confirm_window=1, require_evidence=False)
     )
 
     def __post_init__(self) -> None:
-        for name in ("max_sigma", "max_static_speed", "size_sigmas", "known_distance", "conflict_distance"):
+        for name in (
+            "max_sigma",
+            "max_static_speed",
+            "size_sigmas",
+            "known_distance",
+            "conflict_distance",
+            "motion_window_s",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise SurveyError(f"{name} must be finite and positive, got {v}")
@@ -440,6 +449,10 @@ def survey(
         if (chi_s - chi_v) / kappa > chi2_isf(cfg.motion_p, 3) and speed > cfg.max_static_speed:
             moving.append(MovingTrack(speed, n))
             continue
+        hop = _window_speed(tr, kappa, cfg)
+        if hop is not None:  # to and fro: no mean velocity, but it moves from one second to the next
+            moving.append(MovingTrack(hop, n))
+            continue
         dof = 3 * (n - 1)
         consistent = chi_s / kappa <= chi2_isf(cfg.static_p, max(1, round(dof / kappa)))
         reason = "" if consistent else f"inconsistent ranging (chi2/dof {chi_s / dof:.1f})"
@@ -478,6 +491,35 @@ def survey(
             kept.append(g)
     new, poses = _solve(frames, anchors, kept, cfg, kappas, anchor_sigmas or {}, id_prefix)
     return SurveyResult(new, distractors, moving, known, max(kappas.values()), len(frames), poses)
+
+
+def _window_speed(tr: _Track, kappa: float, cfg: SurveyConfig) -> float | None:
+    """The fastest significant move between consecutive windows of ``motion_window_s`` (m/s), or None.
+
+    Each window's fixed-point fit against the next one's, chi-square 3 dof scaled by the error
+    correlation, at ``motion_p`` shared over the pairs (Bonferroni); a move counts when it is also
+    faster than ``max_static_speed``.
+    """
+    order = np.argsort(tr.t)
+    t = tr.t[order]
+    w = np.floor((t - t[0]) / cfg.motion_window_s).astype(int)
+    fits = []
+    for k in np.unique(w):
+        sel = order[w == k]
+        if len(sel) >= 3:
+            m, P, _ = _static_fit(tr.x[sel], tr.S[sel])
+            fits.append((float(tr.t[sel].mean()), m, P * kappa))
+    pairs = list(zip(fits, fits[1:], strict=False))
+    if not pairs:
+        return None
+    gate = chi2_isf(cfg.motion_p / len(pairs), 3)
+    best = None
+    for (ta, ma, Pa), (tb, mb, Pb) in pairs:
+        d = mb - ma
+        speed = float(np.linalg.norm(d)) / max(tb - ta, 1e-9)
+        if speed > cfg.max_static_speed and float(d @ np.linalg.solve(Pa + Pb, d)) > gate:
+            best = speed if best is None else max(best, speed)
+    return best
 
 
 def _trim(tr: _Track, gate: float) -> _Track:
