@@ -29,6 +29,7 @@ from minebl_ros.benchmarks import ranging as ranging_benchmark
 from minebl_ros.benchmarks import ranging_heldout as ranging_heldout_benchmark
 from minebl_ros.benchmarks import restart as restart_benchmark
 from minebl_ros.benchmarks import solvers as solver_benchmarks
+from minebl_ros.benchmarks import survey as survey_benchmark
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.offline import OfflineConfig, run_offline
 from minebl_ros.core.sim.render import TunnelSimulator
@@ -508,6 +509,7 @@ def run(out_root: Path) -> int:
     transport_soak = live_benchmark.run()
     restart = restart_benchmark.run()
     large_map = large_map_benchmark.run()
+    survey = survey_benchmark.run()
     machine = _machine()
     commit = _commit(out_root)
     results = {
@@ -534,6 +536,7 @@ def run(out_root: Path) -> int:
         "transport_soak_dds": transport_soak,
         "restart_sigkill": restart,
         "large_anchor_map": large_map,
+        "survey": survey,
     }
     (out_root / "bench").mkdir(exist_ok=True)
     (out_root / "bench" / "results.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -624,6 +627,7 @@ def write_markdown(results: dict, out_root: Path) -> None:
         *(live_benchmark.markdown(results["transport_soak_dds"]) if "transport_soak_dds" in results else []),
         *(restart_benchmark.markdown(results["restart_sigkill"]) if "restart_sigkill" in results else []),
         *(large_map_benchmark.markdown(results["large_anchor_map"]) if "large_anchor_map" in results else []),
+        *(survey_benchmark.markdown(results["survey"]) if "survey" in results else []),
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
@@ -640,6 +644,7 @@ RERUNNABLE = {
     "ranging_heldout": ranging_heldout_benchmark.run,
     "centre_error": centre_error_benchmark.run,
     "guided_detection": guided_benchmark.run,
+    "survey": survey_benchmark.run,
 }
 
 

@@ -39,6 +39,7 @@ from minebl_ros.core.estimator import (
     step_frame,
 )
 from minebl_ros.core.localizer import (
+    DistractorMap,
     FrameLabels,
     LocalizerError,
     PoseSolution,
@@ -142,8 +143,10 @@ class OfflinePipeline:
         initial_pose: Transform | None = None,
         config: OfflineConfig = OfflineConfig(),
         intrinsics: CameraIntrinsics | None = None,
+        distractors: DistractorMap | None = None,
     ) -> None:
         self.anchors = anchors
+        self.distractors = distractors
         self.camera_in_base = camera_in_base
         self.config = config
         idc = config.identifier
@@ -183,7 +186,7 @@ class OfflinePipeline:
         if not ident.ok and self.estimator is not None and self.estimator.initialized and measurements:
             ident = self._predicted_labels(measurements, stamp, ident)
         t1 = time.perf_counter()
-        labels = label_frame(measurements, ident, self.tracker, stamp)
+        labels = label_frame(measurements, ident, self.tracker, stamp, self.distractors)
         self.ranger.set_velocities(target_velocities(labels, measurements))
         ranges = node_ranges(labels.nodes, set(self.anchors.ids))
         if labels.nodes:

@@ -28,7 +28,7 @@ from minebl_ros.core.association import AnchorIdentifier, IdentifierConfig, View
 from minebl_ros.core.camera_model import CameraIntrinsics
 from minebl_ros.core.denoise import DenoiseChain, DenoiseParams
 from minebl_ros.core.detection import CENTRE_ERROR_MODELS
-from minebl_ros.core.localizer import label_frame, labelled_anchors, node_ranges, target_velocities
+from minebl_ros.core.localizer import DistractorMap, label_frame, labelled_anchors, node_ranges, target_velocities
 from minebl_ros.core.ranging import DENOISE_MODES, NodeRanger, RangingParams
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
@@ -75,6 +75,16 @@ SPECS = [
         "Detections stamped this much (s) ahead of or behind their usual lag are refused (a clock glitch).",
         (0.05, 3600.0),
     ),
+    ParamSpec("target_require_evidence", True, "Publish a track only once it moves or ranges as one ball."),
+    ParamSpec("target_evidence_view_deg", 5.0, "Lines of sight a static ball's evidence needs (deg).", (0.0, 179.0)),
+    ParamSpec(
+        "distractor_positions",
+        TypedEmpty(Parameter.Type.DOUBLE_ARRAY),
+        "Static bright things that are no balls (lamps), x y z each in map (minebl survey): never targets.",
+    ),
+    ParamSpec(
+        "distractor_sigma", 0.05, "How far a distractor's measured centre slides with the view (m).", (1e-3, 1.0)
+    ),
     ParamSpec("sync_slop_ms", 5.0, "Max stamp difference between paired detections and depth (ms).", (0.0, 100.0)),
     ParamSpec("disparity_corr_px", 1.0, "Correlation length of the matcher's disparity noise (px).", (0.0, 10.0)),
     ParamSpec(
@@ -117,6 +127,7 @@ class RangingConfig:
     centre_error_model: str
     sync_slop_ns: int
     max_input_age: float
+    distractors: DistractorMap | None = None
 
     @classmethod
     def build(cls, v: dict[str, Any]) -> RangingConfig:
@@ -167,9 +178,14 @@ class RangingConfig:
                 confirm_hits=int(v["target_confirm_hits"]),
                 confirm_window=int(v["target_confirm_window"]),
                 timeout_s=float(v["target_timeout_s"]),
+                require_evidence=bool(v["target_require_evidence"]),
+                evidence_view_deg=float(v["target_evidence_view_deg"]),
             ),
             sync_slop_ns=int(float(v["sync_slop_ms"]) * 1e6),
             max_input_age=float(v["max_input_age"]),
+            distractors=DistractorMap.from_flat(list(v["distractor_positions"]), float(v["distractor_sigma"]))
+            if len(v["distractor_positions"])
+            else None,
         )
 
 
@@ -374,7 +390,7 @@ class RangingNode(Node):
         ident = self._identifier.identify(measured, stamp, view=self._view_model(intr, cfg))
         if not ident.ok:
             self.get_logger().info(f"anchors not identified: {ident.reason}", throttle_duration_sec=5.0)
-        labels = label_frame(measured, ident, self._tracker, stamp)
+        labels = label_frame(measured, ident, self._tracker, stamp, cfg.distractors)
         self._ranger.set_velocities(target_velocities(labels, measured))
         ranges = node_ranges(labels.nodes, set(self._anchors.ids))
         try:
