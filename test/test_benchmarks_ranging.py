@@ -10,7 +10,7 @@ from simdata import gate, stated
 
 from minebl_ros.benchmarks import ranging as rb
 
-OURS = "per-node + centre + offset (default)"
+OURS = "guarded + centre + offset (default)"
 LIBREALSENSE = "librealsense chain + centre"
 BINS = ("2-5m", "5-8m", "8-10m")
 RANGE_GATE_FACTOR = 2.0

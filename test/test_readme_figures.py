@@ -59,7 +59,7 @@ DET = R["detection_heldout"]["detectors"]
 ONNX, CLASSICAL = DET["onnx"], DET["classical"]
 UNSEEN = R["unseen_scenes"]
 NEES = {k: v["nees_per_dof"] for k, v in PC.items()}
-OURS = RANGES["per-node + centre + offset (default)"]
+OURS = RANGES["guarded + centre + offset (default)"]
 PAPER = RANGES["raw median, no centre correction (paper)"]
 LRS = RANGES["librealsense chain + centre"]
 
