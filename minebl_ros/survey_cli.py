@@ -230,7 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from minebl_ros.bag.types import BagError
-    from minebl_ros.cli import CliError, _offline_setup
+    from minebl_ros.cli import CliError, _offline_setup, _replay_inputs
 
     files = [Path(p) for p in args.params]
     for f in files:
@@ -259,7 +259,8 @@ def run(args: argparse.Namespace) -> int:
         if not bag.exists():
             raise CliError(f"bag '{bag}' does not exist")
         try:
-            setup = _offline_setup(args, bag)
+            info, _remap, source = _replay_inputs(args, bag)
+            setup = _offline_setup(args, bag, info, source)
             from dataclasses import replace
 
             got = bag_frames(bag, replace(setup, anchors=anchors), drive)
@@ -279,6 +280,7 @@ def main(argv: Iterable[str] | None = None) -> int:
     from minebl_ros.cli import CliError
 
     args = build_parser().parse_args(list(argv) if argv is not None else None)
+    args.command = "survey"  # named in the notes of the shared replay set-up (minebl_ros.cli)
     try:
         return run(args)
     except (CliError, SurveyError, FileNotFoundError, ValueError, OSError) as exc:

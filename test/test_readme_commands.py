@@ -133,8 +133,9 @@ def test_a_broken_line_is_caught(line: str, setup: bool, workdir: Path) -> None:
 
 
 def test_sh_block_lines_parse() -> None:
-    from minebl_ros.bag.simbag import build_parser as simbag_parser
-    from minebl_ros.cli import build_parser
+    import importlib
+
+    from minebl_ros.cli import PASSTHROUGH, build_parser
 
     launch = ast.parse((ROOT / "launch" / "minebl.launch.py").read_text())
     arguments = next(
@@ -146,8 +147,8 @@ def test_sh_block_lines_parse() -> None:
     for line in block_lines("sh"):
         tokens = shlex.split(line)
         if tokens[0] == "minebl":
-            if tokens[1] == "sim-bag":
-                simbag_parser().parse_args(tokens[2:])
+            if tokens[1] in PASSTHROUGH:  # sim-bag, survey: their own modules' parsers
+                importlib.import_module(PASSTHROUGH[tokens[1]]).build_parser().parse_args(tokens[2:])
             else:
                 build_parser().parse_args(tokens[1:])
             checked += 1

@@ -246,8 +246,9 @@ class PoseSolverNode(LifecycleNode):
             return
         try:
             verdict = self._lag.check(stamp_to_ns(msg.header.stamp), self.get_clock().now().nanoseconds)
-            if verdict.event is not None:  # a bag loop or a jump: nothing here is predicted over time
+            if verdict.event is not None:  # a bag loop or a jump: the estimate's timeline is gone
                 self.health.fault(verdict.event, verdict.message)
+                self.localization.new_timeline(verdict.event)
             nodes, ranges = range_array_from_msg(msg)
         except (InputError, ConversionError) as exc:
             self.health.fault(getattr(exc, "fault", "bad_ranges"), f"no pose: {exc}")

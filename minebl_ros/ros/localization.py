@@ -118,6 +118,14 @@ class Localization:
         node.create_subscription(PoseWithCovarianceStamped, "initialpose", self._on_initialpose, qos.RELIABLE)
         self._timer = node.create_timer(1.0 / config.tf_rate, self.publish_tf)
 
+    def new_timeline(self, why: str) -> None:
+        """Time went back or jumped (a bag loop, a clock reset): forget the estimate, its buffered
+        odometry and IMU, map->odom and the dynamic transforms; the next fix starts it again."""
+        self.estimator = Estimator(self.camera_in_base, self.estimator.config)
+        self.map_to_odom = None
+        self.tf.buffer.clear(static=False)
+        self.status = f"waiting for a fix ({why})"
+
     def set_config(self, config: LocalizationConfig, camera_in_base: Transform) -> None:
         if config.tf_rate != self.config.tf_rate:
             self.node.destroy_timer(self._timer)

@@ -104,6 +104,10 @@ def release_participant(shutdown: bool = False) -> None:
         rclpy.try_shutdown()
 
 
+SHUTDOWN_RACE_S = 1.0
+"""How long after a failed take the context may still report the SIGINT that caused it."""
+
+
 def spin_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Create the node after rclpy.init, spin it, and shut down without a traceback.
 
@@ -114,16 +118,19 @@ def spin_node(factory: Callable[[], Node], args: Sequence[str] | None = None) ->
         rclpy.init(args=list(args) if args is not None else sys.argv)
     node = None
     code = 0
+    shut_down = threading.Event()
     try:
         node = factory()
+        node.context.on_shutdown(shut_down.set)
         release_participant()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
-        # SIGINT shuts the context down from the signal handler; a message being taken at that
-        # instant fails inside rclpy (ros/joint_state_publisher#117). Only then is it a clean exit.
-        if rclpy.ok():
+        # SIGINT shuts the context down from rclpy's signal-handling thread; a message being taken at
+        # that instant fails inside rclpy (ros/joint_state_publisher#117), sometimes just before the
+        # context reports the shutdown. Only a shutdown within a second of the failure is a clean exit.
+        if not shut_down.wait(SHUTDOWN_RACE_S):
             raise
     except ValueError as exc:
         # A parameter file that fails validation at start-up: say why, exit non-zero.
