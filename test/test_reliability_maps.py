@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from test_association import camera, synth
 
+from minebl_ros.benchmarks.large_map import N, long_mine  # the 5 km drift of the benchmark
 from minebl_ros.core.anchors import AnchorMap, AnchorMapError, degeneracy
 from minebl_ros.core.association import (
     AnchorIdentifier,
@@ -21,18 +22,7 @@ from minebl_ros.core.association import (
     identify_tracked,
 )
 
-N = 10_000
 MB = 1e6
-
-
-def long_mine(n: int = N, seed: int = 0) -> AnchorMap:
-    """A 5 km drift: anchors every 0.5 m on alternating walls and the roof, placed by hand (jittered)."""
-    rng = np.random.default_rng(seed)
-    k = np.arange(n)
-    x = 0.5 * k + rng.uniform(-0.1, 0.1, n)
-    y = np.select([k % 3 == 0, k % 3 == 1], [2.4, -2.4], 0.0) + rng.uniform(-0.1, 0.1, n)
-    z = np.where(k % 3 == 2, 2.9, 0.8 + rng.uniform(0.0, 1.4, n))
-    return AnchorMap(tuple(f"A{i:05d}" for i in k), np.column_stack([x, y, z]))
 
 
 def peak_mb(fn):

@@ -14,6 +14,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Header
+from test_nodes_pose_solver import CAMERA_IN_BASE, IDS, POS  # the same six anchors and mount
 from tf2_msgs.msg import TFMessage
 
 from minebl_msgs.msg import RangeArray
@@ -31,9 +32,6 @@ from minebl_ros.ros.convert import (
 )
 from minebl_ros.ros.tf import TF_QOS, from_msg
 
-IDS = ["A1", "A2", "A3", "A4", "A5", "A6"]
-POS = [3, 2.4, 1.0, 5, -2.4, 2.0, 7, 2.4, 2.5, 9, -2.4, 0.8, 6, 0, 2.9, 8, 1.0, 2.9]
-CAMERA_IN_BASE = [0.2, 0.0, 0.5, -0.5, 0.5, -0.5, 0.5]
 MAP_TO_ODOM = Transform(yaw_to_rotation(0.2), np.array([1.0, 0.5, 0.0]))
 """Where the odometry frame lies in the map (what the estimator has to find)."""
 
