@@ -71,7 +71,8 @@ def ranging_rig(ros, name: str, extra: list[Parameter], topic: str, msg_type, qo
     return node, probe, got, pubs
 
 
-def _three_frames(ros, got, pubs) -> None:
+def _three_frames(ros, got, pubs):
+    """Frames 45-47 with detections from the simulator's truth; the last frame and its depth message."""
     det_pub, depth_pub, info_pub = pubs
     for k in (45, 46, 47):
         f, _, depth, info = frame_messages(k)
@@ -81,11 +82,12 @@ def _three_frames(ros, got, pubs) -> None:
         info_pub.publish(info)
         det_pub.publish(dets)
         assert ros.spin_until(lambda k=k: len(got) >= k - 44)
+    return f, depth
 
 
 def test_ranging_node_labels_anchors_and_ranges_them(ros) -> None:
     # M of N alone here (3 hits of 5): the evidence a target needs besides is test_tracking's.
-    _, _, got, (det_pub, depth_pub, info_pub) = ranging_rig(
+    _, _, got, pubs = ranging_rig(
         ros,
         "probe_rng",
         [Parameter("target_require_evidence", value=False)],
@@ -95,14 +97,7 @@ def test_ranging_node_labels_anchors_and_ranges_them(ros) -> None:
     )
     # Detections straight from the simulator's truth: this test is about ranging and labelling.
     # Three consecutive frames: a target is published once its track is confirmed (3 hits of 5).
-    for k in (45, 46, 47):
-        f, _, depth, info = frame_messages(k)
-        dets = NodeDetectionArray(header=depth.header)
-        dets.detections = [NodeDetection(u=n.u, v=n.v, radius=n.radius_px, score=1.0, label="node") for n in f.visible]
-        depth_pub.publish(depth)
-        info_pub.publish(info)
-        det_pub.publish(dets)
-        assert ros.spin_until(lambda k=k: len(got) >= k - 44)
+    f, depth = _three_frames(ros, got, pubs)
     msg = got[-1]
     assert msg.header.stamp == depth.header.stamp
     truth = {str(n.id): n for n in f.visible}

@@ -848,7 +848,8 @@ class NodeRanger:
         used: set[int] = set()
         for _, i, k in sorted(pairs):
             if i not in match and k not in used:
-                match[i], used = k, used | {k}
+                match[i] = k
+                used.add(k)
         gate2 = p.innovation_gate_sigmas**2
         q2 = p.fusion_process_sigma_m**2
         out: list[NodeMeasurement | None] = []

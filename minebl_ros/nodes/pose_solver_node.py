@@ -117,7 +117,6 @@ class PoseSolverNode(LifecycleNode):
         # The latest pose, latched: a restarted ranging node resumes tracking from it (no global search).
         self._last_pose_pub = None
         self._ranges_sub = None
-        self._active = False
         self._guard_change_state()
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
         self.health = diag.NodeHealth(f"{self.get_name()}: pose", self.get_logger(), ("/minebl/ranges",))
@@ -132,7 +131,7 @@ class PoseSolverNode(LifecycleNode):
         cfg = self._params.snapshot
         # The estimator between and across fixes: /minebl/pose at every frame, map->odom on /tf.
         self.localization = Localization(self, cfg.localization, cfg.camera_in_base)
-        self.localization.enabled = False  # until activated
+        self.localization.enabled = False  # until activated: the node's one active flag
         self._on_config(cfg)
         # 4 Hz, so STALE shows within stale_after + 0.25 s of the last input.
         self.create_timer(0.25, self._publish_diagnostics)
@@ -172,12 +171,12 @@ class PoseSolverNode(LifecycleNode):
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         result = super().on_activate(state)
-        self._active = self.localization.enabled = True
+        self.localization.enabled = True
         self._on_config(self._params.snapshot)  # latch the anchor map now that the publishers are enabled
         return result
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._active = self.localization.enabled = False
+        self.localization.enabled = False
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -185,7 +184,7 @@ class PoseSolverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._active = self.localization.enabled = False
+        self.localization.enabled = False
         self._destroy_entities()
         return TransitionCallbackReturn.SUCCESS
 
@@ -201,7 +200,7 @@ class PoseSolverNode(LifecycleNode):
 
     def _publish_markers(self) -> None:
         due, self._markers_due = self._markers_due, None
-        if due is not None and self._active and self._marker_pub is not None:
+        if due is not None and self.localization.enabled and self._marker_pub is not None:
             self._marker_pub.publish(pose_and_target_markers(*due))
 
     def _publish_diagnostics(self) -> None:
@@ -222,7 +221,7 @@ class PoseSolverNode(LifecycleNode):
         self._map_state = f"{len(cfg.anchors)} anchors, {deg.kind}"
         if deg.kind != "ok":
             self.get_logger().warning(f"anchor map is {deg.kind}: {deg.message}")
-        if not self._active:
+        if not self.localization.enabled:
             return
         header = Header(frame_id=cfg.map_frame, stamp=self.get_clock().now().to_msg())
         anchors = cfg.anchors
@@ -237,7 +236,7 @@ class PoseSolverNode(LifecycleNode):
     def _on_ranges(self, msg: RangeArray) -> None:
         t0 = time.perf_counter()
         self.health.input("/minebl/ranges")
-        if not self._active:
+        if not self.localization.enabled:
             self.health.no_output("no pose: inactive (lifecycle state), activate to publish")
             return
         cfg = self._params.snapshot
