@@ -5,7 +5,7 @@
 #   make lint    ruff check + ruff format --check
 #   make test    build, lint, then pytest -q test   (ROS domain ids leased per run unless given)
 #   make demo    python -m minebl_ros.cli demo --duration 20   (ROS_DOMAIN_ID leased)
-#   make bench   python -m minebl_ros.cli bench                (ROS_DOMAIN_ID leased)
+#   make bench   python -m minebl_tools.bench (tools/, not installed)  (ROS_DOMAIN_ID leased)
 #   make train   retrain models/ballnet.onnx (+ the ablation pair) from simulated frames (CPU, about 52 min from a fresh clone)
 #   make clean   remove build/ install/ log/
 #
@@ -28,6 +28,8 @@ VENV := .venv
 VENV_STAMP := $(VENV)/.stamp
 BUILD_STAMP := install/.minebl_build_stamp
 ENV := source scripts/env.sh &&
+# The tooling (benchmarks, training: tools/minebl_tools) is not installed with the nodes.
+TOOLS := export PYTHONPATH="$(CURDIR)/tools$${PYTHONPATH:+:$$PYTHONPATH}" &&
 
 # Domain ids: leased per run ("auto"), or whatever is given on the make command line.
 DOMAIN_ID := $(if $(filter command line,$(origin ROS_DOMAIN_ID)),$(ROS_DOMAIN_ID),auto)
@@ -100,17 +102,17 @@ demo: build
 	$(ENV) $(LEASE) python -m minebl_ros.cli demo $(DEMO_ARGS)
 
 bench: build
-	$(ENV) $(LEASE) python -m minebl_ros.cli bench $(BENCH_ARGS)
+	$(ENV) $(TOOLS) $(LEASE) python -m minebl_tools.bench $(BENCH_ARGS)
 
 # Training extras (torch CPU wheel from the machine's disk, onnx) go into .venv only here; see
 # requirements-train.txt and models/MODEL_CARD.md. Frames are rendered on all cores into
 # build/minebl_train, then the shipped model and, beside it, the ablation (2000 iterations with and
-# without copy-paste + histogram matching, seeds 7 and 8, as minebl_ros.benchmarks.detection expects)
+# without copy-paste + histogram matching, seeds 7 and 8, as minebl_tools.benchmarks.detection expects)
 # train, one torch thread each (deterministic, as in the model card).
 TORCH_WHEEL ?= /opt/wheels/torch-2.13.0+cpu-cp311-cp311-manylinux_2_28_x86_64.whl
 TRAIN_ARGS ?=
 ABLATION_SEEDS := 7 8
-TRAIN := MINEBL_ENV_NO_INSTALL=1 $(ENV) python -m minebl_ros.training.train --threads 1 $(TRAIN_ARGS)
+TRAIN := MINEBL_ENV_NO_INSTALL=1 $(ENV) $(TOOLS) python -m minebl_tools.training.train --threads 1 $(TRAIN_ARGS)
 
 train: $(VENV_STAMP)
 	$(VENV)/bin/python3 -m pip install -q --disable-pip-version-check --no-deps $(TORCH_WHEEL)

@@ -457,12 +457,6 @@ def _eval_live(args: argparse.Namespace, bag: Path, out: Path, data, inputs: tup
     return wall
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
-    from minebl_ros.bench import rerun, run
-
-    return rerun(Path(args.out), args.only) if args.only else run(Path(args.out))
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="minebl", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -564,17 +558,6 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("sim-bag", help="write a simulator scenario to a rosbag2 MCAP bag (minebl sim-bag --help)")
     sub.add_parser("survey", help="extend the anchor map from drives: new balls and distractors (minebl survey --help)")
 
-    bench = sub.add_parser("bench", help="benchmarks -> BENCHMARKS.md and bench/results.json")
-    bench.add_argument("--out", default=".", help="directory to write BENCHMARKS.md and bench/ into")
-    bench.add_argument(
-        "--only",
-        default=None,
-        metavar="SECTION",
-        help="measure one section again (detection_heldout, ranging_denoise, transport_soak_dds, restart_sigkill,"
-        " large_anchor_map, ranging_heldout, centre_error, guided_detection, survey) into the existing"
-        " bench/results.json",
-    )
-    bench.set_defaults(func=cmd_bench)
     return p
 
 

@@ -462,11 +462,11 @@ def run_offline_bag(
     """The nodes' core pipeline in this process on a bag's frames (detector -> ranging -> solver).
 
     Detection and ranging as the detector and ranging nodes call them, then
-    :class:`minebl_ros.core.offline.OfflinePipeline` (identification, tracking, pose and targets,
+    :class:`minebl_ros.offline.OfflinePipeline` (identification, tracking, pose and targets,
     each pose fed back as /minebl/pose feeds the ranging node). Deterministic.
     """
+    from minebl_ros import offline
     from minebl_ros.bag.reader import iter_frames
-    from minebl_ros.core import offline
     from minebl_ros.core.detection.classical import detect_nodes
 
     cfg = config if config is not None else offline.OfflineConfig()

@@ -60,9 +60,9 @@ def scenario_setup(scenario: str) -> tuple[list[Path], dict[str, dict[str, str]]
     """
     import yaml
 
-    from minebl_ros.core.sim.scenario import Scenario
     from minebl_ros.core.transforms import Transform, yaw_to_rotation
     from minebl_ros.resources import scenario_path
+    from minebl_ros.sim.scenario import Scenario
 
     sc = Scenario.from_dict(yaml.safe_load(scenario_path(scenario).read_text()) or {})
     x, y, yaw = sc.robot.pose_at(0.0)

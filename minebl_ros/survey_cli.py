@@ -1,7 +1,7 @@
 """`minebl survey BAG [BAG ...] --params FILE --out new_map.yaml`: extend the anchor map from drives.
 
 Runs the in-process pipeline of ``minebl eval --offline`` (the bag's frames through the classical
-detector, :class:`~minebl_ros.core.offline.OfflinePipeline`'s ranging, identification and pose)
+detector, :class:`~minebl_ros.offline.OfflinePipeline`'s ranging, identification and pose)
 to collect each frame's camera pose and measured ball centres, hands them to
 :func:`minebl_ros.core.survey.survey`, and writes a parameter file that ``--params`` accepts: the
 old anchors unchanged, the well-determined new balls as ``S001``..., the distractors as
@@ -48,8 +48,8 @@ def frame_observations(pipe, dets: Sequence, depth_m: np.ndarray, intr: CameraIn
 
 def bag_frames(bag: Path, setup, drive: int = 0, config=None) -> list[SurveyFrame]:
     """The SurveyFrames of one bag (``setup``: an evaluate.OfflineSetup, as ``minebl eval --offline`` builds)."""
+    from minebl_ros import offline
     from minebl_ros.bag.reader import iter_frames
-    from minebl_ros.core import offline
     from minebl_ros.core.detection.classical import detect_nodes
 
     cfg = config if config is not None else offline.OfflineConfig()

@@ -9,8 +9,8 @@ from pathlib import Path
 import yaml
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.sim.render import TunnelSimulator
-from minebl_ros.core.sim.scenario import Scenario
+from minebl_ros.sim.render import TunnelSimulator
+from minebl_ros.sim.scenario import Scenario
 
 PARAMS = Path(__file__).resolve().parents[1] / "params"
 

@@ -100,8 +100,8 @@ def rendered_run(scenario: str, frames: tuple[int, ...]) -> Run:
     Every scenario used here is bundled: one that cannot be set up is a failure, never a skip."""
     from minebl_ros.bag.simbag import sim_setup
     from minebl_ros.core.detection.classical import ClassicalParams, detect_nodes
-    from minebl_ros.core.offline import depth_mm_to_m
     from minebl_ros.core.ranging import RangingParams, measure_nodes
+    from minebl_ros.offline import depth_mm_to_m
 
     setup = sim_setup(scenario, (max(frames) + 1) / 30.0)
     sim, amap = setup.simulator, setup.anchors

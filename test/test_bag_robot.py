@@ -19,8 +19,8 @@ from minebl_ros.bag.robot import (
 )
 from minebl_ros.bag.simbag import main, sim_setup, verify_sim_bag, write_sim_bag
 from minebl_ros.bag.types import typestore
-from minebl_ros.core.sim.odometry import SimRobotData
 from minebl_ros.core.transforms import Transform
+from minebl_ros.sim.odometry import SimRobotData
 
 SMALL = {"width": 96, "height": 54}
 ROBOT_TOPICS = {T.ODOM, T.TF, T.TF_STATIC, T.IMU}

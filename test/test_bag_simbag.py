@@ -14,9 +14,9 @@ from minebl_ros.bag.reader import bag_info, iter_frames, read_bag
 from minebl_ros.bag.simbag import DEFAULT_START_NS, load_anchor_map, main, sim_setup, verify_sim_bag, write_sim_bag
 from minebl_ros.bag.types import BagError
 from minebl_ros.core.anchors import AnchorMapError
-from minebl_ros.core.sim.render import TunnelSimulator
-from minebl_ros.core.sim.scenario import Scenario, ScenarioError
 from minebl_ros.resources import ResourceError, scenario_path
+from minebl_ros.sim.render import TunnelSimulator
+from minebl_ros.sim.scenario import Scenario, ScenarioError
 
 SMALL = {"width": 320, "height": 180}
 SECONDS = 0.2  # 6 frames at the default scenario's 30 Hz

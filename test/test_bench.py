@@ -1,4 +1,4 @@
-"""`minebl bench --only`: one section measured again and merged into an existing bench/results.json."""
+"""`make bench BENCH_ARGS="--only SECTION"`: one section measured again into an existing bench/results.json."""
 
 from __future__ import annotations
 
@@ -8,8 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from minebl_ros import bench
-from minebl_ros.cli import build_parser
+from minebl_tools import bench
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -41,6 +40,5 @@ def test_rerun_refuses_unknown_sections_and_missing_results(tmp_path: Path) -> N
 
 
 def test_cli_names_every_rerunnable_section() -> None:
-    sub = build_parser()._subparsers._group_actions[0].choices["bench"]
-    text = next(a.help for a in sub._actions if "--only" in a.option_strings)
+    text = next(a.help for a in bench.build_parser()._actions if "--only" in a.option_strings)
     assert all(k in text for k in bench.RERUNNABLE)

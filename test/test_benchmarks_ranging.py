@@ -8,7 +8,7 @@ import math
 import pytest
 from simdata import gate, stated
 
-from minebl_ros.benchmarks import ranging as rb
+from minebl_tools.benchmarks import ranging as rb
 
 OURS = "guarded + centre + offset (default)"
 LIBREALSENSE = "librealsense chain + centre"

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from minebl_ros.benchmarks import solvers as bench
 from minebl_ros.core import solver
+from minebl_tools.benchmarks import solvers as bench
 
 STATS = ("mean_error_m", "rms_error_m", "median_error_m", "p95_error_m", "rms_over_crb", "median_over_crb_median")
 

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from minebl_ros.core.detection import ClassicalParams, Detection, DetectionError, classical, detect_nodes
-from minebl_ros.core.sim import Scenario, TunnelSimulator
+from minebl_ros.sim import Scenario, TunnelSimulator
 
 DEFAULT_YAML = Path(__file__).resolve().parents[1] / "params" / "scenarios" / "default.yaml"
 
@@ -188,8 +188,8 @@ def test_histogram_percentiles_are_numpys() -> None:
 
 
 def test_centre_error_models_and_their_fit() -> None:
-    from minebl_ros.benchmarks.centre_error import fit_model
     from minebl_ros.core.detection import CENTRE_ERROR_MODELS, CentreErrorModel
+    from minebl_tools.benchmarks.centre_error import fit_model
 
     m = CentreErrorModel(0.2, 0.1, 4.0)
     assert m.variance_px(3.0) == pytest.approx(0.04) and m.variance_px(8.0) == pytest.approx(0.04 + 0.16)

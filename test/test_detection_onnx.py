@@ -8,7 +8,6 @@ import time
 import numpy as np
 import pytest
 
-from minebl_ros.benchmarks.detection import evaluate, heldout_samples
 from minebl_ros.core.detection import Detection
 from minebl_ros.core.detection.onnx_detector import (
     DEFAULT_MODEL,
@@ -17,7 +16,8 @@ from minebl_ros.core.detection.onnx_detector import (
     OnnxParams,
     decode,
 )
-from minebl_ros.training.dataset import LUX_LEVELS
+from minebl_ros.sim.dataset import LUX_LEVELS
+from minebl_tools.benchmarks.detection import evaluate, heldout_samples
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +28,7 @@ def detector() -> OnnxDetector:
 @pytest.fixture(scope="module")
 def heldout():
     # Held-out scenes 70, 78, .., 174: two per light level, mixed bases, past the 70 the benchmark uses.
-    from minebl_ros.training.dataset import render_scene
+    from minebl_ros.sim.dataset import render_scene
 
     return [s for i in range(70, 182, 8) for s in render_scene("heldout", i, 1)]
 
@@ -177,7 +177,7 @@ def test_latency_on_one_thread(detector: OnnxDetector, heldout) -> None:
 
 
 def test_false_detections_are_told_apart_by_what_they_lie_on() -> None:
-    from minebl_ros.benchmarks.detection import false_kind
+    from minebl_tools.benchmarks.detection import false_kind
 
     seen = (("lamp", 100.0, 50.0, 4.0), ("strip", 300.0, 200.0, 6.0), ("dust", 500.0, 50.0, 1.0))
     assert false_kind(Detection(101.0, 52.0, 3.0, 0.9), seen) == "lamp"
@@ -189,7 +189,7 @@ def test_false_detections_are_told_apart_by_what_they_lie_on() -> None:
 
 
 def test_missed_balls_are_told_apart_by_what_they_lie_beside() -> None:
-    from minebl_ros.benchmarks.detection import missed_kind
+    from minebl_tools.benchmarks.detection import missed_kind
 
     pos = np.array([[100.0, 100.0, 3.0, 4.0], [107.0, 100.0, 2.0, 5.0], [300.0, 100.0, 2.0, 9.0], [500, 90, 2, 3]])
     frac = np.array([1.0, 1.0, 1.0, 0.6])
@@ -212,8 +212,8 @@ def test_heldout_set_is_balanced_over_light_levels() -> None:
 
 
 def test_emitter_off_dimming_counts_balls_and_lamps() -> None:
-    from minebl_ros.benchmarks.detection import emitter_off_dimming
-    from minebl_ros.training.dataset import Sample
+    from minebl_ros.sim.dataset import Sample
+    from minebl_tools.benchmarks.detection import emitter_off_dimming
 
     on = np.zeros((60, 80), np.uint8)
     on[10, 10] = on[30, 30] = on[50, 70] = 255
@@ -229,7 +229,7 @@ def test_emitter_off_dimming_counts_balls_and_lamps() -> None:
 
 
 def test_operating_points_equal_decoding_at_each_threshold(detector: OnnxDetector, heldout) -> None:
-    from minebl_ros.benchmarks.detection import BenchmarkError, operating_points
+    from minebl_tools.benchmarks.detection import BenchmarkError, operating_points
 
     ops = operating_points(heldout, thresholds=(0.6, 0.3))
     assert [o["threshold"] for o in ops] == [0.3, 0.6]
@@ -244,9 +244,9 @@ def test_operating_points_equal_decoding_at_each_threshold(detector: OnnxDetecto
 
 
 def test_lamp_cues_measure_brightness_and_implied_size() -> None:
-    from minebl_ros.benchmarks.detection import lamp_cues
     from minebl_ros.core.camera_model import CameraIntrinsics
-    from minebl_ros.training.dataset import Sample
+    from minebl_ros.sim.dataset import Sample
+    from minebl_tools.benchmarks.detection import lamp_cues
 
     intr = CameraIntrinsics(848, 480, 424.0, 424.0, 423.5, 239.5)
     grey = np.zeros((480, 848), np.uint8)
@@ -276,7 +276,7 @@ def test_lamp_cues_measure_brightness_and_implied_size() -> None:
 
 
 def test_distractor_gap_follows_a_long_strip() -> None:
-    from minebl_ros.benchmarks.detection import distractor_gap, false_kind, missed_kind
+    from minebl_tools.benchmarks.detection import distractor_gap, false_kind, missed_kind
 
     # A strip 60 px long and 4 px high along u (semi-axes 30 and 2), centred at (200, 100).
     strip = ("strip", 200.0, 100.0, math.sqrt(60 * 4 / math.pi), 30.0, 2.0, 0.0)
@@ -294,7 +294,7 @@ def test_distractor_gap_follows_a_long_strip() -> None:
 
 
 def test_simulated_distractors_carry_their_ellipse() -> None:
-    from minebl_ros.training.dataset import render_scene
+    from minebl_ros.sim.dataset import render_scene
 
     s = render_scene("heldout", 7, 1)[0]  # corridor: tube lamps along the roof
     lamps = [d for d in s.distractors if d[0] == "lamp"]
@@ -306,7 +306,7 @@ def test_simulated_distractors_carry_their_ellipse() -> None:
 
 
 def test_benchmark_run_gives_every_table_on_a_small_heldout_set() -> None:
-    from minebl_ros.benchmarks.detection import markdown, run
+    from minebl_tools.benchmarks.detection import markdown, run
 
     res = run(scenes=7, frames=1)
     assert res["heldout"]["frames"] == 7
@@ -323,7 +323,7 @@ def test_benchmark_run_gives_every_table_on_a_small_heldout_set() -> None:
 
 
 def test_ablation_sets_the_effect_against_the_seeds_spread() -> None:
-    from minebl_ros.benchmarks.detection import ABLATION_SEEDS, BenchmarkError, ablation_model, ablation_summary
+    from minebl_tools.benchmarks.detection import ABLATION_SEEDS, BenchmarkError, ablation_model, ablation_summary
 
     def res(r_far: float, p_far: float) -> dict:
         bins = {b: {"recall": 0.9, "precision": 0.9} for b in ("0-2", "2-5", "5-8")}
@@ -334,7 +334,7 @@ def test_ablation_sets_the_effect_against_the_seeds_spread() -> None:
     assert s["effect_recall_8_10"] == pytest.approx(-0.005)
     assert s["seed_spread_recall_8_10"] == pytest.approx(0.04)
     res_md = {"ablation": s}
-    from minebl_ros.benchmarks import detection
+    from minebl_tools.benchmarks import detection
 
     section = detection.markdown_ablation(res_md)
     assert "| 8-10 | 86.0 / 82.0 | 84.0 / 85.0 |" in "\n".join(section)

@@ -5,10 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from minebl_ros.benchmarks.detection import match_frame
 from minebl_ros.core.detection import Detection
-from minebl_ros.training import augment
-from minebl_ros.training.dataset import (
+from minebl_ros.core.detection.scoring import match_frame
+from minebl_ros.sim.dataset import (
     BASES,
     LUX_LEVELS,
     SCENARIO_SEED_RANGE,
@@ -16,6 +15,7 @@ from minebl_ros.training.dataset import (
     render_scene,
     scene_dict,
 )
+from minebl_tools.training import augment
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from minebl_ros.benchmarks import live
+from minebl_tools.benchmarks import live
 
 
 def test_shm_profile_carries_every_best_effort_frame(domain_id: int, monkeypatch) -> None:

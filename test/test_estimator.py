@@ -1,4 +1,4 @@
-"""The estimator (minebl_ros.core.estimator) on synthetic runs (minebl_ros.core.estimator_sim).
+"""The estimator (minebl_ros.core.estimator) on synthetic runs (minebl_ros.sim.estimator_harness).
 
 The noise floors were tuned on seeds 0, 1 and 2 of the synthetic scenario; the assertions on whole
 runs use seeds 10, 11 and 12, which were held out of the tuning.
@@ -19,8 +19,8 @@ from minebl_ros.core.estimator import (
     EstimatorError,
     label_by_prediction,
 )
-from minebl_ros.core.estimator_sim import CAMERA_IN_BASE, SyntheticConfig, run, summarize, truth_pose, variant
 from minebl_ros.core.transforms import Transform, yaw_to_rotation
+from minebl_ros.sim.estimator_harness import CAMERA_IN_BASE, SyntheticConfig, run, summarize, truth_pose, variant
 
 HELD_OUT = (10, 11, 12)
 SCENARIO = SyntheticConfig(duration=30.0)

@@ -17,11 +17,11 @@ from minebl_ros.core.localizer import (
     solve_pose,
     solve_targets,
 )
-from minebl_ros.core.offline import OfflineConfig, OfflinePipeline
 from minebl_ros.core.ranging import NodeMeasurement
 from minebl_ros.core.solver import locate
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
+from minebl_ros.offline import OfflineConfig, OfflinePipeline
 
 CAM = camera(-1.0, 0.0, 1.0, 0.0)
 TARGET = np.array([4.5, 0.6, 1.4])

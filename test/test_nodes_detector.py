@@ -12,7 +12,7 @@ from minebl_msgs.msg import NodeDetectionArray
 from minebl_ros.nodes.detector_node import STREAMS, DetectorNode
 from minebl_ros.ros import qos
 from minebl_ros.ros.convert import numpy_to_image, sec_to_stamp
-from minebl_ros.training.dataset import render_scene
+from minebl_ros.sim.dataset import render_scene
 
 
 def _run(ros, overrides: list[Parameter], stream: str):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from simdata import bundled_anchors, default_simulator, gate, scenario_simulator
 
-from minebl_ros.core.offline import run_offline
+from minebl_ros.offline import run_offline
 from minebl_ros.pipeline import offset_prior
 
 
@@ -70,13 +70,13 @@ def test_clutter_half_hidden_anchor_is_still_identified() -> None:
     the prior tests each alone, not both together. Frame 101 (also refused before the occluder model)
     is not required since the guarded default: anchor A11 enters there at 9.5 m, and its first
     single-frame raw range is 17 cm off (per_node's spatial smoothing happened to give 5 cm)."""
-    from minebl_ros.bench import _labels_verdict
+    from minebl_ros.offline import labels_verdict
 
     sim, amap = scenario_simulator("clutter")
     results = run_offline(sim, amap, offset_prior(sim.base_pose(80 / sim.scenario.rate_hz)), frames=range(80, 112))
     err = [np.linalg.norm(r.pose.base_in_map.translation - r.frame.base_in_map.translation) for r in results if r.pose]
     assert len(err) >= 15 and max(err) < 0.1, err
-    verdicts = {r.frame.index: _labels_verdict(r, amap) for r in results}
+    verdicts = {r.frame.index: labels_verdict(r, amap) for r in results}
     counted = {k: v for k, v in verdicts.items() if v is not None}
     assert {88, 92, 93} <= set(counted) and len(counted) >= 12, counted
     assert all(v == "correct" for v in counted.values()), counted
@@ -103,11 +103,11 @@ def test_global_identification_without_a_prior_never_mislabels_clutter() -> None
 def test_rigid_pose_against_solvepnp_on_the_tunnel() -> None:
     """Our pose and solvePnPRansac on the same identified anchors (make bench: ratio 0.94 over 189
     frames; here 30): the ratio of medians within twice the stated one, and our median within the gate."""
-    from minebl_ros.bench import _pnp_errors
+    from minebl_ros.offline import pnp_errors
 
     sim, amap = scenario_simulator("tunnel")
     results = run_offline(sim, amap, offset_prior(sim.base_pose(0.0)), frames=range(0, 600, 20))
-    pnp, ours = _pnp_errors(results, sim, amap)
+    pnp, ours = pnp_errors(results, sim, amap)
     assert len(ours) >= 25, len(ours)
     ratio = np.median(ours) / np.median(pnp)
     assert ratio < gate("pose_vs_solvepnp_tunnel", "error_ratio_ours_vs_pnp", factor=2.0), (ratio, np.median(ours))

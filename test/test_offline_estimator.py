@@ -11,10 +11,10 @@ import numpy as np
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.association import AnchorIdentifier, MotionPredictor
 from minebl_ros.core.estimator import Estimator, EstimatorConfig, EstimatorPrediction
-from minebl_ros.core.estimator_sim import CAMERA_IN_BASE
-from minebl_ros.core.offline import PREDICTED, OfflineConfig, OfflinePipeline
 from minebl_ros.core.ranging import NodeMeasurement
 from minebl_ros.core.transforms import Transform, yaw_to_rotation
+from minebl_ros.offline import PREDICTED, OfflineConfig, OfflinePipeline
+from minebl_ros.sim.estimator_harness import CAMERA_IN_BASE
 
 # Sparse: a dense dock of six anchors at the start, then single anchors every few metres on alternate walls.
 POS = np.array(

@@ -98,7 +98,7 @@ def test_point_range_variance_matches_monte_carlo() -> None:
 
 def test_centre_correction_removes_the_surface_bias() -> None:
     """The front surface is about 2/3 r nearer than the centre; the estimate of the centre is not."""
-    from minebl_ros.benchmarks.ranging import raw_median_point
+    from minebl_tools.benchmarks.ranging import raw_median_point
 
     params = RangingParams(ball_radius=R)
     surface, centre = [], []
@@ -153,7 +153,7 @@ def test_ranger_restarts_temporal_state_when_time_goes_back() -> None:
 
 def test_variances_are_calibrated_on_simulated_scenes() -> None:
     """Normalised squared errors of ranges (camera and target to anchor) and points average 0.5 to 2."""
-    from minebl_ros.benchmarks import ranging as bench
+    from minebl_tools.benchmarks import ranging as bench
 
     methods = [bench.Method("default", bench._ranger_method(RangingParams()))]
     rows = bench.summarise(bench.evaluate(methods, bench.sequences(("default", "tunnel"), segments=3, length=12)))
@@ -416,7 +416,7 @@ def test_the_detectors_centre_model_sets_the_lateral_covariance() -> None:
 
 
 def test_heldout_checks_flag_a_method_worse_than_raw_or_biased() -> None:
-    from minebl_ros.benchmarks import ranging_heldout as rh
+    from minebl_tools.benchmarks import ranging_heldout as rh
 
     rng = np.random.default_rng(0)
     true = rng.uniform(2.0, 10.0, 4000)

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 from test_association import camera, synth
 
-from minebl_ros.benchmarks.large_map import N, long_mine  # the 5 km drift of the benchmark
 from minebl_ros.core.anchors import AnchorMap, AnchorMapError, degeneracy
 from minebl_ros.core.association import (
     AnchorIdentifier,
@@ -21,6 +20,7 @@ from minebl_ros.core.association import (
     PosePrior,
     identify_tracked,
 )
+from minebl_ros.sim.layouts import N, long_mine  # the 5 km drift the large-map benchmark uses
 
 MB = 1e6
 

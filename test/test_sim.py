@@ -10,14 +10,14 @@ import pytest
 import yaml
 
 from minebl_ros.core.camera_model import pixel_rays, project
-from minebl_ros.core.sim import (
+from minebl_ros.sim import (
     Scenario,
     ScenarioError,
     SimulatorError,
     TunnelSimulator,
     TunnelSpec,
 )
-from minebl_ros.core.sim.noise import D455_BASELINE_M, standard_normal
+from minebl_ros.sim.noise import D455_BASELINE_M, standard_normal
 
 DEFAULT_YAML = Path(__file__).resolve().parents[1] / "params" / "scenarios" / "default.yaml"
 

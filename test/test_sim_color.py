@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from minebl_ros.core.sim import Scenario, SensorSpec, TunnelSimulator
-from minebl_ros.core.sim.noise import Exposure, auto_exposure, color_sensor
+from minebl_ros.sim import Scenario, SensorSpec, TunnelSimulator
+from minebl_ros.sim.noise import Exposure, auto_exposure, color_sensor
 
 PAPER_LUX = (1.0, 50.0, 250.0, 1250.0, 2500.0, 3750.0, 5000.0)
 BALL = np.array([[4.2, 0.4, 0.9]])

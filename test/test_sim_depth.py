@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from minebl_ros.core.camera_model import project
-from minebl_ros.core.sim import Scenario, TunnelSimulator
-from minebl_ros.core.sim.noise import (
+from minebl_ros.sim import Scenario, TunnelSimulator
+from minebl_ros.sim.noise import (
     D455_BASELINE_M,
     correlated_normal,
     occlusion_shadow,

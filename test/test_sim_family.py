@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from minebl_ros.core.sim.family import (
+from minebl_ros.sim.family import (
     HELD_OUT_SEEDS,
     LAYOUT_SPACING_M,
     TUNING_SEEDS,
@@ -15,9 +15,9 @@ from minebl_ros.core.sim.family import (
     SceneFamily,
     anchor_layout,
 )
-from minebl_ros.core.sim.noise import DepthNoiseModel, stereo_depth_mm
-from minebl_ros.core.sim.render import SceneVariation
-from minebl_ros.core.sim.scenario import NoiseSpec
+from minebl_ros.sim.noise import DepthNoiseModel, stereo_depth_mm
+from minebl_ros.sim.render import SceneVariation
+from minebl_ros.sim.scenario import NoiseSpec
 
 FX = 424.0
 FB = FX * 0.095

@@ -1,4 +1,4 @@
-"""minebl_ros.core.sim.odometry and the trajectory's turns: wheel odometry, the camera IMU, the mount,
+"""minebl_ros.sim.odometry and the trajectory's turns: wheel odometry, the camera IMU, the mount,
 and the sparse scenarios of issue 19 (what each one must contain)."""
 
 from __future__ import annotations
@@ -13,17 +13,17 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.sim import Scenario, TunnelSimulator
-from minebl_ros.core.sim.odometry import (
+from minebl_ros.core.tf_buffer import TFBuffer
+from minebl_ros.core.transforms import Transform
+from minebl_ros.sim import Scenario, TunnelSimulator
+from minebl_ros.sim.odometry import (
     GRAVITY,
     SimRobotData,
     imu_in_base,
     mount_transforms,
     relative_drift,
 )
-from minebl_ros.core.sim.scenario import ImuSpec, OdometrySpec, ScenarioError, TurnSpec
-from minebl_ros.core.tf_buffer import TFBuffer
-from minebl_ros.core.transforms import Transform
+from minebl_ros.sim.scenario import ImuSpec, OdometrySpec, ScenarioError, TurnSpec
 
 PARAMS = Path(__file__).resolve().parents[1] / "params"
 EXACT = {"scale_error": 0.0, "yaw_rate_bias_deg_s": 0.0, "speed_noise": 0.0, "yaw_rate_noise_deg_s": 0.0}

@@ -13,8 +13,8 @@ import yaml
 
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.camera_model import project
-from minebl_ros.core.sim import Scenario, TunnelSimulator
-from minebl_ros.core.sim import geometry as geo
+from minebl_ros.sim import Scenario, TunnelSimulator
+from minebl_ros.sim import geometry as geo
 
 PARAMS = Path(__file__).resolve().parents[1] / "params"
 NAMES = ("default", "corridor", "tunnel", "far", "dark", "clutter")

@@ -9,9 +9,9 @@ from itertools import combinations
 import numpy as np
 import pytest
 
-from minebl_ros.benchmarks.solvers import tunnel_view
 from minebl_ros.core import solver
 from minebl_ros.core.solver import ALIASES, METHODS, LocateResult, SolverError, crb, locate, resolve_method
+from minebl_ros.sim.layouts import tunnel_view
 
 TUNNEL = (np.array([0.0, -2.5, 0.0]), np.array([40.0, 2.5, 3.0]))
 ROOF_Z = 2.95

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from test_association import default_run
 
-from minebl_ros.core.offline import OfflineConfig, OfflinePipeline
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig, TrackingError
+from minebl_ros.offline import OfflineConfig, OfflinePipeline
 
 COV = np.eye(3) * 0.02**2
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from minebl_ros.training import targets
-from minebl_ros.training.targets import STRIDE, make_targets
+from minebl_tools.training import targets
+from minebl_tools.training.targets import STRIDE, make_targets
 
 
 def test_hard_negative_cells_weigh_more_unless_ignored_or_on_a_ball() -> None:

@@ -6,7 +6,7 @@ import pytest
 
 pytest.importorskip("torch")
 
-from minebl_ros.training.train import TrainConfig, TrainError, main  # noqa: E402
+from minebl_tools.training.train import TrainConfig, TrainError, main  # noqa: E402
 
 
 def test_recipe_defaults_and_bad_settings() -> None:

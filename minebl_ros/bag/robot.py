@@ -1,7 +1,7 @@
 """/odom, /tf, /tf_static and the camera IMU in bags, without rclpy: write simulated ones, read any.
 
 Writing (``minebl sim-bag`` for scenarios with ``odometry`` / ``imu``): :func:`robot_messages`
-turns :class:`~minebl_ros.core.sim.odometry.SimRobotData` into rosbags messages stamped on the
+turns :class:`~minebl_ros.sim.odometry.SimRobotData` into rosbags messages stamped on the
 bag's clock. Reading (a simulated bag or one recorded on a robot): :func:`transforms_from_msg`,
 :func:`odometry_from_msg`, :func:`imu_from_msg` and :func:`tf_buffer_from_bag` give the core's
 types, so an offline estimator sees what the live TFListener would have fed it.
@@ -17,9 +17,9 @@ import numpy as np
 
 from minebl_ros.bag import topics as T
 from minebl_ros.bag.convert import BagConversionError, stamp_ns
-from minebl_ros.core.sim.odometry import ImuSample, OdomSample, SimRobotData, mount_transforms
 from minebl_ros.core.tf_buffer import StampedTransform, TFBuffer, TFError
 from minebl_ros.core.transforms import Transform, TransformError
+from minebl_ros.sim.odometry import ImuSample, OdomSample, SimRobotData, mount_transforms
 
 
 class StampedOdometry(NamedTuple):

@@ -26,7 +26,7 @@ topic                                              type                         
 
 "camera" is camera_color_optical_frame. [1] only when the simulator's frames have an ``infra``
 image. [2] only for scenarios with ``odometry`` / ``imu`` sections (or ``robot_data=True``,
-``--robot-data``): wheel odometry and the camera IMU of minebl_ros.core.sim.odometry, the mount
+``--robot-data``): wheel odometry and the camera IMU of minebl_ros.sim.odometry, the mount
 base_link -> camera_link -> camera_color_frame -> camera_color_optical_frame (and camera_link ->
 camera_gyro_frame -> camera_imu_optical_frame, "imu") as realsense-ros names it; stamped on the
 frames' clock, one sample before the first and after the last frame included. Ground-truth
@@ -60,10 +60,10 @@ from minebl_ros.bag.reader import BagSummary, bag_info
 from minebl_ros.bag.robot import robot_messages
 from minebl_ros.bag.types import BagError, typestore
 from minebl_ros.core.anchors import AnchorMap, AnchorMapError
-from minebl_ros.core.sim.odometry import SimRobotData
-from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
-from minebl_ros.core.sim.scenario import Scenario
 from minebl_ros.resources import params_dir, scenario_path
+from minebl_ros.sim.odometry import SimRobotData
+from minebl_ros.sim.render import SimFrame, TunnelSimulator
+from minebl_ros.sim.scenario import Scenario
 
 if sys.version_info >= (3, 14):  # pragma: no cover - same choice as rosbags
     from compression import zstd

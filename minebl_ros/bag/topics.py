@@ -106,7 +106,7 @@ IMU_QOS = _qos(100, QosReliability.BEST_EFFORT, QosDurability.VOLATILE)
 """The camera IMU at 200 Hz: best effort as the camera streams, deeper so a burst is not lost."""
 
 # topic -> (message type, QoS) of what a robot records besides the camera (simulated bags of
-# scenarios with ``odometry`` / ``imu``; minebl_ros.core.sim.odometry).
+# scenarios with ``odometry`` / ``imu``; minebl_ros.sim.odometry).
 ROBOT_TOPICS: dict[str, tuple[str, Qos]] = {
     TF_STATIC: (TF_MESSAGE, TF_STATIC_QOS),
     ODOM: (ODOMETRY, RELIABLE_QOS),

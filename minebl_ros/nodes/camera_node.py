@@ -35,17 +35,6 @@ from std_msgs.msg import Header
 
 from minebl_msgs.msg import NodeDetectionArray, TargetArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
-from minebl_ros.core.sim.odometry import (
-    BASE_FRAME,
-    IMU_OPTICAL_FRAME,
-    ODOM_FRAME,
-    ImuSample,
-    OdomSample,
-    SimRobotData,
-    mount_transforms,
-)
-from minebl_ros.core.sim.render import TunnelSimulator
-from minebl_ros.core.sim.scenario import ImuSpec, OdometrySpec, Scenario
 from minebl_ros.core.tf_buffer import StampedTransform
 from minebl_ros.core.transforms import Transform
 from minebl_ros.resources import scenario_path
@@ -64,6 +53,17 @@ from minebl_ros.ros.convert import (
 from minebl_ros.ros.params import CAMERA_IN_BASE_SPEC, ParamBinding, ParamSpec, TypedEmpty
 from minebl_ros.ros.runtime import spin_node
 from minebl_ros.ros.tf import StaticTFBroadcaster, TFBroadcaster
+from minebl_ros.sim.odometry import (
+    BASE_FRAME,
+    IMU_OPTICAL_FRAME,
+    ODOM_FRAME,
+    ImuSample,
+    OdomSample,
+    SimRobotData,
+    mount_transforms,
+)
+from minebl_ros.sim.render import TunnelSimulator
+from minebl_ros.sim.scenario import ImuSpec, OdometrySpec, Scenario
 from minebl_ros.sources.base import CameraFrame, FrameSource, SourceError
 from minebl_ros.sources.sim import SimSource
 

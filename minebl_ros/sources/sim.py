@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from minebl_ros.core.sim.render import TunnelSimulator
+from minebl_ros.sim.render import TunnelSimulator
 from minebl_ros.sources.base import CameraFrame, SourceError
 
 

@@ -1,4 +1,4 @@
-# Default simulation scenario: the easy one (see minebl_ros/core/sim/scenario.py for every key
+# Default simulation scenario: the easy one (see minebl_ros/sim/scenario.py for every key
 # and its default). The anchor map is not part of the scenario: it comes from params/anchors.yaml.
 name: default
 seed: 7

@@ -56,7 +56,7 @@ distractors:
 noise:
   disparity_offset_px: 0.05
 
-# What the robot records besides the camera (minebl_ros/core/sim/odometry.py): /odom and
+# What the robot records besides the camera (minebl_ros/sim/odometry.py): /odom and
 # odom->base_link on /tf at 50 Hz, the camera IMU at 200 Hz on /camera/camera/imu.
 odometry: {rate_hz: 50.0, scale_error: 0.03, yaw_rate_bias_deg_s: 0.5, speed_noise: 0.02, yaw_rate_noise_deg_s: 0.3}
 imu: {rate_hz: 200.0, gyro_bias_deg_s: 0.2, gyro_noise_deg_s: 0.15, accel_bias: 0.05, accel_noise: 0.02}

@@ -1,6 +1,6 @@
 """Camera-to-anchor ranging on scene and sensor families: tuning seeds and, separately, held-out seeds.
 
-Every condition (:mod:`minebl_ros.core.sim.family`) is rendered as ``SEGMENTS`` runs of
+Every condition (:mod:`minebl_ros.sim.family`) is rendered as ``SEGMENTS`` runs of
 ``LENGTH`` consecutive frames at its own frame rate; every method sees the same frames and the same
 detections (the classical detector's, matched to wholly visible balls) and keeps its own state per
 run. The offset self-calibration is fed the anchors' true labels (what a correct identification
@@ -22,11 +22,11 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from minebl_ros.benchmarks import centre_error
-from minebl_ros.benchmarks.ranging import _ranger_method, _realsense_method, matched_detections
 from minebl_ros.core.detection import CENTRE_ERROR_MODELS
 from minebl_ros.core.ranging import RangingParams, point_range
-from minebl_ros.core.sim.family import HELD_OUT_SEEDS, TUNING_SEEDS, Condition, SceneFamily
+from minebl_ros.sim.family import HELD_OUT_SEEDS, TUNING_SEEDS, Condition, SceneFamily
+from minebl_tools.benchmarks import centre_error
+from minebl_tools.benchmarks.ranging import _ranger_method, _realsense_method, matched_detections
 
 BINS = ((0.5, 2.0), (2.0, 5.0), (5.0, 8.0), (8.0, 10.0))
 SEGMENTS = 3
@@ -299,7 +299,7 @@ def markdown(res: dict) -> list[str]:
     out = [
         "## Ranging on held-out scene and sensor families",
         "",
-        f"`minebl_ros/core/sim/family.py`: {len(res.get('held_out', {}).get('seeds', []))} held-out conditions"
+        f"`minebl_ros/sim/family.py`: {len(res.get('held_out', {}).get('seeds', []))} held-out conditions"
         f" (seeds {held[0]}-{held[-1]}, never looked at while tuning) and "
         f"{len(res.get('tuning', {}).get('seeds', []))} tuning ones, each {SEGMENTS} runs of {LENGTH} consecutive "
         "frames at its own rate; the classical detector's detections matched to wholly visible balls; "

@@ -27,8 +27,8 @@ import numpy as np
 import yaml
 
 from minebl_ros.core.camera_model import CameraIntrinsics, project
-from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
-from minebl_ros.core.sim.scenario import Scenario, ScenarioError
+from minebl_ros.sim.render import SimFrame, TunnelSimulator
+from minebl_ros.sim.scenario import Scenario, ScenarioError
 
 PARAMS = Path(__file__).resolve().parents[2] / "params" / "scenarios"
 BASES = ("default", "corridor", "tunnel", "far", "dark", "clutter")

@@ -30,8 +30,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from minebl_ros.core.sim.scenario import ImuSpec, OdometrySpec, Scenario
 from minebl_ros.core.transforms import OPTICAL_IN_BODY, Transform
+from minebl_ros.sim.scenario import ImuSpec, OdometrySpec, Scenario
 
 GRAVITY = 9.80665  # m/s^2, down along map -z
 

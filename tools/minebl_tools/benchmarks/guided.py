@@ -13,12 +13,12 @@ import math
 
 import numpy as np
 
-from minebl_ros.benchmarks.ranging_heldout import BINS
 from minebl_ros.core.camera_model import project
 from minebl_ros.core.detection.classical import detect_nodes
 from minebl_ros.core.detection.guided import detect_near
-from minebl_ros.core.sim.family import HELD_OUT_SEEDS, SceneFamily
 from minebl_ros.core.transforms import Transform
+from minebl_ros.sim.family import HELD_OUT_SEEDS, SceneFamily
+from minebl_tools.benchmarks.ranging_heldout import BINS
 
 POSE_SIGMA_M = 0.01
 POSE_SIGMA_RAD = 0.003
@@ -116,7 +116,7 @@ def main() -> None:
     import json
     import sys
 
-    from minebl_ros.core.sim.family import TUNING_SEEDS
+    from minebl_ros.sim.family import TUNING_SEEDS
 
     print(json.dumps(run(TUNING_SEEDS if "tuning" in sys.argv else HELD_OUT_SEEDS), indent=1))
 

@@ -11,7 +11,7 @@ arrival here, sustained rate, frames dropped (published but never ranged), pose 
 per process and memory growth (RSS after warm-up against the end of the run).
 
 ``make bench`` runs both (``run()``: 10 s per transport case, 600 s of soak); the test runs a few
-seconds. Each endpoint is a child process: ``python -m minebl_ros.benchmarks.live pub|sub|feed``.
+seconds. Each endpoint is a child process: ``python -m minebl_tools.benchmarks.live pub|sub|feed``.
 """
 
 from __future__ import annotations
@@ -234,7 +234,9 @@ def _env(profile: str) -> dict[str, str]:
 
 
 def _child(role: str, env: dict[str, str], *extra: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "minebl_ros.benchmarks.live", role, *extra]
+    cmd = [sys.executable, "-m", "minebl_tools.benchmarks.live", role, *extra]
+    tools = str(Path(__file__).resolve().parents[2])  # the child imports this module from tools/
+    env = env | {"PYTHONPATH": os.pathsep.join(p for p in (tools, env.get("PYTHONPATH", "")) if p)}
     return subprocess.Popen(cmd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
 
 
@@ -561,7 +563,7 @@ def markdown(results: dict) -> list[str]:
     t = results["transport_848x480_30hz"]
     s = results["soak_e2e_30hz"]
     lines = [
-        "## DDS transport and 30 Hz soak (`minebl_ros.benchmarks.live`)",
+        "## DDS transport and 30 Hz soak (`minebl_tools.benchmarks.live`)",
         "",
         "Image transport between two rclpy processes, 848x480 rgb8 at 30 Hz, stamped at publish time:",
         "Fast DDS's defaults against the shipped `params/fastdds_localhost.xml` (shared memory).",
@@ -608,7 +610,7 @@ def markdown(results: dict) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m minebl_ros.benchmarks.live", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m minebl_tools.benchmarks.live", description=__doc__)
     sub = p.add_subparsers(dest="role", required=True)
     for role in ("pub", "sub"):
         sp = sub.add_parser(role)

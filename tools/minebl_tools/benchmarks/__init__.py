@@ -1,5 +1,5 @@
 """Benchmarks that write their numbers and plots (PNG, matplotlib's Agg backend) to a folder.
 
-- :mod:`minebl_ros.benchmarks.solvers`: the MineBL paper's Sec. 4.1 simulations (Figures 8 to 10)
+- :mod:`minebl_tools.benchmarks.solvers`: the MineBL paper's Sec. 4.1 simulations (Figures 8 to 10)
   for every multilateration method beside the Cramer-Rao bound, and microseconds per solve.
 """

@@ -1,4 +1,4 @@
-"""`minebl bench`: solver, pose-method and per-stage latency benchmarks -> BENCHMARKS.md, bench/results.json.
+"""`make bench`: solver, pose-method and per-stage latency benchmarks -> BENCHMARKS.md, bench/results.json.
 
 Peers, each reported as a ratio in the same run: the paper's linear least squares (Eq. 11) for the
 solvers; multilateration of the camera-to-anchor ranges for the pose; the paper's 85 ms per
@@ -7,6 +7,7 @@ localization for latency. Medians throughout; the machine is shared and noisy.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -20,23 +21,23 @@ import cv2
 import numpy as np
 import yaml
 
-from minebl_ros.benchmarks import centre_error as centre_error_benchmark
-from minebl_ros.benchmarks import detection as detection_benchmark
-from minebl_ros.benchmarks import guided as guided_benchmark
-from minebl_ros.benchmarks import large_map as large_map_benchmark
-from minebl_ros.benchmarks import live as live_benchmark
-from minebl_ros.benchmarks import ranging as ranging_benchmark
-from minebl_ros.benchmarks import ranging_heldout as ranging_heldout_benchmark
-from minebl_ros.benchmarks import restart as restart_benchmark
-from minebl_ros.benchmarks import solvers as solver_benchmarks
-from minebl_ros.benchmarks import survey as survey_benchmark
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.offline import OfflineConfig, run_offline
-from minebl_ros.core.sim.render import TunnelSimulator
-from minebl_ros.core.sim.scenario import Scenario
 from minebl_ros.core.solver import METHODS, locate
 from minebl_ros.core.transforms import Transform
+from minebl_ros.offline import OfflineConfig, labels_verdict, pnp_errors, run_offline
 from minebl_ros.resources import params_dir, scenario_path
+from minebl_ros.sim.render import TunnelSimulator
+from minebl_ros.sim.scenario import Scenario
+from minebl_tools.benchmarks import centre_error as centre_error_benchmark
+from minebl_tools.benchmarks import detection as detection_benchmark
+from minebl_tools.benchmarks import guided as guided_benchmark
+from minebl_tools.benchmarks import large_map as large_map_benchmark
+from minebl_tools.benchmarks import live as live_benchmark
+from minebl_tools.benchmarks import ranging as ranging_benchmark
+from minebl_tools.benchmarks import ranging_heldout as ranging_heldout_benchmark
+from minebl_tools.benchmarks import restart as restart_benchmark
+from minebl_tools.benchmarks import solvers as solver_benchmarks
+from minebl_tools.benchmarks import survey as survey_benchmark
 
 PAPER_LOCALIZATION_MS = 85.0
 
@@ -141,35 +142,6 @@ def _load_scene(name: str) -> tuple[TunnelSimulator, AnchorMap]:
     return TunnelSimulator(sc, list(amap.ids), amap.positions), amap
 
 
-def _pnp_errors(results, sim: TunnelSimulator, amap: AnchorMap) -> tuple[np.ndarray, np.ndarray]:
-    """solvePnPRansac on the same frames: identified anchors' pixel centres against their map positions.
-
-    What an AprilTag-style localizer does with 2-D points only; returns (pnp errors, ours) on the
-    frames both solved.
-    """
-    intr = sim.intrinsics
-    K, dist = intr.K, np.asarray(intr.distortion, dtype=float)
-    ours, pnp = [], []
-    for r in results:
-        if r.pose is None or r.labels is None:
-            continue
-        anchors = [n for n in r.labels.nodes if n.id in amap.ids]
-        if len(anchors) < 4:
-            continue
-        obj = np.array([amap.position(n.id) for n in anchors], dtype=np.float64)
-        img = np.array([[n.measurement.u, n.measurement.v] for n in anchors], dtype=np.float64)
-        ok, rvec, tvec, _ = cv2.solvePnPRansac(obj, img, K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
-        if not ok:
-            continue
-        R_cm = cv2.Rodrigues(rvec)[0]
-        cam_in_map = Transform(R_cm.T, -R_cm.T @ tvec.reshape(3))
-        base = cam_in_map @ sim.camera_in_base.inverse()
-        truth = r.frame.base_in_map.translation
-        pnp.append(np.linalg.norm(base.translation - truth))
-        ours.append(np.linalg.norm(r.pose.base_in_map.translation - truth))
-    return np.array(pnp), np.array(ours)
-
-
 def bench_pipeline(scene: str = "tunnel", frames: range = range(0, 600, 3)) -> tuple[dict, dict, dict]:
     """Pose methods, solvePnPRansac and per-stage latency on a scenario, in process."""
     sim, amap = _load_scene(scene)
@@ -194,7 +166,7 @@ def bench_pipeline(scene: str = "tunnel", frames: range = range(0, 600, 3)) -> t
         }
         if timings is None:
             timings = {k: np.array([r.timings[k] for r in res]) for k in res[0].timings}
-            e_pnp, e_ours = _pnp_errors(res, sim, amap)
+            e_pnp, e_ours = pnp_errors(res, sim, amap)
             pnp = {
                 "frames": int(e_pnp.size),
                 "ours_median_m": float(np.median(e_ours)),
@@ -245,7 +217,7 @@ def _calibration_row(res, amap: AnchorMap) -> dict[str, float]:
         for t in r.targets:
             fixes += 1
             phantom += not any(np.linalg.norm(t.position - q) <= PHANTOM_TARGET_M for q in truth)
-        verdict = _labels_verdict(r, amap)
+        verdict = labels_verdict(r, amap)
         if verdict is not None:
             ident["frames_4plus"] += 1
             ident[verdict] += 1
@@ -334,32 +306,6 @@ def bench_unseen(cold_starts: int = 5, cold_frames: int = 20) -> dict[str, dict[
             "cold_start_wrong_poses": wrong,
         }
     return out
-
-
-MEASURED_WITHIN_M = 0.15
-
-
-def _labels_verdict(r, amap: AnchorMap) -> str | None:
-    """For a frame in which four or more anchors were measured (a measured centre within
-    MEASURED_WITHIN_M of the true one): "correct" when at least four anchors are labelled and each
-    is the true anchor nearest its measured centre, "wrong" when any is another, "none" when fewer
-    than four were labelled; None for frames with fewer measured."""
-    truth = [t for t in r.frame.visible if t.kind == "anchor"]
-    meas = np.array([m.position for m in r.measurements]).reshape(-1, 3)
-    measured = [
-        t for t in truth if len(meas) and np.min(np.linalg.norm(meas - t.position_cam, axis=1)) < MEASURED_WITHIN_M
-    ]
-    if len(measured) < 4:
-        return None
-    anchors = [n for n in (r.labels.nodes if r.labels is not None else ()) if n.id in amap.ids]
-    if len(anchors) < 4:
-        return "none"
-    # every map anchor in the camera frame (one whose centre ray is hidden is still a candidate)
-    pts = r.frame.camera_in_map.inverse().apply(amap.positions)
-    for n in anchors:
-        if amap.ids[int(np.argmin(np.linalg.norm(pts - n.measurement.position, axis=1)))] != n.id:
-            return "wrong"
-    return "correct"
 
 
 def bench_live(duration: float = 20.0) -> dict[str, float]:
@@ -670,10 +616,26 @@ def rerun(out_root: Path, section: str) -> int:
     return 0
 
 
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m minebl_tools.bench", description=__doc__.splitlines()[0])
+    p.add_argument("--out", default=".", help="directory to write BENCHMARKS.md and bench/ into")
+    p.add_argument(
+        "--only",
+        default=None,
+        metavar="SECTION",
+        help="measure one section again (" + ", ".join(RERUNNABLE) + ") into the existing bench/results.json",
+    )
+    return p
+
+
 def main(argv: list[str] | None = None) -> int:
-    root = Path(argv[0]) if argv else Path.cwd()
-    return run(root)
+    args = build_parser().parse_args(argv)
+    try:
+        return rerun(Path(args.out), args.only) if args.only else run(Path(args.out))
+    except BenchError as exc:
+        print(f"bench: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
-    raise SystemExit(main(sys.argv[1:]))
+    sys.exit(main())

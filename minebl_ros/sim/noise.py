@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from scipy.special import ndtri
 
-from minebl_ros.core.sim.scenario import NoiseSpec, SensorSpec
+from minebl_ros.sim.scenario import NoiseSpec, SensorSpec
 
 D455_BASELINE_M = 0.095
 D455_MIN_DEPTH_M = 0.4

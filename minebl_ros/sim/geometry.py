@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from minebl_ros.core.sim.scenario import TunnelSpec
+from minebl_ros.sim.scenario import TunnelSpec
 
 INF = np.float32(np.inf)
 

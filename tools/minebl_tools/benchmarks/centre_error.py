@@ -16,7 +16,7 @@ from collections.abc import Callable
 import numpy as np
 
 from minebl_ros.core.detection import CentreErrorModel
-from minebl_ros.core.sim.family import TUNING_SEEDS, SceneFamily
+from minebl_ros.sim.family import TUNING_SEEDS, SceneFamily
 
 RADIUS_BINS = ((0.0, 2.5), (2.5, 3.5), (3.5, 5.0), (5.0, 7.0), (7.0, 10.0), (10.0, 15.0), (15.0, 40.0))
 RANGE_BINS = ((0.5, 2.0), (2.0, 5.0), (5.0, 8.0), (8.0, 10.0))

@@ -30,8 +30,9 @@ from minebl_ros.core.camera_model import (
     normalized_to_pixels,
     pixel_rays,
 )
-from minebl_ros.core.sim import geometry as geo
-from minebl_ros.core.sim.geometry import (
+from minebl_ros.core.transforms import Transform, yaw_to_rotation
+from minebl_ros.sim import geometry as geo
+from minebl_ros.sim.geometry import (
     MAT_BALL,
     MAT_CLOTH,
     MAT_EQUIPMENT,
@@ -49,7 +50,7 @@ from minebl_ros.core.sim.geometry import (
     VerticalCylinder,
     ellipse_of_sphere,
 )
-from minebl_ros.core.sim.noise import (
+from minebl_ros.sim.noise import (
     D455_MAX_DEPTH_M,
     D455_MIN_DEPTH_M,
     DepthDiagnostics,
@@ -61,8 +62,7 @@ from minebl_ros.core.sim.noise import (
     motion_blur_mosaic,
     stereo_depth_mm,
 )
-from minebl_ros.core.sim.scenario import LIGHT_SOURCES, Scenario, TargetSpec
-from minebl_ros.core.transforms import Transform, yaw_to_rotation
+from minebl_ros.sim.scenario import LIGHT_SOURCES, Scenario, TargetSpec
 
 
 class SimulatorError(ValueError):

@@ -1,6 +1,6 @@
-"""Train BallNet on simulated frames and export it to ONNX: ``python -m minebl_ros.training.train``.
+"""Train BallNet on simulated frames and export it to ONNX: ``python -m minebl_tools.training.train``.
 
-Steps: render the training split (``minebl_ros.training.dataset``, scenes 0..scenes-1; the last
+Steps: render the training split (``minebl_ros.sim.dataset``, scenes 0..scenes-1; the last
 ``val_scenes`` of them only choose the score threshold), add one small-target-reorganized copy
 of every frame (``augment.reorganize``, unless --no-reorganize: the ablation), then train on
 random crops with the per-crop augmentation (``augment.random_crop``, ``augment.photometric``)
@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from minebl_ros.training import augment
-from minebl_ros.training.dataset import Sample, render_scene
-from minebl_ros.training.model import BallNet
-from minebl_ros.training.targets import STRIDE, make_targets
+from minebl_ros.sim.dataset import Sample, render_scene
+from minebl_tools.training import augment
+from minebl_tools.training.model import BallNet
+from minebl_tools.training.targets import STRIDE, make_targets
 
 CROP_HW = (224, 320)
 
@@ -206,8 +206,8 @@ def choose_threshold(path: Path, scenes: list[list[Sample]]) -> tuple[float, dic
 
     Recall counts balls up to 10 m; precision counts detections on no ball as false (as the benchmark).
     """
-    from minebl_ros.benchmarks.detection import match_frame
     from minebl_ros.core.detection.onnx_detector import OnnxDetector, OnnxParams, decode
+    from minebl_ros.core.detection.scoring import match_frame
 
     det = OnnxDetector(path, OnnxParams(score_threshold=0.05))
     frames = []

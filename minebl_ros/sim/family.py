@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from minebl_ros.core.sim.noise import DepthNoiseModel
-from minebl_ros.core.sim.render import SceneVariation, TunnelSimulator
-from minebl_ros.core.sim.scenario import Scenario
+from minebl_ros.sim.noise import DepthNoiseModel
+from minebl_ros.sim.render import SceneVariation, TunnelSimulator
+from minebl_ros.sim.scenario import Scenario
 
 TUNING_SEEDS: tuple[int, ...] = tuple(range(0, 12))
 """Seeds that may be looked at while tuning (parameters, defaults, thresholds)."""

@@ -31,7 +31,7 @@ Set-up (the paper's Sec. 4.1, what it leaves open chosen here and stated):
 
 ``run(out_dir)`` returns the numbers (see its docstring for the keys) and writes
 ``solvers_fig8.png``, ``solvers_fig9.png``, ``solvers_fig10.png``, ``solvers_outliers.png`` and
-``solvers_timing.png`` into out_dir. ``python -m minebl_ros.benchmarks.solvers [out_dir]`` runs it
+``solvers_timing.png`` into out_dir. ``python -m minebl_tools.benchmarks.solvers [out_dir]`` runs it
 (default out_dir ``bench``) and prints the numbers as JSON.
 """
 
@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from minebl_ros.core.solver import crb, locate
+from minebl_ros.sim.layouts import tunnel_view
 
 AREA_LO = np.array([0.0, -2.5, 0.0])
 AREA_HI = np.array([40.0, 2.5, 3.0])
@@ -145,21 +146,6 @@ def _stats(errors: dict[str, np.ndarray], bounds: np.ndarray) -> dict:
     med = out["crb_median_m"]
     out["median_over_crb_median"] = {m: (out["median_error_m"][m] / med if med > 0 else None) for m in METHODS}
     return out
-
-
-def tunnel_view(x: float) -> np.ndarray:
-    """Six anchors 2.5 to 8 m ahead of a camera at x along the tunnel, on both walls and the roof,
-    as the depth camera sees them (the solver's usual input)."""
-    return np.array(
-        [
-            [x + 2.9, 2.45, 2.6],
-            [x + 3.9, -2.45, 1.3],
-            [x + 4.8, 0.0, 2.95],
-            [x + 5.8, 2.45, 2.2],
-            [x + 6.7, -2.45, 1.0],
-            [x + 7.7, 2.45, 1.6],
-        ]
-    )
 
 
 def _timing_inputs(case: str, calls: int, rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:

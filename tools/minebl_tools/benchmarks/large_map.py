@@ -19,17 +19,7 @@ from minebl_ros.core.association import IdentifierConfig, MapIndex, PosePrior, i
 from minebl_ros.core.camera_model import CameraIntrinsics
 from minebl_ros.core.ranging import NodeMeasurement
 from minebl_ros.core.transforms import OPTICAL_IN_BODY, Transform, yaw_to_rotation
-
-N = 10_000
-
-
-def long_mine(n: int = N, seed: int = 0) -> AnchorMap:
-    rng = np.random.default_rng(seed)
-    k = np.arange(n)
-    x = 0.5 * k + rng.uniform(-0.1, 0.1, n)
-    y = np.select([k % 3 == 0, k % 3 == 1], [2.4, -2.4], 0.0) + rng.uniform(-0.1, 0.1, n)
-    z = np.where(k % 3 == 2, 2.9, 0.8 + rng.uniform(0.0, 1.4, n))
-    return AnchorMap(tuple(f"A{i:05d}" for i in k), np.column_stack([x, y, z]))
+from minebl_ros.sim.layouts import N, long_mine
 
 
 def _rss_mb() -> float:

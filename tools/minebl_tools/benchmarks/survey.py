@@ -3,7 +3,7 @@
 In the simulator, a third of a scenario's anchors beyond the dock's view are left out of the map
 (the scene still holds them), the rest is the surveyed map. Drive 1 is the scenario itself, drive 2
 the same tunnel driven 0.6 m to the side with another noise seed. Each rendered frame is detected
-once and fed to several in-process pipelines (:class:`~minebl_ros.core.offline.OfflinePipeline`,
+once and fed to several in-process pipelines (:class:`~minebl_ros.offline.OfflinePipeline`,
 each with its own state), so the variants see the same frames:
 
 - survey: drive 1 alone and drives 1 + 2 through :func:`minebl_ros.core.survey.survey` on the
@@ -29,13 +29,13 @@ import yaml
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.detection.classical import detect_nodes
 from minebl_ros.core.localizer import DistractorMap
-from minebl_ros.core.offline import OfflineConfig, OfflinePipeline, depth_mm_to_m
-from minebl_ros.core.sim.render import TunnelSimulator
-from minebl_ros.core.sim.scenario import Scenario
 from minebl_ros.core.survey import SurveyFrame, SurveyResult, survey
 from minebl_ros.core.tracking import TrackerConfig
 from minebl_ros.core.transforms import Transform
+from minebl_ros.offline import OfflineConfig, OfflinePipeline, depth_mm_to_m
 from minebl_ros.resources import params_dir, scenario_path
+from minebl_ros.sim.render import TunnelSimulator
+from minebl_ros.sim.scenario import Scenario
 from minebl_ros.survey_cli import frame_observations
 
 PHANTOM_M = 0.5

@@ -1,6 +1,6 @@
 """Ball detection on a held-out simulated set: recall and precision by distance and light, latency.
 
-Held-out set: scenes 0..scenes-1 of the ``heldout`` split of ``minebl_ros.training.dataset``
+Held-out set: scenes 0..scenes-1 of the ``heldout`` split of ``minebl_ros.sim.dataset``
 (its own seed stream and scenario seeds 2,000,000 to 3,000,000; training uses others), scene i at
 the paper's light level ``LUX_LEVELS[i % 7]`` and base scenario ``BASES[(i // 7) % 6]``, so every
 level meets every base, with the bases' distractors (lamps, strips, puddles, pipes, dust).
@@ -44,27 +44,22 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 
 from minebl_ros.core.detection.classical import Detection, detect_nodes
 from minebl_ros.core.detection.onnx_detector import DEFAULT_MODEL, OnnxDetector, OnnxParams
+from minebl_ros.core.detection.scoring import BALL_RADIUS_M, MAX_RANGE_M, MIN_VISIBLE, match_frame
 from minebl_ros.core.ranging import RangingParams, measure_nodes
-from minebl_ros.training.dataset import LUX_LEVELS, Sample, render_split
+from minebl_ros.sim.dataset import LUX_LEVELS, Sample, render_split
 
 DIST_BINS = ((0.0, 2.0), (2.0, 5.0), (5.0, 8.0), (8.0, 10.0))
-MAX_RANGE_M = 10.0
-MIN_VISIBLE = 0.5
 TARGETS = {"recall_0_5": 0.99, "recall_5_10": 0.95, "precision": 0.99, "latency_median_ms": 10.0}
 PAPER = {"recall_0_5": 0.90, "recall_5_10": 0.80, "across_light": 0.97}
 # The ablation: one recipe (hard-negative weight 2, 2000 iterations), with and without reorganization,
 # each arm trained with every seed, so that its effect can be set against the spread from seed to seed.
 ABLATION_SEEDS = (7, 8)
 ABLATION_ARMS = ("with", "without")
-
-FX_848 = 424.0  # D455 at 848 px and 90 degrees
-BALL_RADIUS_M = 0.035
 
 
 class BenchmarkError(ValueError):
@@ -80,55 +75,6 @@ def ablation_model(arm: str, seed: int) -> Path:
 
 
 ABLATION_MODELS = {arm: tuple(ablation_model(arm, seed) for seed in ABLATION_SEEDS) for arm in ABLATION_ARMS}
-
-
-class FrameMatch(NamedTuple):
-    """truth_hit (K,): 1 found, 0 missed, -1 not counted; det_true (D,): 1 on a ball, 0 false;
-    det_range (D,): range of the matched truth, else the range implied by the radius;
-    centre_error (K, 2): detection minus true centre (px) of each found truth, NaN for the rest;
-    truth_det (K,): index of the detection matched to each truth, -1 for none."""
-
-    n_truth: int
-    truth_hit: np.ndarray
-    det_true: np.ndarray
-    det_range: np.ndarray
-    centre_error: np.ndarray
-    truth_det: np.ndarray
-
-
-def match_frame(dets: list[Detection], positives: np.ndarray, frac: np.ndarray, others: np.ndarray) -> FrameMatch:
-    """Match detections to one frame's ground truth (see the module docstring)."""
-    pos = np.asarray(positives, dtype=float).reshape(-1, 4)
-    oth = np.asarray(others, dtype=float).reshape(-1, 3)
-    counted = (np.asarray(frac) >= MIN_VISIBLE) & (pos[:, 3] <= MAX_RANGE_M)
-    hit = np.where(counted, 0, -1)
-    du = np.array([[d.u, d.v, d.radius] for d in dets]).reshape(-1, 3)
-    det_true = np.zeros(len(dets), dtype=int)
-    det_range = FX_848 * BALL_RADIUS_M / np.maximum(du[:, 2], 0.3)
-    centre_error = np.full((len(pos), 2), np.nan)
-    truth_det = np.full(len(pos), -1)
-    if len(dets) and len(pos):
-        dist = np.hypot(pos[:, None, 0] - du[None, :, 0], pos[:, None, 1] - du[None, :, 1])
-        gate = np.maximum(3.0, pos[:, 2])[:, None]
-        pairs = sorted((dist[i, j], i, j) for i, j in zip(*np.nonzero(dist <= gate), strict=True))
-        used_t, used_d = set(), set()
-        for _, i, j in pairs:
-            if i in used_t or j in used_d:
-                continue
-            used_t.add(i)
-            used_d.add(j)
-            truth_det[i] = j
-            if counted[i]:
-                hit[i] = 1
-                centre_error[i] = du[j, :2] - pos[i, :2]
-            det_true[j] = 1
-            det_range[j] = pos[i, 3]
-    balls = np.vstack([pos[:, :3], oth])
-    if len(dets) and len(balls):
-        dist = np.hypot(balls[:, None, 0] - du[None, :, 0], balls[:, None, 1] - du[None, :, 1])
-        near = (dist <= np.maximum(3.0, 1.5 * balls[:, 2])[:, None]).any(axis=0)
-        det_true = np.maximum(det_true, near.astype(int))
-    return FrameMatch(int(counted.sum()), hit, det_true, det_range, centre_error, truth_det)
 
 
 @dataclass
@@ -565,7 +511,7 @@ def markdown(res: dict) -> list[str]:
     onnx, cls = det["onnx"], det["classical"]
     ho = res["heldout"]
     md = [
-        "## Ball detection on a held-out simulated set (`minebl_ros.benchmarks.detection`)",
+        "## Ball detection on a held-out simulated set (`minebl_tools.benchmarks.detection`)",
         "",
         f"{ho['frames']} frames of 848x480 from {ho['scenes']} held-out scenes (seeds training never saw): every base",
         "scenario (with its lamps, strips, puddles, pipes, dust) at each of the paper's seven light levels, balls",

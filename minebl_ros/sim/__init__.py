@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from minebl_ros.core.sim.noise import DepthDiagnostics, Exposure
-from minebl_ros.core.sim.render import (
+from minebl_ros.sim.noise import DepthDiagnostics, Exposure
+from minebl_ros.sim.render import (
     DistractorTruth,
     NodeTruth,
     SimFrame,
@@ -11,7 +11,7 @@ from minebl_ros.core.sim.render import (
     TargetTruth,
     TunnelSimulator,
 )
-from minebl_ros.core.sim.scenario import (
+from minebl_ros.sim.scenario import (
     DistractorSpec,
     DustSpec,
     LampSpec,

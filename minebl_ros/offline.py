@@ -16,6 +16,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import cv2
 import numpy as np
 
 from minebl_ros.core.anchors import AnchorMap
@@ -52,12 +53,12 @@ from minebl_ros.core.localizer import (
 )
 from minebl_ros.core.pose import compose_base_pose
 from minebl_ros.core.ranging import NodeMeasurement, NodeRanger, RangingParams
-from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
+from minebl_ros.sim.render import SimFrame, TunnelSimulator
 
 if TYPE_CHECKING:
-    from minebl_ros.core.sim.odometry import SimRobotData
+    from minebl_ros.sim.odometry import SimRobotData
 
 
 MULTI_FRAME_WINDOW = 1.0
@@ -308,7 +309,7 @@ def run_offline(
     sc = sim.scenario
     robot = None
     if config.estimator is not None and (sc.odometry is not None or sc.imu is not None):
-        from minebl_ros.core.sim.odometry import SimRobotData
+        from minebl_ros.sim.odometry import SimRobotData
 
         robot = SimRobotData(sc)
     out = []
@@ -334,3 +335,58 @@ def run_offline(
         }
         out.append(FrameResult(f, step.pose, step.reason, step.targets, timings, step.labels, tuple(measured)))
     return out
+
+
+def pnp_errors(results, sim: TunnelSimulator, amap: AnchorMap) -> tuple[np.ndarray, np.ndarray]:
+    """solvePnPRansac on the same frames: identified anchors' pixel centres against their map positions.
+
+    What an AprilTag-style localizer does with 2-D points only; returns (pnp errors, ours) on the
+    frames both solved.
+    """
+    intr = sim.intrinsics
+    K, dist = intr.K, np.asarray(intr.distortion, dtype=float)
+    ours, pnp = [], []
+    for r in results:
+        if r.pose is None or r.labels is None:
+            continue
+        anchors = [n for n in r.labels.nodes if n.id in amap.ids]
+        if len(anchors) < 4:
+            continue
+        obj = np.array([amap.position(n.id) for n in anchors], dtype=np.float64)
+        img = np.array([[n.measurement.u, n.measurement.v] for n in anchors], dtype=np.float64)
+        ok, rvec, tvec, _ = cv2.solvePnPRansac(obj, img, K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+        if not ok:
+            continue
+        R_cm = cv2.Rodrigues(rvec)[0]
+        cam_in_map = Transform(R_cm.T, -R_cm.T @ tvec.reshape(3))
+        base = cam_in_map @ sim.camera_in_base.inverse()
+        truth = r.frame.base_in_map.translation
+        pnp.append(np.linalg.norm(base.translation - truth))
+        ours.append(np.linalg.norm(r.pose.base_in_map.translation - truth))
+    return np.array(pnp), np.array(ours)
+
+
+MEASURED_WITHIN_M = 0.15
+
+
+def labels_verdict(r, amap: AnchorMap) -> str | None:
+    """For a frame in which four or more anchors were measured (a measured centre within
+    MEASURED_WITHIN_M of the true one): "correct" when at least four anchors are labelled and each
+    is the true anchor nearest its measured centre, "wrong" when any is another, "none" when fewer
+    than four were labelled; None for frames with fewer measured."""
+    truth = [t for t in r.frame.visible if t.kind == "anchor"]
+    meas = np.array([m.position for m in r.measurements]).reshape(-1, 3)
+    measured = [
+        t for t in truth if len(meas) and np.min(np.linalg.norm(meas - t.position_cam, axis=1)) < MEASURED_WITHIN_M
+    ]
+    if len(measured) < 4:
+        return None
+    anchors = [n for n in (r.labels.nodes if r.labels is not None else ()) if n.id in amap.ids]
+    if len(anchors) < 4:
+        return "none"
+    # every map anchor in the camera frame (one whose centre ray is hidden is still a candidate)
+    pts = r.frame.camera_in_map.inverse().apply(amap.positions)
+    for n in anchors:
+        if amap.ids[int(np.argmin(np.linalg.norm(pts - n.measurement.position, axis=1)))] != n.id:
+            return "wrong"
+    return "correct"

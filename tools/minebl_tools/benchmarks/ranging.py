@@ -28,12 +28,12 @@ from minebl_ros.core.camera_model import CameraIntrinsics, back_project
 from minebl_ros.core.denoise import depth_to_disparity
 from minebl_ros.core.detection.classical import detect_nodes
 from minebl_ros.core.ranging import NodeMeasurement, NodeRanger, RangingParams, measure_window, point_range
-from minebl_ros.core.sim.render import SimFrame, TunnelSimulator
-from minebl_ros.core.sim.scenario import Scenario
+from minebl_ros.sim.render import SimFrame, TunnelSimulator
+from minebl_ros.sim.scenario import Scenario
 
 BINS = ((0.0, 2.0), (2.0, 5.0), (5.0, 8.0), (8.0, 10.0))
 SCENES = ("default", "corridor", "tunnel", "far", "dark", "clutter")
-PARAMS_DIR = Path(__file__).resolve().parents[2] / "params"
+PARAMS_DIR = Path(__file__).resolve().parents[3] / "params"
 
 
 def load_scene(name: str) -> tuple[TunnelSimulator, AnchorMap]:

@@ -1,0 +1,1 @@
+"""MineBL-ROS tooling: benchmarks (`make bench`) and training (`make train`); not installed with the nodes."""
