@@ -103,7 +103,10 @@ def ros() -> Iterator[RosHarness]:
 
 
 class RosHarness:
-    """Nodes of one test on one executor; spin_until spins until a condition holds or a timeout."""
+    """Nodes of one test on one executor; spin_until spins until a condition holds or a deadline.
+
+    The deadline is generous (30 s by default) because it only bounds a wait for an event that is
+    due: on a loaded machine DDS discovery alone can take seconds, and a passing test never waits it out."""
 
     def __init__(self, context, executor) -> None:
         self.context = context
@@ -115,7 +118,7 @@ class RosHarness:
         self.executor.add_node(node)
         return node
 
-    def spin_until(self, cond: Callable[[], bool], timeout: float = 5.0) -> bool:
+    def spin_until(self, cond: Callable[[], bool], timeout: float = 30.0) -> bool:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if cond():

@@ -48,18 +48,24 @@ ABSOLUTE = ("/diagnostics", "/tf", "/tf_static")
 """Stay absolute in a namespace, as in tf2_ros and diagnostic_updater (remap them per robot)."""
 
 
-def _names(ros, node, kind: str) -> set[str]:
+def _names(ros, node, kind: str, expected: set[str]) -> set[str]:
+    """The node's topics as the ROS graph shows them, once it shows all of `expected` (discovery of a
+    node's own endpoints arrives one by one, late on a loaded machine), or what it shows at the deadline."""
     get = node.get_subscriber_names_and_types_by_node if kind == "sub" else node.get_publisher_names_and_types_by_node
+    own = node.get_fully_qualified_name() + "/"  # the lifecycle node's transition_event
     names: set[str] = set()
 
     def seen() -> bool:
         names.clear()
-        names.update(n for n, _ in get(node.get_name(), node.get_namespace()))
-        return bool(names)
+        names.update(
+            n
+            for n, _ in get(node.get_name(), node.get_namespace())
+            if n not in ("/parameter_events", "/rosout") and not n.startswith(own)
+        )
+        return expected <= names
 
-    assert ros.spin_until(seen)
-    own = node.get_fully_qualified_name() + "/"  # the lifecycle node's transition_event
-    return {n for n in names if n not in ("/parameter_events", "/rosout") and not n.startswith(own)}
+    ros.spin_until(seen)
+    return names
 
 
 @pytest.mark.parametrize("cls", list(EXPECTED), ids=lambda c: c.__name__)
@@ -73,5 +79,5 @@ def test_topics_resolve_relative_to_the_namespace(ros, cls, namespace) -> None:
         prefix = "" if namespace == "/" else namespace
         return {t if t in ABSOLUTE else prefix + t for t in topics}
 
-    assert _names(ros, node, "sub") == moved(subs)
-    assert _names(ros, node, "pub") == moved(pubs)
+    assert _names(ros, node, "sub", moved(subs)) == moved(subs)
+    assert _names(ros, node, "pub", moved(pubs)) == moved(pubs)

@@ -55,8 +55,8 @@ def _publish_each(ros, node, pub, stamps: list[int], seed: int = 10) -> None:
 
 
 def _poses_for(ros, poses, stamps: list[int]) -> list[int]:
-    want = set(stamps)
-    ros.spin_until(lambda: want <= {stamp_to_ns(p.header.stamp) for p in poses})
+    want = set(stamps)  # some of them are meant to get no pose: wait at most 5 s for all
+    ros.spin_until(lambda: want <= {stamp_to_ns(p.header.stamp) for p in poses}, timeout=5.0)
     return [stamp_to_ns(p.header.stamp) for p in poses]
 
 
