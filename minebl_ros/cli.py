@@ -11,10 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
+from minebl_ros.core.errors import MineblError
 from minebl_ros.pipeline import NODES, Pipeline, apply_local_dds_defaults, default_param_files, scenario_setup
 
 
-class CliError(Exception):
+class CliError(MineblError):
     """A user-facing failure: printed as one line, exit code 1, no traceback."""
 
 

@@ -24,12 +24,13 @@ import yaml
 
 from minebl_ros.bag import topics as T
 from minebl_ros.core.anchors import AnchorMap
+from minebl_ros.core.errors import MineblError
 
 REALSENSE_NS = "/camera/camera"
 """The camera namespace the nodes subscribe under (realsense-ros 4.x: namespace camera, name camera)."""
 
 
-class ReplayInputError(ValueError):
+class ReplayInputError(MineblError, ValueError):
     """An anchor file, remap, truth topic or truth file that cannot be used: the message names the fault."""
 
 

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from minebl_ros.core.errors import MineblError
 
-class ResourceError(ValueError):
+
+class ResourceError(MineblError, ValueError):
     """A named parameter file or scenario that does not exist."""
 
 

@@ -15,10 +15,11 @@ import numpy as np
 from minebl_ros.bag import topics as T
 from minebl_ros.core.anchors import DEFAULT_RADIUS, AnchorMap
 from minebl_ros.core.camera_model import CameraIntrinsics, CameraModelError
+from minebl_ros.core.errors import MineblError
 from minebl_ros.core.transforms import Transform
 
 
-class BagConversionError(ValueError):
+class BagConversionError(MineblError, ValueError):
     """A bag message whose content cannot be turned into the core's types."""
 
 

@@ -20,12 +20,14 @@ from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_
 from rosbags.typesys.base import Nodetype
 from rosbags.typesys.store import Typestore
 
+from minebl_ros.core.errors import MineblError
+
 MSG_PACKAGE = "minebl_msgs"
 STORE = Stores.ROS2_JAZZY
 _IDL_SEPARATOR = "=" * 80 + "\n"
 
 
-class BagError(ValueError):
+class BagError(MineblError, ValueError):
     """A bag that cannot be read or written; the message is one line naming the bag and the problem."""
 
 

@@ -11,6 +11,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
+from minebl_ros.core.errors import MineblError
+
 MIN_ANCHORS = 4
 MIN_SEPARATION = 1e-3
 DEFAULT_RADIUS = 0.035
@@ -18,7 +20,7 @@ DEGENERACY_REL_TOL = 1e-3
 DEGENERACY_ABS_TOL = 0.005
 
 
-class AnchorMapError(ValueError):
+class AnchorMapError(MineblError, ValueError):
     """Anchor ids, positions or radius that cannot form a usable map."""
 
 

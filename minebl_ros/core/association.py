@@ -42,6 +42,7 @@ from scipy.spatial import cKDTree
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.arrays import skew
 from minebl_ros.core.camera_model import CameraIntrinsics, project
+from minebl_ros.core.errors import MineblError
 from minebl_ros.core.pose import PoseError, estimate_camera_pose, matrix_to_rotvec, rotvec_to_matrix
 from minebl_ros.core.ranging import NodeMeasurement
 from minebl_ros.core.transforms import Transform
@@ -55,7 +56,7 @@ _DENSE_MAX = 400
 """Anchors (nearest in metres) scored per mapped point when screening global hypotheses."""
 
 
-class AssociationError(ValueError):
+class AssociationError(MineblError, ValueError):
     """Inputs to anchor association that do not fit together."""
 
 

@@ -13,8 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from minebl_ros.core.errors import MineblError
 
-class CameraModelError(ValueError):
+
+class CameraModelError(MineblError, ValueError):
     """Intrinsics or pixel data that cannot describe a camera."""
 
 

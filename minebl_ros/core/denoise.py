@@ -39,6 +39,8 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from minebl_ros.core.errors import MineblError
+
 SCAN_TOLERANCE = 1e-4
 """Largest weight the truncated spatial scan leaves out, relative to the exact recursion."""
 
@@ -46,7 +48,7 @@ HISTORY_BITS = 8
 _POPCOUNT = np.array([bin(i).count("1") for i in range(256)], np.uint8)
 
 
-class DenoiseError(ValueError):
+class DenoiseError(MineblError, ValueError):
     """Parameters or images the denoising chain cannot use."""
 
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from minebl_ros.core.arrays import skew
 from minebl_ros.core.association import PosePrior, camera_prior_from_base, chi2_ppf
+from minebl_ros.core.errors import MineblError
 from minebl_ros.core.pose import matrix_to_rotvec, rotvec_to_matrix
 from minebl_ros.core.transforms import Transform
 
@@ -47,7 +48,7 @@ MAX_INPUT_AGE = 30.0
 """Odometry and IMU samples older than this (s) behind the newest are dropped whatever the estimate needs."""
 
 
-class EstimatorError(ValueError):
+class EstimatorError(MineblError, ValueError):
     """Input the estimator cannot use; the message names the fault."""
 
 

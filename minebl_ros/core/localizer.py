@@ -22,6 +22,7 @@ import numpy as np
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.arrays import skew
 from minebl_ros.core.association import Identification, chi2_isf, points_to_map
+from minebl_ros.core.errors import MineblError
 from minebl_ros.core.pose import PoseError, PoseEstimate, compose_base_pose, estimate_camera_pose
 from minebl_ros.core.ranging import NodeMeasurement, point_range
 from minebl_ros.core.solver import locate, locate_batch, range_sensitivity
@@ -39,7 +40,7 @@ CONSISTENCY_P = 1e-4
 """A frame whose anchor residuals are this improbable under their covariances is refused: wrong labels."""
 
 
-class LocalizerError(ValueError):
+class LocalizerError(MineblError, ValueError):
     """A frame from which no pose can be computed; the message says why."""
 
 

@@ -7,8 +7,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from minebl_ros.core.errors import MineblError
 
-class MetricsError(ValueError):
+
+class MetricsError(MineblError, ValueError):
     """Estimates and truths that cannot be compared."""
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from minebl_ros.core.arrays import skew
+from minebl_ros.core.errors import MineblError
 from minebl_ros.core.transforms import Transform
 
 MIN_POINTS = 3
@@ -30,7 +31,7 @@ GN_STEP_CHI2 = 1e-6
 uncertainty (delta^T H delta) falls below this: a thousandth of a sigma, far below what it can matter."""
 
 
-class PoseError(ValueError):
+class PoseError(MineblError, ValueError):
     """Point sets or covariances from which no rigid pose can be estimated."""
 
 

@@ -33,6 +33,7 @@ from minebl_ros.core.arrays import segment_coordinates
 from minebl_ros.core.camera_model import CameraIntrinsics, pixel_rays
 from minebl_ros.core.denoise import DenoiseChain, DenoisedFrame, DenoiseParams, NodeDenoiser, depth_to_disparity
 from minebl_ros.core.detection import CentreErrorModel
+from minebl_ros.core.errors import MineblError
 from minebl_ros.core.transforms import Transform
 
 D455_BASELINE_M = 0.095
@@ -46,7 +47,7 @@ TRUNCATION_SIGMAS = 4.0
 """Pixels are kept up to this many disparity sigmas beyond ``max_depth`` (see :func:`measure_windows`)."""
 
 
-class RangingError(ValueError):
+class RangingError(MineblError, ValueError):
     """Depth or detection input that cannot be ranged."""
 
 

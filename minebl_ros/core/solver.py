@@ -43,6 +43,8 @@ from math import comb, isfinite, sqrt
 
 import numpy as np
 
+from minebl_ros.core.errors import MineblError
+
 _ONES3 = np.ones(3)  # row sums of (N, 3) arrays as a product: cheaper than einsum or sum(axis=1)
 
 
@@ -159,7 +161,7 @@ MIN_SIGMA = 1e-3
 """Floor (m) on a range standard deviation estimated from residuals."""
 
 
-class SolverError(ValueError):
+class SolverError(MineblError, ValueError):
     """Inputs to :func:`locate` that cannot be solved: bad shapes or values, or an unknown method."""
 
 

@@ -25,10 +25,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from minebl_ros.core.errors import MineblError
 from minebl_ros.core.transforms import Transform
 
 
-class TFError(LookupError):
+class TFError(MineblError, LookupError):
     """A transform cannot be stored or looked up; the message names the frames and times."""
 
 

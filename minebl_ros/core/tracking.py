@@ -23,11 +23,13 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.special import gammaincinv
 
+from minebl_ros.core.errors import MineblError
+
 EVIDENCE_MIN_HITS = 5
 """Hits before a track's evidence is weighed: a constant-velocity fit (6 unknowns) needs 9 more values to be tested."""
 
 
-class TrackingError(ValueError):
+class TrackingError(MineblError, ValueError):
     """Tracker parameters or inputs that cannot be used."""
 
 

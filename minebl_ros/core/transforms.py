@@ -8,8 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from minebl_ros.core.errors import MineblError
 
-class TransformError(ValueError):
+
+class TransformError(MineblError, ValueError):
     """A transform given as numbers is malformed."""
 
 

@@ -26,6 +26,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from minebl_ros.core.errors import MineblError
+
 MAX_ID = 101
 """Highest domain id leased (ROS 2: 0-101 on Linux, above that ports meet the ephemeral range)."""
 PREFERRED = range(60, MAX_ID + 1)
@@ -34,7 +36,7 @@ PORT_BASE, DOMAIN_GAIN = 7400, 250
 """RTPS port mapping: domain d owns UDP ports PORT_BASE + DOMAIN_GAIN * d ... + DOMAIN_GAIN - 1."""
 
 
-class DomainError(RuntimeError):
+class DomainError(MineblError, RuntimeError):
     """No domain id could be leased (all taken, or a requested one is in use)."""
 
 

@@ -21,6 +21,7 @@ import numpy as np
 from minebl_ros.bag.convert import IMAGE_ENCODINGS, BagConversionError, image_to_numpy, image_to_rgb
 from minebl_ros.bag.convert import camera_info_to_intrinsics as _camera_info_to_intrinsics
 from minebl_ros.core.camera_model import CameraIntrinsics
+from minebl_ros.core.errors import MineblError
 
 COLOR_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8")
 DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
@@ -28,7 +29,7 @@ MAX_PIXELS = 4096 * 3072
 """Images above 12.6 Mpx are refused (a D4xx streams at most 1280x720 depth and 1920x1080 colour)."""
 
 
-class InputError(ValueError):
+class InputError(MineblError, ValueError):
     """An input message refused: ``fault`` is a short key, the message names the bad value."""
 
     def __init__(self, fault: str, message: str) -> None:

@@ -12,12 +12,13 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
+from minebl_ros.core.errors import MineblError
 from minebl_ros.pipeline import Pipeline
 from minebl_ros.ros.collector import PoseCollector
 from minebl_ros.ros.player import BagPlayer
 
 
-class LiveRunError(RuntimeError):
+class LiveRunError(MineblError, RuntimeError):
     """A node process died during the run."""
 
 

@@ -33,6 +33,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosbags.highlevel import AnyReader
 
 from minebl_ros.bag.types import MessageDefinitionError, check_connection
+from minebl_ros.core.errors import MineblError
 from minebl_ros.ros import qos
 
 CAMERA_PREFIX = "/camera/"
@@ -50,7 +51,7 @@ CLOCK_PERIOD_S = 0.01
 """/clock is published at least this often (wall time) while waiting for the next message."""
 
 
-class PlayerError(ValueError):
+class PlayerError(MineblError, ValueError):
     """A bag that cannot be played: missing, unreadable, or with types this install does not have."""
 
 

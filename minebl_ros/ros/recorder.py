@@ -29,6 +29,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from minebl_ros.bag.types import typestore
+from minebl_ros.core.errors import MineblError
 from minebl_ros.ros import qos
 from minebl_ros.ros.live import stop_run, wait_nodes_answer
 from minebl_ros.ros.player import header_stamp_ns, message_class, topic_qos
@@ -37,7 +38,7 @@ SKIP_ALWAYS = ("/rosout", "/parameter_events")
 """Not recorded unless asked for by name."""
 
 
-class RecorderError(ValueError):
+class RecorderError(MineblError, ValueError):
     """The output cannot be written (exists, or a type this install does not know)."""
 
 
@@ -300,7 +301,7 @@ def _counts(bag: Path) -> dict[str, int]:
         return {c.topic: c.msgcount for c in r.connections}
 
 
-class ReplayError(RuntimeError):
+class ReplayError(MineblError, RuntimeError):
     """A node process died, or the bag was not played out in time."""
 
 

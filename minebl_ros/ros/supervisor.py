@@ -17,11 +17,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 
+from minebl_ros.core.errors import MineblError
 from minebl_ros.pipeline import Pipeline
 from minebl_ros.ros.shm import Cleanup, remove_stale_segments
 
 
-class SupervisorError(ValueError):
+class SupervisorError(MineblError, ValueError):
     """A restart policy whose values make no sense (negative, or max below initial)."""
 
 

@@ -22,8 +22,10 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from minebl_ros.core.errors import MineblError
 
-class SyncError(ValueError):
+
+class SyncError(MineblError, ValueError):
     """A message for a stream the synchroniser does not know, or a bad configuration."""
 
 

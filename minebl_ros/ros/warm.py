@@ -18,10 +18,12 @@ import importlib
 import os
 import sys
 
+from minebl_ros.core.errors import MineblError
+
 GO = "go"
 
 
-class WarmStartError(ValueError):
+class WarmStartError(MineblError, ValueError):
     """The module named to start does not exist or has no main()."""
 
 

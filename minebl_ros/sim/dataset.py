@@ -27,6 +27,7 @@ import numpy as np
 import yaml
 
 from minebl_ros.core.camera_model import CameraIntrinsics, project
+from minebl_ros.core.errors import MineblError
 from minebl_ros.sim.render import SimFrame, TunnelSimulator
 from minebl_ros.sim.scenario import Scenario, ScenarioError
 
@@ -38,7 +39,7 @@ SCENARIO_SEED_RANGE = {"train": (1_000, 1_000_000), "heldout": (2_000_000, 3_000
 RANGE_BANDS = ((0.4, 2.0, 3), (2.0, 5.0, 4), (5.0, 8.0, 4), (8.0, 10.3, 5), (10.3, 13.0, 1))  # lo, hi, count
 
 
-class DatasetError(ValueError):
+class DatasetError(MineblError, ValueError):
     """A bad split name, count or stream."""
 
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from minebl_ros.core.errors import MineblError
 from minebl_ros.sim.noise import DepthNoiseModel
 from minebl_ros.sim.render import SceneVariation, TunnelSimulator
 from minebl_ros.sim.scenario import Scenario
@@ -39,7 +40,7 @@ LAYOUT_SPACING_M = {"dense": 0.95, "sparse": 1.9}
 RATES_HZ = (6.0, 15.0, 30.0)
 
 
-class FamilyError(ValueError):
+class FamilyError(MineblError, ValueError):
     """A family range or a seed the family cannot use."""
 
 

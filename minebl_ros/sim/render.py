@@ -30,6 +30,7 @@ from minebl_ros.core.camera_model import (
     normalized_to_pixels,
     pixel_rays,
 )
+from minebl_ros.core.errors import MineblError
 from minebl_ros.core.transforms import Transform, yaw_to_rotation
 from minebl_ros.sim import geometry as geo
 from minebl_ros.sim.geometry import (
@@ -65,7 +66,7 @@ from minebl_ros.sim.noise import (
 from minebl_ros.sim.scenario import LIGHT_SOURCES, Scenario, TargetSpec
 
 
-class SimulatorError(ValueError):
+class SimulatorError(MineblError, ValueError):
     """Bad simulator input: anchor ids/positions or a frame index."""
 
 

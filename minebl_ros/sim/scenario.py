@@ -18,10 +18,11 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from minebl_ros.core.errors import MineblError
 from minebl_ros.core.transforms import OPTICAL_IN_BODY, yaw_to_rotation
 
 
-class ScenarioError(ValueError):
+class ScenarioError(MineblError, ValueError):
     """A scenario dict has an unknown key, a missing key or a bad value."""
 
 

@@ -8,9 +8,10 @@ from typing import Any, Protocol
 import numpy as np
 
 from minebl_ros.core.camera_model import CameraIntrinsics
+from minebl_ros.core.errors import MineblError
 
 
-class SourceError(RuntimeError):
+class SourceError(MineblError, RuntimeError):
     """A camera source that cannot deliver frames: no device, device lost, bad configuration."""
 
 

@@ -22,6 +22,7 @@ import numpy as np
 import yaml
 
 from minebl_ros.core.anchors import AnchorMap
+from minebl_ros.core.errors import MineblError
 from minebl_ros.core.solver import METHODS, locate
 from minebl_ros.core.transforms import Transform
 from minebl_ros.offline import OfflineConfig, labels_verdict, pnp_errors, run_offline
@@ -42,7 +43,7 @@ from minebl_tools.benchmarks import survey as survey_benchmark
 PAPER_LOCALIZATION_MS = 85.0
 
 
-class BenchError(ValueError):
+class BenchError(MineblError, ValueError):
     """A section to rerun that does not exist, or no earlier results to put it into."""
 
 

@@ -16,9 +16,10 @@ import cv2
 import numpy as np
 
 from minebl_ros.core.arrays import segment_coordinates
+from minebl_ros.core.errors import MineblError
 
 
-class DetectionError(ValueError):
+class DetectionError(MineblError, ValueError):
     """The image or the parameters given to the detector are unusable."""
 
 

@@ -21,13 +21,14 @@ import numpy as np
 import onnxruntime as ort
 
 from minebl_ros.core.detection.classical import Detection, to_grey
+from minebl_ros.core.errors import MineblError
 
 STRIDE = 4
 PAD_MULTIPLE = 16
 DEFAULT_MODEL = Path(__file__).resolve().parents[3] / "models" / "ballnet.onnx"
 
 
-class OnnxDetectorError(ValueError):
+class OnnxDetectorError(MineblError, ValueError):
     """Unusable model file, thread count, threshold or image."""
 
 

@@ -50,6 +50,7 @@ import numpy as np
 from minebl_ros.core.detection.classical import Detection, detect_nodes
 from minebl_ros.core.detection.onnx_detector import DEFAULT_MODEL, OnnxDetector, OnnxParams
 from minebl_ros.core.detection.scoring import BALL_RADIUS_M, MAX_RANGE_M, MIN_VISIBLE, match_frame
+from minebl_ros.core.errors import MineblError
 from minebl_ros.core.ranging import RangingParams, measure_nodes
 from minebl_ros.sim.dataset import LUX_LEVELS, Sample, render_split
 
@@ -62,7 +63,7 @@ ABLATION_SEEDS = (7, 8)
 ABLATION_ARMS = ("with", "without")
 
 
-class BenchmarkError(ValueError):
+class BenchmarkError(MineblError, ValueError):
     """Bad held-out set size or detector name."""
 
 

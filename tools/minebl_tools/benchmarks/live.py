@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from minebl_ros.core.errors import MineblError
+
 WIDTH, HEIGHT, RATE_HZ = 848, 480, 30.0
 TARGETS = {"latency_p50_ms": 15.0, "latency_p99_ms": 40.0, "dropped_fraction": 0.01, "memory_growth_pct": 5.0}
 """Issue 8's done-when figures for the soak."""
@@ -43,7 +45,7 @@ PROC = "processing median (ms)"
 RELIABILITY = ("reliable", "best_effort")
 
 
-class LiveBenchError(RuntimeError):
+class LiveBenchError(MineblError, RuntimeError):
     """A benchmark process failed or never matched its peer."""
 
 

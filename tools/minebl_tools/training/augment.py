@@ -20,8 +20,10 @@ import cv2
 import numpy as np
 from skimage.exposure import match_histograms
 
+from minebl_ros.core.errors import MineblError
 
-class AugmentError(ValueError):
+
+class AugmentError(MineblError, ValueError):
     """Images or labels that the augmentation cannot use."""
 
 

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from minebl_ros.core.errors import MineblError
 from minebl_ros.sim.dataset import Sample, render_scene
 from minebl_tools.training import augment
 from minebl_tools.training.model import BallNet
@@ -31,7 +32,7 @@ from minebl_tools.training.targets import STRIDE, make_targets
 CROP_HW = (224, 320)
 
 
-class TrainError(ValueError):
+class TrainError(MineblError, ValueError):
     """Bad training settings."""
 
 
