@@ -31,6 +31,7 @@ from minebl_ros.sim.render import TunnelSimulator
 from minebl_ros.sim.scenario import Scenario
 from minebl_tools.benchmarks import centre_error as centre_error_benchmark
 from minebl_tools.benchmarks import detection as detection_benchmark
+from minebl_tools.benchmarks import family_pose as family_pose_benchmark
 from minebl_tools.benchmarks import guided as guided_benchmark
 from minebl_tools.benchmarks import large_map as large_map_benchmark
 from minebl_tools.benchmarks import live as live_benchmark
@@ -453,6 +454,7 @@ def run(out_root: Path) -> int:
     ranging_heldout = ranging_heldout_benchmark.run()
     centre_error = centre_error_benchmark.run()
     guided = guided_benchmark.run()
+    family_pose = family_pose_benchmark.run()
     transport_soak = live_benchmark.run()
     restart = restart_benchmark.run()
     large_map = large_map_benchmark.run()
@@ -480,6 +482,7 @@ def run(out_root: Path) -> int:
         "ranging_heldout": ranging_heldout,
         "centre_error": centre_error,
         "guided_detection": guided,
+        "family_pose": family_pose,
         "transport_soak_dds": transport_soak,
         "restart_sigkill": restart,
         "large_anchor_map": large_map,
@@ -571,6 +574,7 @@ def write_markdown(results: dict, out_root: Path) -> None:
         *(ranging_heldout_benchmark.markdown(results["ranging_heldout"]) if "ranging_heldout" in results else []),
         *(centre_error_benchmark.markdown(results["centre_error"]) if "centre_error" in results else []),
         *(guided_benchmark.markdown(results["guided_detection"]) if "guided_detection" in results else []),
+        *(family_pose_benchmark.markdown(results["family_pose"]) if "family_pose" in results else []),
         *(live_benchmark.markdown(results["transport_soak_dds"]) if "transport_soak_dds" in results else []),
         *(restart_benchmark.markdown(results["restart_sigkill"]) if "restart_sigkill" in results else []),
         *(large_map_benchmark.markdown(results["large_anchor_map"]) if "large_anchor_map" in results else []),
@@ -591,6 +595,7 @@ RERUNNABLE = {
     "ranging_heldout": ranging_heldout_benchmark.run,
     "centre_error": centre_error_benchmark.run,
     "guided_detection": guided_benchmark.run,
+    "family_pose": family_pose_benchmark.run,
     "survey": survey_benchmark.run,
 }
 
