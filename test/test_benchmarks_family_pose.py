@@ -41,7 +41,7 @@ def test_frame_record_error_and_nees_per_dof() -> None:
     e = np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.02])
     r, amap = _frame_result(list(IDS), e)
     rec = fp.frame_record(r, amap)
-    assert rec.in_view == 5 and rec.posed and rec.verdict == "correct"
+    assert rec.in_view == 5 and rec.posed and rec.verdict == "correct" and rec.wrong_labels == 0
     assert rec.error_m == pytest.approx(0.01)
     assert rec.nees_position == pytest.approx(1e-4 / 1e-4 / 3.0)
     assert rec.nees_pose == pytest.approx((1e-4 + 4e-4) / 1e-4 / 6.0)
@@ -108,3 +108,11 @@ def test_loop_matches_run_offline_on_three_frames() -> None:
         assert (a.in_view, a.posed, a.verdict) == (b.in_view, b.posed, b.verdict)
         assert np.allclose(a[2:5], b[2:5], equal_nan=True)
     assert any(r.posed for r in recs)
+
+
+def test_wrong_labels_counted_on_frames_the_verdict_does_not_judge() -> None:
+    r, amap = _frame_result(["B", "A", "C"], None, in_view=3)
+    rec = fp.frame_record(r, amap)
+    assert rec.verdict is None and rec.wrong_labels == 2
+    s = fp.summarise([rec, fp.frame_record(_frame_result(list(IDS), None)[0], amap)])
+    assert (s["wrong_label_frames_any"], s["wrong_labels_any"], s["identification_wrong_frames"]) == (1, 2, 0)

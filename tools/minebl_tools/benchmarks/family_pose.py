@@ -12,7 +12,9 @@ Counted per frame (:class:`FrameRecord`): anchors in view by the simulator's tru
 0.4-10 m, inside the image, centre ray unoccluded); whether a pose came; its base_link position
 error, position NEES per dof (e^T P^-1 e / 3) and pose NEES per dof over the six ([x y z rx ry rz],
 left perturbation as the covariance); the identification verdict of
-:func:`minebl_ros.offline.labels_verdict` on frames with four or more anchors measured.
+:func:`minebl_ros.offline.labels_verdict` on frames with four or more anchors measured, and, on every
+frame, the anchor labels whose measured centre is nearer another anchor (:func:`wrong_labels`: a
+wrong label on a frame with three anchors measured well and one badly escapes the verdict).
 Held-out seeds and tuning seeds are pooled in separate rows and never mixed.
 """
 
@@ -54,6 +56,7 @@ class FrameRecord(NamedTuple):
     nees_position: float
     nees_pose: float
     verdict: str | None
+    wrong_labels: int = 0
 
 
 def config_for(detector: str, ball_radius: float) -> OfflineConfig:
@@ -80,18 +83,29 @@ def detector_fn(name: str) -> Callable[[np.ndarray], list]:
     raise ValueError(f"unknown detector {name!r}: one of {DETECTORS}")
 
 
+def wrong_labels(r: FrameResult, amap: AnchorMap) -> int:
+    """Anchor labels of a frame whose measured centre is nearer another map anchor (true camera pose),
+    on any frame: labels_verdict judges only frames with four or more anchors measured."""
+    nodes = [n for n in (r.labels.nodes if r.labels is not None else ()) if n.id in amap.ids]
+    if not nodes:
+        return 0
+    pts = r.frame.camera_in_map.inverse().apply(amap.positions)
+    return sum(amap.ids[int(np.argmin(np.linalg.norm(pts - n.measurement.position, axis=1)))] != n.id for n in nodes)
+
+
 def frame_record(r: FrameResult, amap: AnchorMap) -> FrameRecord:
     """Count one frame (see the module docstring)."""
     in_view = sum(1 for t in r.frame.visible if t.kind == "anchor")
     verdict = labels_verdict(r, amap)
+    wrong = wrong_labels(r, amap)
     if r.pose is None:
-        return FrameRecord(in_view, False, math.nan, math.nan, math.nan, verdict)
+        return FrameRecord(in_view, False, math.nan, math.nan, math.nan, verdict, wrong)
     est, true = r.pose.base_in_map, r.frame.base_in_map
     e = np.concatenate([est.translation - true.translation, matrix_to_rotvec(est.rotation @ true.rotation.T)])
     P = np.asarray(r.pose.covariance, float)
     nees3 = float(e[:3] @ np.linalg.solve(P[:3, :3], e[:3])) / 3.0
     nees6 = float(e @ np.linalg.solve(P, e)) / 6.0
-    return FrameRecord(in_view, True, float(np.linalg.norm(e[:3])), nees3, nees6, verdict)
+    return FrameRecord(in_view, True, float(np.linalg.norm(e[:3])), nees3, nees6, verdict, wrong)
 
 
 def summarise(records: Sequence[FrameRecord]) -> dict:
@@ -118,6 +132,9 @@ def summarise(records: Sequence[FrameRecord]) -> dict:
         "frames_4_measured": len(judged),
         "identification_wrong_frames": sum(r.verdict == "wrong" for r in judged),
         "identification_none_frames": sum(r.verdict == "none" for r in judged),
+        "wrong_label_frames_any": sum(r.wrong_labels > 0 for r in records),
+        "wrong_labels_any": sum(r.wrong_labels for r in records),
+        "wrong_label_frames_posed": sum(r.wrong_labels > 0 for r in posed),
     }
 
 
@@ -203,7 +220,11 @@ def checks(conditions: dict[str, dict], pooled: dict[str, dict], detectors: Sequ
         p = pooled[d]
         lo, hi = NEES_RANGE
         missed = [s for s, c in conditions.items() if c[d]["poses_4_in_view"] < c[d]["frames_4_in_view"]]
-        wrong = [s for s, c in conditions.items() if c[d]["identification_wrong_frames"]]
+        wrong = [
+            s
+            for s, c in conditions.items()
+            if c[d]["identification_wrong_frames"] or c[d].get("wrong_label_frames_any", 0)
+        ]
         out[d] = {
             "pose_on_every_4_in_view_frame": p["poses_4_in_view"] == p["frames_4_in_view"],
             "conditions_missing_poses": missed,
@@ -224,7 +245,8 @@ def _cells(r: dict) -> str:
     return (
         f"{avail} | {r['poses']} | {_mm(r['median_error_m'])} | {_mm(r['p95_error_m'])} | "
         f"{r['nees_per_dof']:.2f} | {r['nees_per_dof_6']:.2f} | "
-        f"{r['identification_wrong_frames']} | {r['identification_none_frames']}/{r['frames_4_measured']}"
+        f"{r['identification_wrong_frames']} ({r['wrong_label_frames_any']}, {r['wrong_label_frames_posed']}) | "
+        f"{r['identification_none_frames']}/{r['frames_4_measured']}"
     )
 
 
@@ -233,7 +255,7 @@ def markdown(res: dict) -> list[str]:
     dets = list(next(iter(res["pooled"].values())))
     head = (
         "| {} | detector | posed / frames with 4+ anchors in view | poses | median mm | p95 mm | NEES/dof position "
-        "| NEES/dof pose (6) | wrong-label frames | no-label frames / 4+ measured |"
+        "| NEES/dof pose (6) | wrong-label frames (any frame, posed) | no-label frames / 4+ measured |"
     )
     rule = "|---|---|---|---|---|---|---|---|---|---|"
     out = [
@@ -244,7 +266,8 @@ def markdown(res: dict) -> list[str]:
         "the running detector's centre-error model. Availability: frames with a pose among those with four or",
         "more anchors in view (simulator truth); error, NEES: every pose (base_link position; pose: position",
         "and rotation); identification (`labels_verdict`, frames with four or more anchors measured): frames",
-        "with a wrong anchor label, and with fewer than four labelled. Done when (issue 21): a pose on every",
+        "with a wrong anchor label, and with fewer than four labelled; in brackets, frames with a wrong anchor",
+        "label among all frames and among the posed ones. Done when (issue 21): a pose on every",
         "frame with 4+ in view, median <= 1 cm, position NEES per dof in [0.5, 2], no wrong label.",
         "",
         head.format("seeds"),
