@@ -58,6 +58,7 @@ HOP = R["transport_soak_dds"]["transport_848x480_30hz"]["shm_profile best_effort
 DET = R["detection_heldout"]["detectors"]
 ONNX, CLASSICAL = DET["onnx"], DET["classical"]
 UNSEEN = R["unseen_scenes"]
+FAMILY = R["family_pose"]["pooled"]["held-out"]
 NEES = {k: v["nees_per_dof"] for k, v in PC.items()}
 OURS = RANGES["guarded + centre + offset (default)"]
 PAPER = RANGES["raw median, no centre correction (paper)"]
@@ -243,6 +244,38 @@ README: list[tuple[str, Callable[[], str]]] = [
             f"one frame in {UNSEEN['clutter (seed 301)']['frames_4_anchors']} refused "
             f"({pct(UNSEEN['clutter (seed 301)']['identification_correct'])} %)"
         ),
+    ),
+    (
+        "family pose, classical",
+        lambda: (
+            f"the classical detector posed {FAMILY['classical']['poses_4_in_view']} of the "
+            f"{FAMILY['classical']['frames_4_in_view']} frames with four or more anchors in view, median "
+            f"{mm(FAMILY['classical']['median_error_m'])} mm, p95 {mm(FAMILY['classical']['p95_error_m'])} mm, "
+            f"position NEES per degree of freedom {f2(FAMILY['classical']['nees_per_dof'])}"
+        ),
+    ),
+    (
+        "family pose, onnx",
+        lambda: (
+            f"the ONNX detector {FAMILY['onnx']['poses_4_in_view']} of {FAMILY['onnx']['frames_4_in_view']}, "
+            f"median {mm(FAMILY['onnx']['median_error_m'])} mm, p95 {mm(FAMILY['onnx']['p95_error_m'])} mm, "
+            f"NEES {f2(FAMILY['onnx']['nees_per_dof'])}"
+        ),
+    ),
+    (
+        "family identification",
+        lambda: (
+            "no anchor label was wrong on any frame with either detector"
+            if all(
+                FAMILY[d]["wrong_label_frames_any"] == 0 and FAMILY[d]["identification_wrong_frames"] == 0
+                for d in ("classical", "onnx")
+            )
+            else "some anchor label was wrong"
+        ),
+    ),
+    (
+        "family pose, frames",
+        lambda: f"the first {R['family_pose']['frames_per_condition']} frames of each, from the dock",
     ),
 ]
 
