@@ -72,9 +72,12 @@ def test_summarise_counts() -> None:
     assert s["frames"] == 6
     assert (s["frames_4_in_view"], s["poses_4_in_view"], s["poses"]) == (4, 2, 3)
     assert s["availability"] == pytest.approx(0.5)
+    assert s["unposed_4_in_view_under_4_measured"] == 0  # both unposed 4+ frames had four measured
     assert s["median_error_m"] == pytest.approx(0.004)
     assert s["nees_per_dof"] == pytest.approx(2.0) and s["nees_per_dof_6"] == pytest.approx(1.0)
     assert (s["frames_4_measured"], s["identification_wrong_frames"], s["identification_none_frames"]) == (4, 1, 1)
+    few = fp.summarise([fp.FrameRecord(5, False, nan, nan, nan, None), fp.FrameRecord(3, False, nan, nan, nan, None)])
+    assert few["unposed_4_in_view_under_4_measured"] == 1
     empty = fp.summarise([])
     assert empty["frames"] == 0 and math.isnan(empty["availability"]) and math.isnan(empty["median_error_m"])
 

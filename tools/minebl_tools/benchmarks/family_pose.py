@@ -124,6 +124,7 @@ def summarise(records: Sequence[FrameRecord]) -> dict:
         "frames_4_in_view": len(many),
         "poses_4_in_view": sum(r.posed for r in many),
         "availability": sum(r.posed for r in many) / len(many) if many else math.nan,
+        "unposed_4_in_view_under_4_measured": sum(not r.posed and r.verdict is None for r in many),
         "poses": len(posed),
         "median_error_m": stat(np.median, err),
         "p95_error_m": stat(lambda a: np.percentile(a, 95), err),
@@ -241,7 +242,7 @@ def _mm(x: float) -> str:
 
 
 def _cells(r: dict) -> str:
-    avail = f"{r['poses_4_in_view']}/{r['frames_4_in_view']}"
+    avail = f"{r['poses_4_in_view']}/{r['frames_4_in_view']} ({r['unposed_4_in_view_under_4_measured']})"
     return (
         f"{avail} | {r['poses']} | {_mm(r['median_error_m'])} | {_mm(r['p95_error_m'])} | "
         f"{r['nees_per_dof']:.2f} | {r['nees_per_dof_6']:.2f} | "
@@ -254,8 +255,9 @@ def markdown(res: dict) -> list[str]:
     """BENCHMARKS.md section of :func:`run`'s figures."""
     dets = list(next(iter(res["pooled"].values())))
     head = (
-        "| {} | detector | posed / frames with 4+ anchors in view | poses | median mm | p95 mm | NEES/dof position "
-        "| NEES/dof pose (6) | wrong-label frames (any frame, posed) | no-label frames / 4+ measured |"
+        "| {} | detector | posed / frames with 4+ anchors in view (unposed, under 4 measured) | poses | median mm "
+        "| p95 mm | NEES/dof position | NEES/dof pose (6) | wrong-label frames (any frame, posed) "
+        "| no-label frames / 4+ measured |"
     )
     rule = "|---|---|---|---|---|---|---|---|---|---|"
     out = [
@@ -264,11 +266,13 @@ def markdown(res: dict) -> list[str]:
         f"First {res['frames_per_condition']} frames of each condition at its own rate, from the dock (the",
         "identifier's prior: the true start pose, 1 m / 0.35 rad); nodes' defaults with the balls' radius and",
         "the running detector's centre-error model. Availability: frames with a pose among those with four or",
-        "more anchors in view (simulator truth); error, NEES: every pose (base_link position; pose: position",
-        "and rotation); identification (`labels_verdict`, frames with four or more anchors measured): frames",
-        "with a wrong anchor label, and with fewer than four labelled; in brackets, frames with a wrong anchor",
-        "label among all frames and among the posed ones. Done when (issue 21): a pose on every",
-        "frame with 4+ in view, median <= 1 cm, position NEES per dof in [0.5, 2], no wrong label.",
+        "more anchors in view (simulator truth); in brackets, those without a pose that had fewer than four",
+        "anchors measured (a centre within 15 cm: balls missed or ranged far off). Error, NEES: every pose",
+        "(base_link position; pose: position and rotation). Identification (`labels_verdict`, frames with four",
+        "or more anchors measured): frames with a wrong anchor label, and with fewer than four labelled; in",
+        "brackets, frames with a wrong anchor label among all frames and among the posed ones. Done when",
+        "(issue 21): a pose on every frame with 4+ in view, median <= 1 cm, position NEES per dof in [0.5, 2],",
+        "no wrong label.",
         "",
         head.format("seeds"),
         rule,
