@@ -274,6 +274,16 @@ README: list[tuple[str, Callable[[], str]]] = [
         ),
     ),
     (
+        "family pose, misses",
+        lambda: (
+            f"of the frames without one, {FAMILY['classical']['unposed_4_in_view_under_4_measured']} of "
+            f"{FAMILY['classical']['frames_4_in_view'] - FAMILY['classical']['poses_4_in_view']} (classical) and "
+            f"{FAMILY['onnx']['unposed_4_in_view_under_4_measured']} of "
+            f"{FAMILY['onnx']['frames_4_in_view'] - FAMILY['onnx']['poses_4_in_view']} (ONNX) had fewer than four "
+            "anchors measured within 15 cm"
+        ),
+    ),
+    (
         "family pose, frames",
         lambda: f"the first {R['family_pose']['frames_per_condition']} frames of each, from the dock",
     ),
