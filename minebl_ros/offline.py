@@ -3,7 +3,7 @@
 Runs the same core calls the nodes make, in the same order: the ranging node's
 :class:`~minebl_ros.core.association.AnchorIdentifier` (tracked identification from its own
 poses, global identification at start-up and after loss), target tracking and
-:func:`~minebl_ros.core.localizer.label_frame`, then the pose solver's :func:`solve_pose` and
+:func:`~minebl_ros.core.labelling.label_frame`, then the pose solver's :func:`solve_pose` and
 :func:`solve_targets`, whose pose is fed back as /minebl/pose feeds the ranging node.
 Deterministic; used by the benchmarks and for checking the live pipeline against.
 :class:`OfflinePipeline` is the part after ranging, for feeding measurements from elsewhere.
@@ -39,16 +39,13 @@ from minebl_ros.core.estimator import (
     label_by_prediction,
     step_frame,
 )
-from minebl_ros.core.localizer import (
+from minebl_ros.core.frame_solver import NoPose, PoseSolution, TargetSolution, solve_frame
+from minebl_ros.core.labelling import (
     DistractorMap,
     FrameLabels,
-    LocalizerError,
-    PoseSolution,
-    TargetSolution,
     label_frame,
     labelled_anchors,
     node_ranges,
-    solve_frame,
     target_velocities,
 )
 from minebl_ros.core.pose import compose_base_pose
@@ -83,7 +80,7 @@ class OfflineConfig:
     detection_probability: float = 0.5
     view: bool = True
     fuse_targets: bool = True
-    method: str = "wls"
+    method: str = "robust"
     pose_method: str = "rigid"
     min_anchors: int = 4
     estimator: EstimatorConfig | None = None
@@ -208,7 +205,7 @@ class OfflinePipeline:
                 )
                 # As /minebl/pose reaches the ranging node (ignored there when it already holds this frame).
                 self.identifier.update_pose(pose.base_in_map, pose.covariance, stamp)
-            except (LocalizerError, ValueError) as exc:
+            except (NoPose, ValueError) as exc:
                 reason = str(exc)
         if self.estimator is not None:
             if pose is None and not self.estimator.initialized:

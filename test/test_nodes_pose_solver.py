@@ -60,6 +60,16 @@ def test_invalid_anchor_map_rejected_and_previous_kept(ros, ids, flat, reason) -
     assert node._params.snapshot.anchors == before
 
 
+@pytest.mark.parametrize("removed", ["wls", "wcentroid"])
+def test_removed_solver_method_alias_is_rejected_naming_the_valid_ones(ros, removed) -> None:
+    node = make_node(ros)
+    results = node.set_parameters_atomically([Parameter("solver_method", value=removed)])
+    assert not results.successful
+    assert f"solver_method '{removed}' is unknown" in results.reason
+    assert "robust, ls, weighted_centroid, centroid, trilateration" in results.reason
+    assert node._params.snapshot.method == "robust"
+
+
 def test_valid_map_at_runtime_is_republished(ros) -> None:
     node = make_node(ros)
     got: list[AnchorMap] = []

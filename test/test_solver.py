@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from minebl_ros.core import solver
-from minebl_ros.core.solver import ALIASES, METHODS, LocateResult, SolverError, crb, locate, resolve_method
+from minebl_ros.core.solver import METHODS, LocateResult, SolverError, crb, linear, locate, robust, trilateration
 from minebl_ros.sim.layouts import tunnel_view
 
 TUNNEL = (np.array([0.0, -2.5, 0.0]), np.array([40.0, 2.5, 3.0]))
@@ -57,26 +57,23 @@ def monte_carlo(
 # --- names ------------------------------------------------------------------------------------
 
 
-def test_methods_are_canonical_names_and_aliases_resolve() -> None:
-    assert tuple(METHODS) == ("robust", "ls", "weighted_centroid", "centroid", "trilateration")
-    assert ALIASES == {"wls": "robust", "wcentroid": "weighted_centroid"}
-    for alias, name in ALIASES.items():
-        assert alias in METHODS and alias not in list(METHODS)
-        assert resolve_method(alias) == name
+def test_methods_have_one_name_each_and_removed_aliases_are_rejected() -> None:
+    assert METHODS == ("robust", "ls", "weighted_centroid", "centroid", "trilateration")
     assert "gauss" not in METHODS
     rng = np.random.default_rng(0)
     anchors = spread_anchors(rng, 6)
     r = ranges_to(np.zeros(3), anchors)
     assert locate(anchors, r).method == "robust"
-    assert locate(anchors, r, method="wls").method == "robust"
-    assert locate(anchors, r, method="wcentroid").method == "weighted_centroid"
-    np.testing.assert_array_equal(locate(anchors, r, method="wls").position, locate(anchors, r).position)
+    for removed in ("wls", "wcentroid"):  # the 0.1.0 aliases of "robust" and "weighted_centroid"
+        assert removed not in METHODS
+        with pytest.raises(SolverError, match=f"unknown method '{removed}'; valid methods are 'robust', 'ls', "):
+            locate(anchors, r, method=removed)
 
 
 # --- exact data ---------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("method", [*METHODS, *ALIASES])
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("with_variances", [True, False])
 def test_noiseless_ranges_recover_the_point_exactly(method: str, with_variances: bool) -> None:
     rng = np.random.default_rng(11)
@@ -88,7 +85,7 @@ def test_noiseless_ranges_recover_the_point_exactly(method: str, with_variances:
         assert isinstance(res, LocateResult)
         np.testing.assert_allclose(res.position, point, atol=1e-7)
         assert res.residual < 1e-7
-        assert res.method == resolve_method(method) and res.num_anchors == n and res.rank == 3
+        assert res.method == method and res.num_anchors == n and res.rank == 3
         assert res.inliers.shape == (n,) and res.inliers.dtype == bool and res.inliers.all()
         assert res.in_workspace
         assert res.covariance.shape == (3, 3)
@@ -112,7 +109,7 @@ def test_sphere_intersection_roots_are_the_mirror_pair_of_the_triple() -> None:
     p = rng.uniform(-5.0, 5.0, (20, 3, 3))
     x = rng.uniform(-5.0, 5.0, (20, 3))
     r = np.linalg.norm(p - x[:, None, :], axis=2)
-    roots, ez, usable, z = solver._sphere_intersections(p, r)
+    roots, ez, usable, z = trilateration._sphere_intersections(p, r)
     assert usable.all()
     for k in range(2):
         np.testing.assert_allclose(np.linalg.norm(p - roots[:, k, None, :], axis=2), r, atol=1e-9)
@@ -128,7 +125,7 @@ def test_sphere_intersection_roots_are_the_mirror_pair_of_the_triple() -> None:
 def test_sphere_intersection_skips_collinear_triples_and_clips_missing_spheres() -> None:
     p = np.array([[[0.0, 0, 0], [2, 0, 0], [4, 0.01, 0]], [[0.0, 0, 0], [2, 0, 0], [0, 2, 0]]])
     r = np.array([[1.0, 1.0, 3.0], [0.5, 0.5, 0.5]])  # second: the spheres do not meet (noise)
-    roots, _, usable, z = solver._sphere_intersections(p, r)
+    roots, _, usable, z = trilateration._sphere_intersections(p, r)
     assert usable.tolist() == [False, True]
     assert z[1] == 0.0 and np.all(np.isfinite(roots[1]))
 
@@ -183,13 +180,13 @@ def test_trilateration_is_unbiased_enough_and_its_covariance_first_order() -> No
 
 
 def test_centroid_groups_leave_one_out_and_are_single_for_few_anchors() -> None:
-    assert solver._groups(4).tolist() == [[0, 1, 2, 3]]
-    assert solver._groups(5).tolist() == [[0, 1, 2, 3, 4]]
-    assert solver._groups(6).shape == (6, 5)
-    assert sorted(map(tuple, solver._groups(7))) == sorted(combinations(range(7), 6))
-    assert len(solver._triples(6)) == 20
-    assert len(solver._triples(14)) == solver.MAX_SUBSETS
-    np.testing.assert_array_equal(solver._triples(14), solver._triples(14))
+    assert linear._groups(4).tolist() == [[0, 1, 2, 3]]
+    assert linear._groups(5).tolist() == [[0, 1, 2, 3, 4]]
+    assert linear._groups(6).shape == (6, 5)
+    assert sorted(map(tuple, linear._groups(7))) == sorted(combinations(range(7), 6))
+    assert len(trilateration._triples(6)) == 20
+    assert len(trilateration._triples(14)) == linear.MAX_SUBSETS
+    np.testing.assert_array_equal(trilateration._triples(14), trilateration._triples(14))
 
 
 def test_few_anchors_make_both_centroids_equal_ls() -> None:
@@ -356,7 +353,7 @@ def test_robust_keeps_at_least_four_ranges() -> None:
     anchors = spread_anchors(rng, 5)
     r = ranges_to(np.zeros(3), anchors) + np.array([0.0, 2.0, -1.5, 0.7, 3.0])
     res = locate(anchors, r, np.full(5, 1e-4))
-    assert res.inliers.sum() >= solver.MIN_INLIERS
+    assert res.inliers.sum() >= robust.MIN_INLIERS
     res = locate(anchors[:4], r[:4], np.full(4, 1e-4))
     assert res.inliers.all()
 
@@ -535,7 +532,7 @@ GOOD_RANGES = np.array([2.0, 3.0, 3.0, 2.5, 1.8])
             "'ls' needs at least 4 anchors, got 3",
         ),
         ({"anchors": GOOD_ANCHORS[:3], "ranges": GOOD_RANGES[:3], "method": "robust"}, "'robust' needs at least 4"),
-        ({"anchors": GOOD_ANCHORS[:3], "ranges": GOOD_RANGES[:3], "method": "wls"}, r"'wls' \(= 'robust'\) needs"),
+        ({"method": "wls"}, "unknown method 'wls'; valid methods are 'robust', 'ls'"),
         ({"anchors": GOOD_ANCHORS[:3], "ranges": GOOD_RANGES[:3], "method": "centroid"}, "needs at least 4"),
         (
             {"anchors": GOOD_ANCHORS[:2], "ranges": GOOD_RANGES[:2], "method": "trilateration"},
@@ -597,9 +594,9 @@ def test_deletion_gate_is_students_t_at_the_normal_gates_p() -> None:
 
     from scipy.special import stdtrit
 
-    p = erfc(solver.GATE / sqrt(2.0))
-    expected = [float(stdtrit(dof, 1.0 - p / 2.0)) for dof in range(1, len(solver.T_GATE) + 1)]
-    np.testing.assert_allclose(solver.T_GATE, expected, rtol=1e-3)
+    p = erfc(robust.GATE / sqrt(2.0))
+    expected = [float(stdtrit(dof, 1.0 - p / 2.0)) for dof in range(1, len(robust.T_GATE) + 1)]
+    np.testing.assert_allclose(robust.T_GATE, expected, rtol=1e-3)
 
 
 @pytest.mark.parametrize("weighted", [True, False])
@@ -614,10 +611,10 @@ def test_float_refinement_takes_the_numpy_steps(weighted: bool, monkeypatch: pyt
         rho = np.abs(ranges_to(point, anchors) + rng.normal(0.0, 1.0, n) * sigma)
         inv_var = 1.0 / sigma**2 if weighted else None
         start = point + rng.normal(0.0, 1.0, 3)
-        for iterations in (1, 2, solver.GN_ITERATIONS):
-            fast = solver._refine(start, anchors, rho, inv_var, False, iterations)
-            monkeypatch.setattr(solver, "FLOAT_REFINE_MAX_ANCHORS", 0)
-            slow = solver._refine(start, anchors, rho, inv_var, False, iterations)
+        for iterations in (1, 2, robust.GN_ITERATIONS):
+            fast = robust._refine(start, anchors, rho, inv_var, False, iterations)
+            monkeypatch.setattr(robust, "FLOAT_REFINE_MAX_ANCHORS", 0)
+            slow = robust._refine(start, anchors, rho, inv_var, False, iterations)
             monkeypatch.undo()
             np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-9)
 
@@ -637,14 +634,14 @@ def test_cached_anchor_geometry_follows_the_anchors() -> None:
 def test_range_sensitivity_matches_finite_differences_at_the_optimum(monkeypatch: pytest.MonkeyPatch) -> None:
     """Implicit differentiation of "robust" against central differences of a fully converged solve
     (tolerance and iteration cap opened up), with and without Huber-capped ranges."""
-    monkeypatch.setattr(solver, "GN_TOLERANCE", 1e-13)
-    monkeypatch.setattr(solver, "GN_RELATIVE_TOLERANCE", 0.0)
-    refine = solver._refine
+    monkeypatch.setattr(robust, "GN_TOLERANCE", 1e-13)
+    monkeypatch.setattr(robust, "GN_RELATIVE_TOLERANCE", 0.0)
+    refine = robust._refine
 
-    def to_convergence(x, a, rho, inv_var, huber, iterations=solver.GN_ITERATIONS):  # the mirror probe keeps its 3
-        return refine(x, a, rho, inv_var, huber, 200 if iterations == solver.GN_ITERATIONS else iterations)
+    def to_convergence(x, a, rho, inv_var, huber, iterations=robust.GN_ITERATIONS):  # the mirror probe keeps its 3
+        return refine(x, a, rho, inv_var, huber, 200 if iterations == robust.GN_ITERATIONS else iterations)
 
-    monkeypatch.setattr(solver, "_refine", to_convergence)
+    monkeypatch.setattr(robust, "_refine", to_convergence)
     rng = np.random.default_rng(8)
     capped = 0
     for _ in range(60):
@@ -654,7 +651,7 @@ def test_range_sensitivity_matches_finite_differences_at_the_optimum(monkeypatch
         rho = ranges_to(point, anchors) + rng.normal(0.0, 1.0, 7) * sigma * 1.8
         res = locate(anchors, rho, sigma**2)
         z = (ranges_to(res.position, anchors) - rho) / sigma
-        capped += int(np.any(np.abs(z) > solver.HUBER_K))
+        capped += int(np.any(np.abs(z) > robust.HUBER_K))
         L = solver.range_sensitivity(anchors, rho, sigma**2, res)
         h = 1e-6
         up = solver.locate_batch(anchors, rho + h * np.eye(7), sigma**2)

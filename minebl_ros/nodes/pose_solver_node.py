@@ -31,7 +31,7 @@ from visualization_msgs.msg import MarkerArray
 from minebl_msgs.msg import AnchorMap, RangeArray, TargetArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.anchors import degeneracy
-from minebl_ros.core.localizer import POSE_METHODS, LocalizerError, PoseSolution, solve_frame
+from minebl_ros.core.frame_solver import POSE_METHODS, NoPose, PoseSolution, solve_frame
 from minebl_ros.core.solver import METHODS
 from minebl_ros.core.transforms import Transform
 from minebl_ros.ros import diagnostics as diag
@@ -106,11 +106,23 @@ class SolverConfig:
 
 
 MARKER_PERIOD_S = 0.1
-"""/minebl/markers shows the latest pose and targets at this period, not per frame (0.6 of a frame's
-2.7 ms here went to building them, after the pose but before the next frame)."""
+"""/minebl/markers shows the latest pose and targets at this period, not per frame: building them
+is a sizeable share of a frame's work, and RViz needs no more than 10 Hz."""
 
 
 class PoseSolverNode(LifecycleNode):
+    """Labelled ranges in, robot pose and targets out; the per-frame decisions are core's.
+
+    Consumes /minebl/ranges (RangeArray: labelled nodes and their Eq. 7 ranges, from the ranging
+    node) and, through :class:`~minebl_ros.ros.localization.Localization`, wheel odometry, the
+    camera IMU, /initialpose and the camera mount from /tf_static. Publishes /minebl/pose and its
+    latched copy (PoseWithCovarianceStamped, base_link in map, from the estimator started and
+    corrected by :func:`~minebl_ros.core.frame_solver.solve_frame`'s fixes), /minebl/targets
+    (TargetArray), /minebl/anchors and /minebl/markers/anchors (latched), /minebl/markers (at
+    MARKER_PERIOD_S), minebl/odometry and map->odom on /tf (Localization), and /diagnostics in
+    every state.
+    """
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("pose_solver_node", **kwargs)
         self._anchor_pub = self._pose_pub = self._target_pub = self._marker_pub = self._anchor_marker_pub = None
@@ -284,13 +296,12 @@ class PoseSolverNode(LifecycleNode):
                 workspace=cfg.workspace,
                 on_pose=publish_pose,
             )
-        except LocalizerError as exc:
+        except NoPose as exc:
             # An expected outcome (too few anchors in view, labels refused): a reason, not a fault.
             # The estimator still carries the pose and takes in the anchors there are.
-            if not published and publish_estimate(None):
+            if publish_estimate(None):
                 return
-            anchors = sum(1 for n in nodes if n.id in cfg.anchors.ids)
-            self.health.values["anchors visible"] = anchors
+            self.health.values["anchors visible"] = exc.anchors_seen
             deg = "" if self._map_state.endswith(", ok") else f" (anchor map: {self._map_state})"
             self.health.no_output(f"no pose: {exc}{deg}")
             return

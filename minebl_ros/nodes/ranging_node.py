@@ -28,7 +28,7 @@ from minebl_ros.core.association import AnchorIdentifier, IdentifierConfig, View
 from minebl_ros.core.camera_model import CameraIntrinsics
 from minebl_ros.core.denoise import DenoiseChain, DenoiseParams
 from minebl_ros.core.detection import CENTRE_ERROR_MODELS
-from minebl_ros.core.localizer import DistractorMap, label_frame, labelled_anchors, node_ranges, target_velocities
+from minebl_ros.core.labelling import DistractorMap, label_frame, labelled_anchors, node_ranges, target_velocities
 from minebl_ros.core.ranging import DENOISE_MODES, NodeRanger, RangingParams
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform

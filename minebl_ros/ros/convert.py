@@ -31,7 +31,7 @@ from minebl_ros.bag.convert import image_to_numpy as image_to_numpy
 from minebl_ros.bag.convert import image_to_rgb as image_to_rgb
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.camera_model import CameraIntrinsics, CameraModelError
-from minebl_ros.core.localizer import LabelledNode, RangeRecord
+from minebl_ros.core.labelling import LabelledNode, RangeRecord
 from minebl_ros.core.pose import matrix_to_quaternion
 from minebl_ros.core.ranging import NodeMeasurement
 from minebl_ros.core.transforms import Transform

@@ -33,7 +33,8 @@ from minebl_ros.core.estimator import (
     EstimatorError,
     step_frame,
 )
-from minebl_ros.core.localizer import LabelledNode, PoseSolution
+from minebl_ros.core.frame_solver import PoseSolution
+from minebl_ros.core.labelling import LabelledNode
 from minebl_ros.core.pose import matrix_to_rotvec
 from minebl_ros.core.tf_buffer import TFError
 from minebl_ros.core.transforms import Transform, TransformError

@@ -18,7 +18,7 @@ Set-up (the paper's Sec. 4.1, what it leaves open chosen here and stated):
 - Beside the paper: the Figure 8 set-up with 5 % of the ranges made 0.3 to 1 m too long.
 - Methods: the paper's traditional centroid ("centroid", the plain mean of the group solutions),
   its weighted centroid (Eq. 12 to 14), the VLC paper's trilateration, Eq. 11 ("ls") and
-  "robust"; the groups are those of :func:`minebl_ros.core.solver._groups`. The Cramer-Rao bound
+  "robust"; the groups are those of :func:`minebl_ros.core.solver.linear._groups`. The Cramer-Rao bound
   is computed for the same geometry (node and anchors used) and noise: its RMS is
   sqrt(mean trace CRB) over the same draws.
 - Errors are Euclidean (the paper's Eq. 22 of the VLC paper, MineBL's "localization error");

@@ -28,7 +28,7 @@ import yaml
 
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.detection.classical import detect_nodes
-from minebl_ros.core.localizer import DistractorMap
+from minebl_ros.core.labelling import DistractorMap
 from minebl_ros.core.survey import SurveyFrame, SurveyResult, survey
 from minebl_ros.core.tracking import TrackerConfig
 from minebl_ros.core.transforms import Transform

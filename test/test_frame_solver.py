@@ -1,43 +1,18 @@
-"""Per-frame localizer: labelling from an identification, and targets fused from ranges and the camera pose."""
+"""Per-frame pose and targets: the robot pose, targets fused from ranges and the camera pose, no pose as an outcome."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_association import ANCHORS, camera, default_run, point_cov
+from test_association import ANCHORS, default_run
+from test_labelling import TARGET, noisy_frame
 
-from minebl_ros.core.association import Identification
-from minebl_ros.core.localizer import (
-    CAMERA_ID,
-    DistractorMap,
-    LabelledNode,
-    label_frame,
-    node_ranges,
-    solve_frame,
-    solve_pose,
-    solve_targets,
-)
-from minebl_ros.core.ranging import NodeMeasurement
+from minebl_ros.core.errors import MineblError, NoResult
+from minebl_ros.core.frame_solver import NoPose, solve_frame, solve_pose, solve_targets
+from minebl_ros.core.labelling import CAMERA_ID
 from minebl_ros.core.solver import locate
-from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
 from minebl_ros.offline import OfflineConfig, OfflinePipeline
-
-CAM = camera(-1.0, 0.0, 1.0, 0.0)
-TARGET = np.array([4.5, 0.6, 1.4])
-
-
-def noisy_frame(rng, target=TARGET, cam=CAM) -> tuple[list[LabelledNode], list]:
-    """Labelled nodes of the five anchors and one target, measured with exactly their covariances."""
-    nodes = []
-    for aid, a in zip(ANCHORS.ids, ANCHORS.positions, strict=True):
-        p = cam.inverse().apply(a)
-        C = point_cov(p)
-        nodes.append(LabelledNode(aid, NodeMeasurement(0.0, 0.0, rng.multivariate_normal(p, C), C, 20)))
-    q = cam.inverse().apply(target)
-    C = point_cov(q)
-    nodes.append(LabelledNode("target_1", NodeMeasurement(0.0, 0.0, rng.multivariate_normal(q, C), C, 20)))
-    return nodes, node_ranges(nodes, set(ANCHORS.ids))
 
 
 def nees(x: np.ndarray, P: np.ndarray, truth: np.ndarray) -> float:
@@ -76,13 +51,13 @@ def test_fusion_uses_the_shared_measurements_not_independence() -> None:
 
 def test_without_nodes_targets_are_multilaterated_as_before() -> None:
     nodes, ranges = noisy_frame(np.random.default_rng(2))
-    (t,) = solve_targets(ranges, ANCHORS, method="wls")
+    (t,) = solve_targets(ranges, ANCHORS, method="robust")
     rs = [r for r in ranges if r.target_id == "target_1"]
     fix = locate(
         np.array([ANCHORS.position(r.anchor_id) for r in rs]),
         [r.range for r in rs],
         [r.variance for r in rs],
-        method="wls",
+        method="robust",
     )
     assert t.source == "ranges" and np.allclose(t.position, fix.position) and np.allclose(t.covariance, fix.covariance)
     assert t.num_anchors == 5 and all(r.target_id in ("target_1", CAMERA_ID) for r in ranges)
@@ -100,23 +75,6 @@ def test_solve_pose_reports_the_camera_covariance() -> None:
     nodes, ranges = noisy_frame(np.random.default_rng(4))
     pose = solve_pose(nodes, ranges, ANCHORS, Transform.identity())
     assert pose.camera_covariance.shape == (6, 6) and np.allclose(pose.camera_covariance, pose.covariance)
-
-
-def test_label_frame_publishes_anchors_and_confirmed_targets_only() -> None:
-    nodes, _ = noisy_frame(np.random.default_rng(5))
-    meas = [n.measurement for n in nodes]
-    labels = [n.id for n in nodes[:-1]] + [None]
-    ident = Identification(labels, "tracked", camera_in_map=CAM, covariance=np.eye(6) * 1e-6)
-    tracker = TargetTracker(TrackerConfig(confirm_hits=2, confirm_window=3, require_evidence=False))
-    first = label_frame(meas, ident, tracker, 0.0)
-    assert [n.id for n in first.nodes] == list(ANCHORS.ids)  # the target's track is tentative
-    assert first.target_indices == [5] and not first.tracks[0].confirmed
-    assert np.linalg.norm(first.tracks[0].position - TARGET) < 0.1  # mapped through the pose
-    second = label_frame(meas, ident, tracker, 0.1)
-    assert [n.id for n in second.nodes] == [*ANCHORS.ids, "target_1"]
-    refused = Identification([None] * 6, "global", ambiguous=True, reason="ambiguous: ...")
-    out = label_frame(meas, refused, tracker, 0.2)
-    assert out.nodes == [] and out.tracks == [] and len(tracker.tracks) == 1
 
 
 def test_fused_targets_on_the_default_run() -> None:
@@ -151,7 +109,7 @@ def test_fused_targets_on_the_default_run() -> None:
 
 def test_solve_frame_hands_over_the_pose_before_the_targets(monkeypatch) -> None:
     """on_pose gets the frame's pose before any target is solved (the node publishes it then)."""
-    import minebl_ros.core.localizer as loc
+    import minebl_ros.core.frame_solver as loc
 
     nodes, ranges = noisy_frame(np.random.default_rng(2))
     events = []
@@ -162,19 +120,18 @@ def test_solve_frame_hands_over_the_pose_before_the_targets(monkeypatch) -> None
     assert [t.id for t in targets] == ["target_1"]
 
 
-def test_label_frame_does_not_track_a_ball_at_a_mapped_distractor() -> None:
-    nodes, _ = noisy_frame(np.random.default_rng(6))
-    meas = [n.measurement for n in nodes]
-    labels = [n.id for n in nodes[:-1]] + [None]
-    ident = Identification(labels, "tracked", camera_in_map=CAM, covariance=np.eye(6) * 1e-6)
-    at_target = DistractorMap.from_flat([*TARGET.tolist(), 30.0, 0.0, 3.0])
-    tracker = TargetTracker(TrackerConfig(confirm_hits=1, confirm_window=1, require_evidence=False))
-    out = label_frame(meas, ident, tracker, 0.0, at_target)
-    assert out.tracks == [] and out.target_indices == [] and [n.id for n in out.nodes] == list(ANCHORS.ids)
-    elsewhere = DistractorMap.from_flat([30.0, 0.0, 3.0])
-    out = label_frame(meas, ident, tracker, 0.1, elsewhere)
-    assert out.target_indices == [5] and out.nodes[-1].id == "target_1"
-    with pytest.raises(ValueError, match="x, y, z per distractor"):
-        DistractorMap.from_flat([1.0, 2.0])
-    with pytest.raises(ValueError, match="NaN"):
-        DistractorMap.from_flat([1.0, 2.0, np.nan])
+def test_a_frame_without_a_pose_is_no_result_not_an_error() -> None:
+    """Too few anchors, or labels the map refutes: NoPose (a NoResult), which no error handler catches."""
+    nodes, ranges = noisy_frame(np.random.default_rng(7))
+    few = [n for n in nodes if n.id in ANCHORS.ids[:3]]
+    with pytest.raises(NoPose, match="3 anchors identified, 4 needed") as info:
+        solve_frame(few, ranges, ANCHORS, Transform.identity())
+    assert info.value.reason == "too_few_anchors" and info.value.anchors_seen == 3
+    assert isinstance(info.value, NoResult) and not isinstance(info.value, (ValueError, MineblError))
+    a1, a2 = nodes[0], nodes[1]
+    swapped = [a1._replace(measurement=a2.measurement), a2._replace(measurement=a1.measurement), *nodes[2:]]
+    with pytest.raises(NoPose, match="inconsistent with the map") as info:
+        solve_pose(swapped, ranges, ANCHORS, Transform.identity())
+    assert info.value.reason == "inconsistent_labels" and info.value.anchors_seen == 5
+    with pytest.raises(ValueError, match="pose_method 'nope' is unknown"):
+        solve_pose(nodes, ranges, ANCHORS, Transform.identity(), pose_method="nope")

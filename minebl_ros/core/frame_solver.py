@@ -1,38 +1,30 @@
-"""One frame of the pipeline after ranging: label the balls, form ranges, solve the pose and targets.
+"""Solve one frame of labelled ranges: the robot pose and the targets, the pose solver's work.
 
-These are the functions the ranging and pose-solver nodes call between their message
-conversions, and what an offline (no DDS) run calls directly, so both compute the same thing.
-
-- Ranging node: :func:`label_frame` turns an :class:`~minebl_ros.core.association.Identification`
-  and a :class:`~minebl_ros.core.tracking.TargetTracker` into labelled nodes (anchors and confirmed
-  targets), :func:`node_ranges` into Eq. 7 ranges.
-- Pose-solver node: :func:`solve_pose` (6-DoF robot pose) and :func:`solve_targets`: each target
-  by multilateration of its anchor ranges (the paper's route) and, given the labelled nodes, also
-  through the camera pose, the two fused by their joint covariance (they share measurements).
+:func:`solve_frame` is what the pose-solver node (and the offline pipeline) calls per frame: the
+robot pose (:func:`solve_pose`, 6-DoF) and then each target (:func:`solve_targets`), by
+multilateration of its anchor ranges (the paper's route) and, given the labelled nodes, also
+through the camera pose, the two fused by their joint covariance (they share measurements).
+A frame without a pose (too few anchors identified, labels the map refutes) raises
+:class:`NoPose`, an expected outcome (:class:`~minebl_ros.core.errors.NoResult`), not an error.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.arrays import skew
-from minebl_ros.core.association import Identification, chi2_isf, points_to_map
-from minebl_ros.core.errors import MineblError
+from minebl_ros.core.association import chi2_isf
+from minebl_ros.core.errors import MineblError, NoResult
+from minebl_ros.core.labelling import CAMERA_ID, LabelledNode, RangeRecord
 from minebl_ros.core.pose import PoseError, PoseEstimate, compose_base_pose, estimate_camera_pose
-from minebl_ros.core.ranging import NodeMeasurement, point_range
-from minebl_ros.core.solver import locate, locate_batch, range_sensitivity
+from minebl_ros.core.ranging import NodeMeasurement
+from minebl_ros.core.solver import DEFAULT_METHOD, LocateResult, locate, locate_batch, range_sensitivity
 from minebl_ros.core.transforms import Transform
-
-if TYPE_CHECKING:  # the pose solver does not track, so it does not import the tracker (nor scipy.optimize)
-    from minebl_ros.core.tracking import TargetTracker, TrackState
-
-CAMERA_ID = "camera"
-"""target_id of the ranges from the camera itself to the anchors."""
 
 POSE_METHODS = ("rigid", "multilateration")
 
@@ -40,20 +32,17 @@ CONSISTENCY_P = 1e-4
 """A frame whose anchor residuals are this improbable under their covariances is refused: wrong labels."""
 
 
-class LocalizerError(MineblError, ValueError):
-    """A frame from which no pose can be computed; the message says why."""
+class FrameSolverError(MineblError, ValueError):
+    """A request the frame solver cannot serve (an unknown pose method); the message says why."""
 
 
-class LabelledNode(NamedTuple):
-    id: str
-    measurement: NodeMeasurement
+class NoPose(NoResult):
+    """No pose this frame, for a reason of normal operation: ``reason`` "too_few_anchors" or
+    "inconsistent_labels"; ``anchors_seen`` the map anchors among the frame's labelled nodes."""
 
-
-class RangeRecord(NamedTuple):
-    anchor_id: str
-    target_id: str
-    range: float
-    variance: float
+    def __init__(self, message: str, reason: str, anchors_seen: int) -> None:
+        super().__init__(message, reason)
+        self.anchors_seen = anchors_seen
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,126 +83,6 @@ class TargetSolution:
     """Chi-square (3 dof) of the difference between the two routes, under its covariance."""
 
 
-class FrameLabels(NamedTuple):
-    """What the ranging node publishes for one frame, and the tracks behind it.
-
-    ``nodes``: anchors and *confirmed* targets (empty when the identification failed);
-    ``tracks``: one TrackState per target measurement, confirmed or tentative, with
-    ``target_indices`` the measurement index of each.
-    """
-
-    nodes: list[LabelledNode]
-    identification: Identification
-    tracks: list[TrackState]
-    target_indices: list[int]
-
-
-@dataclass(frozen=True, eq=False)
-class DistractorMap:
-    """Static bright things that are not balls (lamps), where the ranging places them (map frame, (N, 3)).
-
-    A measured ball matches one when their difference is within the chi-square gate (3 dof,
-    ``gate_probability``) of the measurement's covariance plus ``sigma`` squared per axis (how far
-    a distractor's measured centre slides with the viewpoint).
-    """
-
-    positions: np.ndarray
-    sigma: float = 0.05
-    gate_probability: float = 0.9999
-
-    @classmethod
-    def from_flat(cls, flat: Sequence[float], sigma: float = 0.05) -> DistractorMap:
-        v = np.asarray(flat, dtype=float).reshape(-1)
-        if v.size % 3:
-            raise ValueError(f"distractor_positions needs x, y, z per distractor, got {v.size} values")
-        if not np.all(np.isfinite(v)):
-            raise ValueError("distractor_positions contain NaN or inf")
-        if not (np.isfinite(sigma) and sigma > 0):
-            raise ValueError(f"distractor sigma must be finite and positive, got {sigma}")
-        return cls(v.reshape(-1, 3), float(sigma))
-
-    def matches(self, positions: np.ndarray, covariances: np.ndarray) -> np.ndarray:
-        """Which points (M, 3) with covariances (M, 3, 3) lie at a distractor (M,) bool."""
-        p = np.asarray(positions, dtype=float).reshape(-1, 3)
-        if not len(self.positions) or not len(p):
-            return np.zeros(len(p), bool)
-        S = np.asarray(covariances, dtype=float).reshape(-1, 3, 3) + self.sigma**2 * np.eye(3)
-        e = p[:, None, :] - self.positions[None, :, :]
-        d2 = np.einsum("nmi,nij,nmj->nm", e, np.linalg.inv(S), e)
-        return np.any(d2 <= chi2_isf(1.0 - self.gate_probability, 3), axis=1)
-
-
-def target_velocities(
-    labels: FrameLabels, measurements: Sequence[NodeMeasurement]
-) -> list[tuple[NodeMeasurement, np.ndarray]]:
-    """Each tracked target measurement with its track's velocity in the camera frame (m/s), for
-    :meth:`~minebl_ros.core.ranging.NodeRanger.set_velocities`; empty without an identified pose."""
-    cam = labels.identification.camera_in_map
-    if not labels.identification.ok or cam is None:
-        return []
-    Rt = cam.rotation.T
-    pairs = zip(labels.tracks, labels.target_indices, strict=True)
-    return [(measurements[i], Rt @ t.velocity) for t, i in pairs if t.confirmed]
-
-
-def label_frame(
-    measurements: Sequence[NodeMeasurement],
-    identification: Identification,
-    tracker: TargetTracker,
-    stamp: float,
-    distractors: DistractorMap | None = None,
-) -> FrameLabels:
-    """Anchor labels from the identification; balls that are not anchors tracked in the map frame.
-
-    Target positions are mapped through the identification's camera pose, with its uncertainty
-    added to each point's covariance, and tracked with the camera position as their viewpoint (the
-    tracker's evidence of a static ball). A ball at a mapped distractor (``distractors``) is no
-    target: it is neither tracked nor labelled. Only confirmed tracks become labelled nodes. When
-    the identification failed (or was ambiguous) nothing is labelled and the tracker is not updated.
-    """
-    if not identification.ok or not measurements:
-        return FrameLabels([], identification, [], [])
-    nodes = [
-        LabelledNode(lab, m) for lab, m in zip(identification.labels, measurements, strict=True) if lab is not None
-    ]
-    free = identification.target_indices
-    tracks: list[TrackState] = []
-    if free:
-        pts = np.array([measurements[i].position for i in free])
-        covs = np.array([measurements[i].covariance for i in free])
-        pos, cov = points_to_map(pts, covs, identification.camera_in_map, identification.covariance)
-        if distractors is not None and len(distractors.positions):
-            keep = ~distractors.matches(pos, cov)
-            free, pos, cov = [i for i, k in zip(free, keep, strict=True) if k], pos[keep], cov[keep]
-        tracks = tracker.update(pos, stamp, cov, viewpoints=identification.camera_in_map.translation)
-        nodes += [LabelledNode(t.id, measurements[i]) for i, t in zip(free, tracks, strict=True) if t.confirmed]
-    return FrameLabels(nodes, identification, tracks, free)
-
-
-def labelled_anchors(nodes: Sequence[LabelledNode], anchors: AnchorMap) -> tuple[list[NodeMeasurement], np.ndarray]:
-    """The anchors among labelled nodes: their measurements and map positions (N, 3), for self-calibration."""
-    ids = set(anchors.ids)
-    sel = [n for n in nodes if n.id in ids]
-    pos = np.array([anchors.position(n.id) for n in sel], dtype=float).reshape(-1, 3)
-    return [n.measurement for n in sel], pos
-
-
-def node_ranges(nodes: Sequence[LabelledNode], anchor_ids: set[str]) -> list[RangeRecord]:
-    """Eq. 7 ranges from the camera and from each target to each anchor, with variances."""
-    anchors = [n for n in nodes if n.id in anchor_ids]
-    targets = [n for n in nodes if n.id not in anchor_ids]
-    out = []
-    for a in anchors:
-        r = point_range(a.measurement.position, a.measurement.covariance)
-        out.append(RangeRecord(a.id, CAMERA_ID, r.range, r.variance))
-    for t in targets:
-        for a in anchors:
-            m, q = a.measurement, t.measurement
-            r = point_range(m.position, m.covariance, q.position, q.covariance)
-            out.append(RangeRecord(a.id, t.id, r.range, r.variance))
-    return out
-
-
 class _RigidFit(NamedTuple):
     """The rigid alignment of a frame's anchors (ids in node order) and the arrays it was fitted to."""
 
@@ -229,11 +98,11 @@ def solve_pose(
     anchors: AnchorMap,
     camera_in_base: Transform,
     *,
-    method: str = "wls",
+    method: str = DEFAULT_METHOD,
     pose_method: str = "rigid",
     min_anchors: int = 4,
 ) -> PoseSolution:
-    """Robot pose from the anchors seen in this frame; raises LocalizerError saying why not.
+    """Robot pose from the anchors seen in this frame; raises NoPose saying why not.
 
     "rigid": camera pose from a covariance-weighted rigid alignment of the measured anchor centres
     onto the map (uses range and bearing of every anchor). "multilateration": camera position from
@@ -257,20 +126,23 @@ def _solve_pose(
 ) -> tuple[PoseSolution, _RigidFit]:
     """:func:`solve_pose`, and the rigid alignment it made (for :func:`solve_frame` to reuse)."""
     if pose_method not in POSE_METHODS:
-        raise LocalizerError(f"pose_method '{pose_method}' is unknown (known: {', '.join(POSE_METHODS)})")
+        raise FrameSolverError(f"pose_method '{pose_method}' is unknown (known: {', '.join(POSE_METHODS)})")
     cam = {r.anchor_id: r for r in ranges if r.target_id == CAMERA_ID}
+    identified = sum(1 for n in nodes if n.id in anchors.ids)
     seen = [n for n in nodes if n.id in cam and n.id in anchors.ids]
     if len(seen) < min_anchors:
-        raise LocalizerError(f"{len(seen)} anchors identified, {min_anchors} needed")
+        raise NoPose(f"{len(seen)} anchors identified, {min_anchors} needed", "too_few_anchors", identified)
     amap = np.array([anchors.position(n.id) for n in seen])
     points = np.array([n.measurement.position for n in seen])
     covs = np.array([n.measurement.covariance for n in seen])
     rigid = estimate_camera_pose(points, amap, covs)
     chi2, dof = _alignment_chi2(rigid.transform, points, amap, covs)
     if dof > 0 and chi2 > chi2_isf(CONSISTENCY_P, dof):
-        raise LocalizerError(
+        raise NoPose(
             f"anchor labels inconsistent with the map: chi2 {chi2:.1f} over {dof} dof "
-            f"(RMS residual {rigid.rms_residual:.3f} m)"
+            f"(RMS residual {rigid.rms_residual:.3f} m)",
+            "inconsistent_labels",
+            identified,
         )
     if pose_method == "rigid":
         camera_in_map, cov6, residual = rigid.transform, rigid.covariance, rigid.rms_residual
@@ -301,7 +173,7 @@ def solve_targets(
     ranges: Sequence[RangeRecord],
     anchors: AnchorMap,
     *,
-    method: str = "wls",
+    method: str = DEFAULT_METHOD,
     min_anchors: int = 4,
     nodes: Sequence[LabelledNode] | None = None,
     workspace: tuple[np.ndarray, np.ndarray] | None = None,
@@ -388,7 +260,7 @@ class _FrameGeometry:
         self,
         tid: str,
         target: NodeMeasurement,
-        fix,
+        fix: LocateResult | None,
         rs: Sequence[RangeRecord],
         anchors: AnchorMap,
         method: str,
@@ -412,7 +284,7 @@ class _FrameGeometry:
         xB = rq + t
         PB = _sym(JB @ Sz @ JB.T)
         usable = [r for r in rs if r.anchor_id in k_of]
-        if fix is None or getattr(fix, "rank", 3) < 3 or not getattr(fix, "in_workspace", True) or len(usable) < 3:
+        if fix is None or fix.rank < 3 or not fix.in_workspace or len(usable) < 3:
             return TargetSolution(tid, xB, PB, 0.0, K, "pose", None, (xB, PB))
         # Route A: multilateration; its sensitivity to each range by finite differences of the same
         # ``locate`` call, so the linearisation is that of the method actually used.
@@ -449,7 +321,7 @@ FD_STEP = 1e-5
 
 
 def _range_jacobian(
-    fix,
+    fix: LocateResult,
     rs: Sequence[RangeRecord],
     usable: Sequence[RangeRecord],
     anchors: AnchorMap,
@@ -498,7 +370,7 @@ def solve_frame(
     anchors: AnchorMap,
     camera_in_base: Transform,
     *,
-    method: str = "robust",
+    method: str = DEFAULT_METHOD,
     pose_method: str = "rigid",
     min_anchors: int = 4,
     fuse_targets: bool = True,
@@ -510,7 +382,8 @@ def solve_frame(
     The targets' pose route reuses the robot pose's rigid alignment when it is of the same anchors
     (always, for nodes and ranges from :func:`node_ranges`), so the anchors are fitted once.
     ``on_pose`` is called with the pose before the targets are solved (a node publishes it then,
-    so the targets' work does not delay it).
+    so the targets' work does not delay it). Raises :class:`NoPose` when the frame gives no pose;
+    any ValueError (a MineblError) is a real failure of the inputs.
     """
     pose, rigid = _solve_pose(
         nodes, ranges, anchors, camera_in_base, method=method, pose_method=pose_method, min_anchors=min_anchors

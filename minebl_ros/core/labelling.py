@@ -1,0 +1,163 @@
+"""Label one frame's balls and form its ranges: the ranging node's half of the per-frame work.
+
+:func:`label_frame` turns an :class:`~minebl_ros.core.association.Identification` and a
+:class:`~minebl_ros.core.tracking.TargetTracker` into labelled nodes (anchors and confirmed
+targets), :func:`node_ranges` into the paper's Eq. 7 ranges (camera and targets to each anchor);
+:class:`LabelledNode` and :class:`RangeRecord` are what the ranging node publishes and the pose
+solver (:mod:`minebl_ros.core.frame_solver`) consumes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+
+from minebl_ros.core.anchors import AnchorMap
+from minebl_ros.core.association import Identification, chi2_isf, points_to_map
+from minebl_ros.core.errors import MineblError
+from minebl_ros.core.ranging import NodeMeasurement, point_range
+
+if TYPE_CHECKING:  # the pose solver does not track, so it does not import the tracker (nor scipy.optimize)
+    from minebl_ros.core.tracking import TargetTracker, TrackState
+
+CAMERA_ID = "camera"
+"""target_id of the ranges from the camera itself to the anchors."""
+
+
+class LabellingError(MineblError, ValueError):
+    """A labelling input that cannot be used (a malformed distractor map); the message says why."""
+
+
+class LabelledNode(NamedTuple):
+    id: str
+    measurement: NodeMeasurement
+
+
+class RangeRecord(NamedTuple):
+    anchor_id: str
+    target_id: str
+    range: float
+    variance: float
+
+
+class FrameLabels(NamedTuple):
+    """What the ranging node publishes for one frame, and the tracks behind it.
+
+    ``nodes``: anchors and *confirmed* targets (empty when the identification failed);
+    ``tracks``: one TrackState per target measurement, confirmed or tentative, with
+    ``target_indices`` the measurement index of each.
+    """
+
+    nodes: list[LabelledNode]
+    identification: Identification
+    tracks: list[TrackState]
+    target_indices: list[int]
+
+
+@dataclass(frozen=True, eq=False)
+class DistractorMap:
+    """Static bright things that are not balls (lamps), where the ranging places them (map frame, (N, 3)).
+
+    A measured ball matches one when their difference is within the chi-square gate (3 dof,
+    ``gate_probability``) of the measurement's covariance plus ``sigma`` squared per axis (how far
+    a distractor's measured centre slides with the viewpoint).
+    """
+
+    positions: np.ndarray
+    sigma: float = 0.05
+    gate_probability: float = 0.9999
+
+    @classmethod
+    def from_flat(cls, flat: Sequence[float], sigma: float = 0.05) -> DistractorMap:
+        v = np.asarray(flat, dtype=float).reshape(-1)
+        if v.size % 3:
+            raise LabellingError(f"distractor_positions needs x, y, z per distractor, got {v.size} values")
+        if not np.all(np.isfinite(v)):
+            raise LabellingError("distractor_positions contain NaN or inf")
+        if not (np.isfinite(sigma) and sigma > 0):
+            raise LabellingError(f"distractor sigma must be finite and positive, got {sigma}")
+        return cls(v.reshape(-1, 3), float(sigma))
+
+    def matches(self, positions: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+        """Which points (M, 3) with covariances (M, 3, 3) lie at a distractor (M,) bool."""
+        p = np.asarray(positions, dtype=float).reshape(-1, 3)
+        if not len(self.positions) or not len(p):
+            return np.zeros(len(p), bool)
+        S = np.asarray(covariances, dtype=float).reshape(-1, 3, 3) + self.sigma**2 * np.eye(3)
+        e = p[:, None, :] - self.positions[None, :, :]
+        d2 = np.einsum("nmi,nij,nmj->nm", e, np.linalg.inv(S), e)
+        return np.any(d2 <= chi2_isf(1.0 - self.gate_probability, 3), axis=1)
+
+
+def target_velocities(
+    labels: FrameLabels, measurements: Sequence[NodeMeasurement]
+) -> list[tuple[NodeMeasurement, np.ndarray]]:
+    """Each tracked target measurement with its track's velocity in the camera frame (m/s), for
+    :meth:`~minebl_ros.core.ranging.NodeRanger.set_velocities`; empty without an identified pose."""
+    cam = labels.identification.camera_in_map
+    if not labels.identification.ok or cam is None:
+        return []
+    Rt = cam.rotation.T
+    pairs = zip(labels.tracks, labels.target_indices, strict=True)
+    return [(measurements[i], Rt @ t.velocity) for t, i in pairs if t.confirmed]
+
+
+def label_frame(
+    measurements: Sequence[NodeMeasurement],
+    identification: Identification,
+    tracker: TargetTracker,
+    stamp: float,
+    distractors: DistractorMap | None = None,
+) -> FrameLabels:
+    """Anchor labels from the identification; balls that are not anchors tracked in the map frame.
+
+    Target positions are mapped through the identification's camera pose, with its uncertainty
+    added to each point's covariance, and tracked with the camera position as their viewpoint (the
+    tracker's evidence of a static ball). A ball at a mapped distractor (``distractors``) is no
+    target: it is neither tracked nor labelled. Only confirmed tracks become labelled nodes. When
+    the identification failed (or was ambiguous) nothing is labelled and the tracker is not updated.
+    """
+    if not identification.ok or not measurements:
+        return FrameLabels([], identification, [], [])
+    nodes = [
+        LabelledNode(lab, m) for lab, m in zip(identification.labels, measurements, strict=True) if lab is not None
+    ]
+    free = identification.target_indices
+    tracks: list[TrackState] = []
+    if free:
+        pts = np.array([measurements[i].position for i in free])
+        covs = np.array([measurements[i].covariance for i in free])
+        pos, cov = points_to_map(pts, covs, identification.camera_in_map, identification.covariance)
+        if distractors is not None and len(distractors.positions):
+            keep = ~distractors.matches(pos, cov)
+            free, pos, cov = [i for i, k in zip(free, keep, strict=True) if k], pos[keep], cov[keep]
+        tracks = tracker.update(pos, stamp, cov, viewpoints=identification.camera_in_map.translation)
+        nodes += [LabelledNode(t.id, measurements[i]) for i, t in zip(free, tracks, strict=True) if t.confirmed]
+    return FrameLabels(nodes, identification, tracks, free)
+
+
+def labelled_anchors(nodes: Sequence[LabelledNode], anchors: AnchorMap) -> tuple[list[NodeMeasurement], np.ndarray]:
+    """The anchors among labelled nodes: their measurements and map positions (N, 3), for self-calibration."""
+    ids = set(anchors.ids)
+    sel = [n for n in nodes if n.id in ids]
+    pos = np.array([anchors.position(n.id) for n in sel], dtype=float).reshape(-1, 3)
+    return [n.measurement for n in sel], pos
+
+
+def node_ranges(nodes: Sequence[LabelledNode], anchor_ids: set[str]) -> list[RangeRecord]:
+    """Eq. 7 ranges from the camera and from each target to each anchor, with variances."""
+    anchors = [n for n in nodes if n.id in anchor_ids]
+    targets = [n for n in nodes if n.id not in anchor_ids]
+    out = []
+    for a in anchors:
+        r = point_range(a.measurement.position, a.measurement.covariance)
+        out.append(RangeRecord(a.id, CAMERA_ID, r.range, r.variance))
+    for t in targets:
+        for a in anchors:
+            m, q = a.measurement, t.measurement
+            r = point_range(m.position, m.covariance, q.position, q.covariance)
+            out.append(RangeRecord(a.id, t.id, r.range, r.variance))
+    return out
