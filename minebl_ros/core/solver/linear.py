@@ -97,8 +97,7 @@ def _groups(n: int) -> np.ndarray:
     exactly and the weight is infinite; five anchors give one degree of freedom, N - 1 anchors give
     N - 5. Leave-one-out groups have the most degrees of freedom per group, so the weights are
     stable (with 1-dof groups the weight 1 / |A_i x_i - b_i| is as wild as 1 / |N(0, 1)| and the
-    weighted centroid follows one arbitrary group: 2.4 times the Cramer-Rao bound against 1.5 on
-    8 random anchors with 3 cm noise, where the plain centroid of either is 1.5 to 1.7); and a
+    weighted centroid follows one arbitrary group: BENCHMARKS.md, design notes); and a
     single wrong range is missing from exactly one group, whose residual then stands out, so the
     weight acts as a soft outlier rejection. N groups also keep the cost linear in N. With N <= 5
     no proper subset is over-determined: the paper, too, finds the two centroids alike with few

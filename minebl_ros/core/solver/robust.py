@@ -66,8 +66,8 @@ MIRROR_PROBE_ITERATIONS = 3
 MIRROR_COST_GAP = 4.0
 """Two mirror candidates whose chi-square costs differ by less than this (a likelihood ratio below
 e^2, about 7) are told apart by the workspace and the side convention, not by the ranges: near-
-coplanar anchors give such differences from noise alone. (With 9, random thin geometries with
-decimetre noise took the conventional side against 2-sigma evidence: RMS 1.06 times the bound.)"""
+coplanar anchors give such differences from noise alone, while a larger gap makes the convention
+override real evidence (BENCHMARKS.md, design notes)."""
 
 GN_ITERATIONS = 12
 GN_TOLERANCE = 1e-4
@@ -215,8 +215,7 @@ def _refine(
 
 FLOAT_REFINE_MAX_ANCHORS = 12
 """Up to this many ranges the weighted least-squares steps of :func:`_refine` run on Python floats:
-for a handful of anchors numpy's per-call overhead costs more than the arithmetic (measured 40 %
-faster with 6 anchors)."""
+for a handful of anchors numpy's per-call overhead costs more than the arithmetic."""
 
 
 def _refine_floats(
