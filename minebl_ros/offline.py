@@ -50,6 +50,7 @@ from minebl_ros.core.labelling import (
 )
 from minebl_ros.core.pose import compose_base_pose
 from minebl_ros.core.ranging import NodeMeasurement, NodeRanger, RangingParams
+from minebl_ros.core.solver import DEFAULT_METHOD
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
 from minebl_ros.sim.render import SimFrame, TunnelSimulator
@@ -80,7 +81,7 @@ class OfflineConfig:
     detection_probability: float = 0.5
     view: bool = True
     fuse_targets: bool = True
-    method: str = "robust"
+    method: str = DEFAULT_METHOD
     pose_method: str = "rigid"
     min_anchors: int = 4
     estimator: EstimatorConfig | None = None

@@ -32,7 +32,7 @@ from minebl_msgs.msg import AnchorMap, RangeArray, TargetArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.anchors import degeneracy
 from minebl_ros.core.frame_solver import POSE_METHODS, NoPose, PoseSolution, solve_frame
-from minebl_ros.core.solver import METHODS
+from minebl_ros.core.solver import DEFAULT_METHOD, METHODS
 from minebl_ros.core.transforms import Transform
 from minebl_ros.ros import diagnostics as diag
 from minebl_ros.ros import qos
@@ -56,7 +56,11 @@ SPECS = [
     ParamSpec("anchor_positions", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Flat x, y, z per anchor, map frame (m)."),
     ParamSpec("anchor_radius", 0.035, "Radius of the anchor balls (m).", (0.005, 0.2)),
     CAMERA_IN_BASE_SPEC,
-    ParamSpec("solver_method", "robust", "Multilateration method of minebl_ros.core.solver.locate."),
+    ParamSpec(
+        "solver_method",
+        DEFAULT_METHOD,
+        f"Multilateration method of minebl_ros.core.solver.locate: one of {', '.join(METHODS)}.",
+    ),
     ParamSpec("pose_method", "rigid", "Camera pose: 'rigid' (point alignment) or 'multilateration' (ranges)."),
     ParamSpec("workspace_min", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Working volume low corner x y z (m)."),
     ParamSpec("workspace_max", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Working volume high corner x y z (m)."),
