@@ -32,11 +32,15 @@ class LabellingError(MineblError, ValueError):
 
 
 class LabelledNode(NamedTuple):
+    """A ball's measurement in the camera frame under its label (an anchor id or a target track id)."""
+
     id: str
     measurement: NodeMeasurement
 
 
 class RangeRecord(NamedTuple):
+    """An Eq. 7 range (m) and its variance (m^2) from a target (or CAMERA_ID) to an anchor."""
+
     anchor_id: str
     target_id: str
     range: float
