@@ -31,8 +31,8 @@ from visualization_msgs.msg import MarkerArray
 from minebl_msgs.msg import AnchorMap, RangeArray, TargetArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.anchors import degeneracy
-from minebl_ros.core.localizer import POSE_METHODS, LocalizerError, PoseSolution, solve_frame
-from minebl_ros.core.solver import METHODS
+from minebl_ros.core.frame_solver import POSE_METHODS, NoPose, PoseSolution, solve_frame
+from minebl_ros.core.solver import DEFAULT_METHOD, METHODS
 from minebl_ros.core.transforms import Transform
 from minebl_ros.ros import diagnostics as diag
 from minebl_ros.ros import qos
@@ -56,7 +56,11 @@ SPECS = [
     ParamSpec("anchor_positions", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Flat x, y, z per anchor, map frame (m)."),
     ParamSpec("anchor_radius", 0.035, "Radius of the anchor balls (m).", (0.005, 0.2)),
     CAMERA_IN_BASE_SPEC,
-    ParamSpec("solver_method", "robust", "Multilateration method of minebl_ros.core.solver.locate."),
+    ParamSpec(
+        "solver_method",
+        DEFAULT_METHOD,
+        f"Multilateration method of minebl_ros.core.solver.locate: one of {', '.join(METHODS)}.",
+    ),
     ParamSpec("pose_method", "rigid", "Camera pose: 'rigid' (point alignment) or 'multilateration' (ranges)."),
     ParamSpec("workspace_min", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Working volume low corner x y z (m)."),
     ParamSpec("workspace_max", TypedEmpty(Parameter.Type.DOUBLE_ARRAY), "Working volume high corner x y z (m)."),
@@ -106,11 +110,23 @@ class SolverConfig:
 
 
 MARKER_PERIOD_S = 0.1
-"""/minebl/markers shows the latest pose and targets at this period, not per frame (0.6 of a frame's
-2.7 ms here went to building them, after the pose but before the next frame)."""
+"""/minebl/markers shows the latest pose and targets at this period, not per frame: building them
+is a sizeable share of a frame's work, and RViz needs no more than 10 Hz."""
 
 
 class PoseSolverNode(LifecycleNode):
+    """Labelled ranges in, robot pose and targets out; the per-frame decisions are core's.
+
+    Consumes /minebl/ranges (RangeArray: labelled nodes and their Eq. 7 ranges, from the ranging
+    node) and, through :class:`~minebl_ros.ros.localization.Localization`, wheel odometry, the
+    camera IMU, /initialpose and the camera mount from /tf_static. Publishes /minebl/pose and its
+    latched copy (PoseWithCovarianceStamped, base_link in map, from the estimator started and
+    corrected by :func:`~minebl_ros.core.frame_solver.solve_frame`'s fixes), /minebl/targets
+    (TargetArray), /minebl/anchors and /minebl/markers/anchors (latched), /minebl/markers (at
+    MARKER_PERIOD_S), minebl/odometry and map->odom on /tf (Localization), and /diagnostics in
+    every state.
+    """
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("pose_solver_node", **kwargs)
         self._anchor_pub = self._pose_pub = self._target_pub = self._marker_pub = self._anchor_marker_pub = None
@@ -284,13 +300,12 @@ class PoseSolverNode(LifecycleNode):
                 workspace=cfg.workspace,
                 on_pose=publish_pose,
             )
-        except LocalizerError as exc:
+        except NoPose as exc:
             # An expected outcome (too few anchors in view, labels refused): a reason, not a fault.
             # The estimator still carries the pose and takes in the anchors there are.
-            if not published and publish_estimate(None):
+            if publish_estimate(None):
                 return
-            anchors = sum(1 for n in nodes if n.id in cfg.anchors.ids)
-            self.health.values["anchors visible"] = anchors
+            self.health.values["anchors visible"] = exc.anchors_seen
             deg = "" if self._map_state.endswith(", ok") else f" (anchor map: {self._map_state})"
             self.health.no_output(f"no pose: {exc}{deg}")
             return
