@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.localizer import LabelledNode
+from minebl_ros.core.labelling import LabelledNode
 from minebl_ros.core.pose import rotvec_to_matrix
 from minebl_ros.core.transforms import Transform
 from minebl_ros.offline import run_offline
