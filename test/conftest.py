@@ -12,6 +12,7 @@ jobs and developers share shells' defaults; a lease cannot collide).
 
 from __future__ import annotations
 
+import gc
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -100,6 +101,12 @@ def ros() -> Iterator[RosHarness]:
             n.destroy_node()
         harness.executor.shutdown()
         rclpy.try_shutdown(context=ctx)
+        # rclpy defers destroying a node's handle while anything still refers to it, and until then the
+        # node stays in the ROS graph (a later test then sees several nodes of one name): drop the
+        # harness's references and collect the cycles now, so each test starts from an empty graph.
+        harness.nodes.clear()
+        del harness
+        gc.collect()
 
 
 class RosHarness:
