@@ -1,10 +1,9 @@
 """The whole pipeline in one process, without DDS: simulator frame -> detection -> ranging -> pose.
 
-Runs the same core calls the nodes make, in the same order: the ranging node's
-:class:`~minebl_ros.core.association.AnchorIdentifier` (tracked identification from its own
-poses, global identification at start-up and after loss), target tracking and
-:func:`~minebl_ros.core.localizer.label_frame`, then the pose solver's :func:`solve_pose` and
-:func:`solve_targets`, whose pose is fed back as /minebl/pose feeds the ranging node.
+Runs what the nodes run: the ranging node's :class:`~minebl_ros.core.frame.RangingStep`
+(measurement, identification, labelling and tracking, ranges, self-calibration), then the pose
+solver's :func:`~minebl_ros.core.localizer.solve_frame`, whose pose is fed back as /minebl/pose
+feeds the ranging node.
 Deterministic; used by the benchmarks and for checking the live pipeline against.
 :class:`OfflinePipeline` is the part after ranging, for feeding measurements from elsewhere.
 """
@@ -20,13 +19,6 @@ import cv2
 import numpy as np
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.association import (
-    AnchorIdentifier,
-    Identification,
-    IdentifierConfig,
-    ViewModel,
-    camera_motion,
-)
 from minebl_ros.core.camera_model import CameraIntrinsics
 from minebl_ros.core.detection.classical import ClassicalParams, detect_nodes
 from minebl_ros.core.estimator import (
@@ -39,22 +31,22 @@ from minebl_ros.core.estimator import (
     label_by_prediction,
     step_frame,
 )
+from minebl_ros.core.frame import RangingResult, RangingStep
+from minebl_ros.core.identification import Identification, IdentifierConfig, ViewModel
 from minebl_ros.core.localizer import (
     DistractorMap,
     FrameLabels,
     LocalizerError,
     PoseSolution,
+    RangeRecord,
     TargetSolution,
-    label_frame,
-    labelled_anchors,
-    node_ranges,
     solve_frame,
-    target_velocities,
 )
 from minebl_ros.core.pose import compose_base_pose
-from minebl_ros.core.ranging import NodeMeasurement, NodeRanger, RangingParams
-from minebl_ros.core.tracking import TargetTracker, TrackerConfig
+from minebl_ros.core.ranging import RangingParams
+from minebl_ros.core.tracking import TrackerConfig
 from minebl_ros.core.transforms import Transform
+from minebl_ros.core.types import NodeMeasurement
 from minebl_ros.sim.render import SimFrame, TunnelSimulator
 
 if TYPE_CHECKING:
@@ -131,10 +123,10 @@ def depth_mm_to_m(depth_mm: np.ndarray) -> np.ndarray:
 
 
 class OfflinePipeline:
-    """The ranging node's ranging (:attr:`ranger`), identification and tracking, and the pose solver.
+    """The ranging node's step (:attr:`ranging`, with its ranger, identifier and tracker) and the pose solver.
 
-    :meth:`measure` ranges a frame's detections as the ranging node does (denoising state and the
-    disparity offset estimate are kept here); :meth:`process` takes measured balls from anywhere.
+    :meth:`step` runs a frame's detections through both; :meth:`measure` and :meth:`process` are
+    its two halves, :meth:`process` for measured balls from anywhere.
     """
 
     def __init__(
@@ -157,10 +149,20 @@ class OfflinePipeline:
             idc = replace(idc, min_anchors=config.min_anchors)
         self.estimator = None if config.estimator is None else Estimator(camera_in_base, config.estimator)
         predictor = None if self.estimator is None else EstimatorPrediction(self.estimator)
-        self.identifier = AnchorIdentifier(anchors, camera_in_base, idc, initial_pose, predictor)
-        self.tracker = TargetTracker(config.tracker)
-        self.ranger = NodeRanger(config.ranging)
-        self._last_stamp: float | None = None
+        self.ranging = RangingStep(
+            anchors,
+            camera_in_base,
+            config.ranging,
+            idc,
+            config.tracker,
+            initial_pose,
+            predictor=predictor,
+            distractors=distractors,
+            fallback=None if self.estimator is None else self._predicted_labels,
+        )
+        self.identifier = self.ranging.identifier
+        self.tracker = self.ranging.tracker
+        self.ranger = self.ranging.ranger
         self._fed = -float("inf")
         self._clouds: list[FrameCloud] = []
         self.view = None
@@ -176,22 +178,34 @@ class OfflinePipeline:
         stamp: float,
     ) -> list[NodeMeasurement]:
         """Ball centres of a frame's (u, v, radius_px) detections (those with enough depth)."""
-        motion = camera_motion(self.identifier, self._last_stamp, stamp)
-        self._last_stamp = stamp
-        return [m for m in self.ranger.measure(detections, depth_m, intr, stamp, motion) if m is not None]
+        return self.ranging.measure(detections, depth_m, intr, stamp)
+
+    def step(
+        self,
+        detections: Sequence[tuple[float, float, float]],
+        depth_m: np.ndarray,
+        intr: CameraIntrinsics,
+        stamp: float,
+    ) -> tuple[RangingResult, StepResult]:
+        """One frame as the two nodes process it: the ranging node's step, then the pose solver."""
+        ranged = self.ranging.step(detections, depth_m, intr, stamp, self.view)
+        return ranged, self._solve(stamp, ranged.measurements, ranged.labels, ranged.ranges, ranged.timings)
 
     def process(self, stamp: float, measurements: Sequence[NodeMeasurement]) -> StepResult:
+        """The frame's measured balls (from anywhere) labelled as the ranging node does, then solved."""
+        labels, ranges, timings = self.ranging.label(measurements, stamp, self.view)
+        return self._solve(stamp, measurements, labels, ranges, timings)
+
+    def _solve(
+        self,
+        stamp: float,
+        measurements: Sequence[NodeMeasurement],
+        labels: FrameLabels,
+        ranges: list[RangeRecord],
+        timings: dict[str, float],
+    ) -> StepResult:
         cfg = self.config
-        t0 = time.perf_counter()
-        ident = self.identifier.identify(measurements, stamp, view=self.view)
-        if not ident.ok and self.estimator is not None and self.estimator.initialized and measurements:
-            ident = self._predicted_labels(measurements, stamp, ident)
-        t1 = time.perf_counter()
-        labels = label_frame(measurements, ident, self.tracker, stamp, self.distractors)
-        self.ranger.set_velocities(target_velocities(labels, measurements))
-        ranges = node_ranges(labels.nodes, set(self.anchors.ids))
-        if labels.nodes:
-            self.ranger.update_offset(*labelled_anchors(labels.nodes, self.anchors), stamp)
+        ident = labels.identification
         t2 = time.perf_counter()
         pose, reason, targets = None, ident.reason, []
         if ident.ok and ident.method != PREDICTED:
@@ -214,8 +228,7 @@ class OfflinePipeline:
             if pose is None and not self.estimator.initialized:
                 reason = self._multi_frame_fix(stamp, measurements) or reason
             pose, reason = self._estimate(stamp, labels, pose, reason)
-        t3 = time.perf_counter()
-        timings = {"identify": t1 - t0, "label": t2 - t1, "solve": t3 - t2}
+        timings = {**timings, "solve": time.perf_counter() - t2}
         return StepResult(labels, pose, reason, targets, timings)
 
     def _multi_frame_fix(self, stamp: float, measurements: Sequence[NodeMeasurement]) -> str:
@@ -246,7 +259,9 @@ class OfflinePipeline:
         self, measurements: Sequence[NodeMeasurement], stamp: float, failed: Identification
     ) -> Identification:
         """Labels from the estimator's prediction for a frame identification could not label (too few
-        anchors): each ball whose gate holds one anchor only and no other ball."""
+        anchors): each ball whose gate holds one anchor only and no other ball (none before the estimator started)."""
+        if not self.estimator.initialized:
+            return failed
         prior = self.estimator.camera_prior(stamp)
         p = np.array([m.position for m in measurements])
         C = np.array([m.covariance for m in measurements])
@@ -321,19 +336,18 @@ def run_offline(
         t1 = time.perf_counter()
         dets = detect_nodes(f.color, config.detector)
         t2 = time.perf_counter()
-        measured = pipe.measure([(d.u, d.v, d.radius) for d in dets], depth_mm_to_m(f.depth_mm), intr, f.stamp)
-        t3 = time.perf_counter()
-        step = pipe.process(f.stamp, measured)
+        ranged, step = pipe.step([(d.u, d.v, d.radius) for d in dets], depth_mm_to_m(f.depth_mm), intr, f.stamp)
         tm = step.timings
         # "range" is the ranging node's share (measure, identify, label); "solve" the pose solver's.
         timings = {
             "render": t1 - t0,
             "detect": t2 - t1,
-            "range": t3 - t2 + tm["identify"] + tm["label"],
+            "range": tm["measure"] + tm["identify"] + tm["label"],
             "identify": tm["identify"],
             "solve": tm["solve"],
         }
-        out.append(FrameResult(f, step.pose, step.reason, step.targets, timings, step.labels, tuple(measured)))
+        measured = tuple(ranged.measurements)
+        out.append(FrameResult(f, step.pose, step.reason, step.targets, timings, step.labels, measured))
     return out
 
 

@@ -16,19 +16,13 @@ import numpy as np
 import pytest
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.association import (
-    AnchorIdentifier,
-    IdentifierConfig,
-    MapIndex,
-    MotionPredictor,
-    PosePrior,
-    ViewModel,
-    identify_global,
-    identify_tracked,
-)
+from minebl_ros.core.association import AnchorIdentifier, identify_tracked
 from minebl_ros.core.camera_model import CameraIntrinsics, project
-from minebl_ros.core.ranging import NodeMeasurement
+from minebl_ros.core.global_search import MapIndex, identify_global
+from minebl_ros.core.identification import IdentifierConfig, ViewModel
+from minebl_ros.core.motion import MotionPredictor
 from minebl_ros.core.transforms import OPTICAL_IN_BODY, Transform, yaw_to_rotation
+from minebl_ros.core.types import NodeMeasurement, PosePrior
 
 ANCHORS = AnchorMap.from_flat(
     ["A1", "A2", "A3", "A4", "A5"],

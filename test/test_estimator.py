@@ -11,7 +11,6 @@ import math
 import numpy as np
 import pytest
 
-from minebl_ros.core.association import PosePrior
 from minebl_ros.core.estimator import (
     AnchorObservation,
     Estimator,
@@ -20,6 +19,7 @@ from minebl_ros.core.estimator import (
     label_by_prediction,
 )
 from minebl_ros.core.transforms import Transform, yaw_to_rotation
+from minebl_ros.core.types import PosePrior
 from minebl_ros.sim.estimator_harness import CAMERA_IN_BASE, SyntheticConfig, run, summarize, truth_pose, variant
 
 HELD_OUT = (10, 11, 12)

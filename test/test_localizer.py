@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from test_association import ANCHORS, camera, default_run, point_cov
 
-from minebl_ros.core.association import Identification
+from minebl_ros.core.identification import Identification
 from minebl_ros.core.localizer import (
     CAMERA_ID,
     DistractorMap,
@@ -17,10 +17,10 @@ from minebl_ros.core.localizer import (
     solve_pose,
     solve_targets,
 )
-from minebl_ros.core.ranging import NodeMeasurement
 from minebl_ros.core.solver import locate
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
+from minebl_ros.core.types import NodeMeasurement
 from minebl_ros.offline import OfflineConfig, OfflinePipeline
 
 CAM = camera(-1.0, 0.0, 1.0, 0.0)

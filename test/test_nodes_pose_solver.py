@@ -10,8 +10,9 @@ from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from minebl_msgs.msg import AnchorMap, RangeArray, TargetArray
-from minebl_ros.core.ranging import NodeMeasurement, point_range
+from minebl_ros.core.ranging import point_range
 from minebl_ros.core.transforms import Transform, yaw_to_rotation
+from minebl_ros.core.types import NodeMeasurement
 from minebl_ros.nodes.pose_solver_node import PoseSolverNode
 from minebl_ros.ros import qos
 from minebl_ros.ros.convert import (

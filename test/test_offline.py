@@ -86,7 +86,8 @@ def test_global_identification_without_a_prior_never_mislabels_clutter() -> None
     """Clutter, 1.0-1.3 s: three anchors measured plus lamps every 4 m, which with four-point
     hypotheses matched anchors 11 and 28 m away. Without a prior the global search needs five
     anchors (global_min_anchors) and gives no ball an id it is not."""
-    from minebl_ros.core.association import ViewModel, identify_global
+    from minebl_ros.core.global_search import identify_global
+    from minebl_ros.core.identification import ViewModel
 
     sim, amap = scenario_simulator("clutter")
     results = run_offline(sim, amap, offset_prior(sim.base_pose(0.0)), frames=range(0, 40))

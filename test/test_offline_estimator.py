@@ -9,10 +9,11 @@ from __future__ import annotations
 import numpy as np
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.association import AnchorIdentifier, MotionPredictor
+from minebl_ros.core.association import AnchorIdentifier
 from minebl_ros.core.estimator import Estimator, EstimatorConfig, EstimatorPrediction
-from minebl_ros.core.ranging import NodeMeasurement
+from minebl_ros.core.motion import MotionPredictor
 from minebl_ros.core.transforms import Transform, yaw_to_rotation
+from minebl_ros.core.types import NodeMeasurement
 from minebl_ros.offline import PREDICTED, OfflineConfig, OfflinePipeline
 from minebl_ros.sim.estimator_harness import CAMERA_IN_BASE
 

@@ -113,7 +113,7 @@ def test_centre_correction_removes_the_surface_bias() -> None:
 
 
 def test_offset_estimator_recovers_a_disparity_offset() -> None:
-    from minebl_ros.core.ranging import DisparityOffsetEstimator
+    from minebl_ros.core.offset import DisparityOffsetEstimator
     from minebl_ros.core.transforms import Transform, yaw_to_rotation
 
     rng = np.random.default_rng(4)

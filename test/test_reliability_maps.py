@@ -13,13 +13,10 @@ import pytest
 from test_association import camera, synth
 
 from minebl_ros.core.anchors import AnchorMap, AnchorMapError, degeneracy
-from minebl_ros.core.association import (
-    AnchorIdentifier,
-    IdentifierConfig,
-    MapIndex,
-    PosePrior,
-    identify_tracked,
-)
+from minebl_ros.core.association import AnchorIdentifier, identify_tracked
+from minebl_ros.core.global_search import MapIndex
+from minebl_ros.core.identification import IdentifierConfig
+from minebl_ros.core.types import PosePrior
 from minebl_ros.sim.layouts import N, long_mine  # the 5 km drift the large-map benchmark uses
 
 MB = 1e6

@@ -18,8 +18,9 @@ from test_nodes_pose_solver import CAMERA_IN_BASE, IDS, POS  # the same six anch
 from tf2_msgs.msg import TFMessage
 
 from minebl_msgs.msg import RangeArray
-from minebl_ros.core.ranging import NodeMeasurement, point_range
+from minebl_ros.core.ranging import point_range
 from minebl_ros.core.transforms import Transform, yaw_to_rotation
+from minebl_ros.core.types import NodeMeasurement
 from minebl_ros.nodes.pose_solver_node import PoseSolverNode
 from minebl_ros.ros import qos
 from minebl_ros.ros.convert import (

@@ -36,10 +36,12 @@ from typing import NamedTuple
 import numpy as np
 
 from minebl_ros.core.arrays import skew
-from minebl_ros.core.association import PosePrior, camera_prior_from_base, chi2_ppf
 from minebl_ros.core.errors import MineblError
+from minebl_ros.core.motion import camera_prior_from_base
 from minebl_ros.core.pose import matrix_to_rotvec, rotvec_to_matrix
+from minebl_ros.core.stats import chi2_ppf
 from minebl_ros.core.transforms import Transform
+from minebl_ros.core.types import PosePrior
 
 N = 17
 P_, TH, V_, W_, BG, S_, C_ = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15), 15, 16
@@ -759,7 +761,7 @@ def label_by_prediction(
     when exactly one anchor lies within its chi-square gate (point covariance plus the prediction's)
     and no other point claims that anchor, so an ambiguous gate labels nothing.
     """
-    from minebl_ros.core.association import points_to_map
+    from minebl_ros.core.identification import points_to_map
 
     p = np.asarray(points, dtype=float).reshape(-1, 3)
     if len(p) == 0 or len(anchors_in_map) == 0:
@@ -864,14 +866,14 @@ def identify_over_frames(
     Every earlier ball is moved into the newest camera frame through odom->base_link and the mount,
     its covariance rotated and widened by ``odom_sigma`` (m) per metre driven; balls of different
     frames within each other's 3-dof gate are the same ball and are merged (information-weighted).
-    The merged cloud goes to :func:`~minebl_ros.core.association.identify_global` with
+    The merged cloud goes to :func:`~minebl_ros.core.global_search.identify_global` with
     ``min_anchors`` (and no prior), whose chi-square verification and ambiguity test decide.
     Returns (identification of the merged cloud, number of merged points).
     """
     from dataclasses import replace as _replace
 
-    from minebl_ros.core.association import identify_global
-    from minebl_ros.core.ranging import NodeMeasurement
+    from minebl_ros.core.global_search import identify_global
+    from minebl_ros.core.types import NodeMeasurement
 
     if not frames:
         raise EstimatorError("no frames to identify")

@@ -21,12 +21,14 @@ import numpy as np
 
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.arrays import skew
-from minebl_ros.core.association import Identification, chi2_isf, points_to_map
 from minebl_ros.core.errors import MineblError
+from minebl_ros.core.identification import Identification, points_to_map
 from minebl_ros.core.pose import PoseError, PoseEstimate, compose_base_pose, estimate_camera_pose
-from minebl_ros.core.ranging import NodeMeasurement, point_range
+from minebl_ros.core.ranging import point_range
 from minebl_ros.core.solver import locate, locate_batch, range_sensitivity
+from minebl_ros.core.stats import chi2_isf
 from minebl_ros.core.transforms import Transform
+from minebl_ros.core.types import NodeMeasurement
 
 if TYPE_CHECKING:  # the pose solver does not track, so it does not import the tracker (nor scipy.optimize)
     from minebl_ros.core.tracking import TargetTracker, TrackState

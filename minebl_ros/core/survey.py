@@ -36,9 +36,10 @@ import scipy.sparse as sp
 from scipy.optimize import least_squares
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.association import chi2_isf, points_to_map
 from minebl_ros.core.errors import MineblError
+from minebl_ros.core.identification import points_to_map
 from minebl_ros.core.pose import rotvec_to_matrix
+from minebl_ros.core.stats import chi2_isf
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.transforms import Transform
 

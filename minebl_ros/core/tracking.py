@@ -12,7 +12,6 @@ when not seen for ``timeout_s`` (a tentative track also when it can no longer re
 
 from __future__ import annotations
 
-import functools
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -21,9 +20,9 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.special import gammaincinv
 
 from minebl_ros.core.errors import MineblError
+from minebl_ros.core.stats import chi2_isf, chi2_ppf, f_isf
 
 EVIDENCE_MIN_HITS = 5
 """Hits before a track's evidence is weighed: a constant-velocity fit (6 unknowns) needs 9 more values to be tested."""
@@ -93,28 +92,7 @@ class TrackerConfig:
     @property
     def gate(self) -> float:
         """Chi-square gate (3 dof) on the innovation's squared Mahalanobis distance."""
-        return _chi2_ppf3(self.gate_probability)
-
-
-@functools.lru_cache(maxsize=256)
-def _chi2_isf(p: float, dof: int) -> float:
-    from scipy.special import chdtri
-
-    return float(chdtri(dof, p))
-
-
-@functools.lru_cache(maxsize=256)
-def _f_isf(p: float, dof: int) -> float:
-    """x with P(F(3, dof) > x) = p."""
-    from scipy.special import fdtri
-
-    return float(fdtri(3, dof, 1.0 - p))
-
-
-@functools.lru_cache(maxsize=64)
-def _chi2_ppf3(q: float) -> float:
-    # scipy.stats.chi2.ppf(q, 3), the same special function without scipy.stats' per-call overhead.
-    return float(2.0 * gammaincinv(1.5, q))
+        return chi2_ppf(self.gate_probability, 3)
 
 
 class TrackState(NamedTuple):
@@ -186,13 +164,13 @@ class _Track:
         # scattering lamp makes larger than the covariances say (never taken below them).
         dof = 3 * (self.hits - 2)
         scale = max(chi_moving / dof, 1.0)
-        if (chi_static - chi_moving) / (3.0 * scale) > _f_isf(cfg.evidence_p, dof) and math.sqrt(
+        if (chi_static - chi_moving) / (3.0 * scale) > f_isf(cfg.evidence_p, dof) and math.sqrt(
             float(v @ v)
         ) > cfg.static_speed:
             return True
         if self.view_cos > math.cos(math.radians(cfg.evidence_view_deg)):
             return False
-        return chi_static <= _chi2_isf(cfg.evidence_p, 3 * (self.hits - 1))
+        return chi_static <= chi2_isf(cfg.evidence_p, 3 * (self.hits - 1))
 
     def state(self) -> TrackState:
         return TrackState(

@@ -24,18 +24,19 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from minebl_msgs.msg import AnchorMap, NodeDetectionArray, RangeArray
 from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
-from minebl_ros.core.association import AnchorIdentifier, IdentifierConfig, ViewModel, camera_motion
-from minebl_ros.core.camera_model import CameraIntrinsics
-from minebl_ros.core.denoise import DenoiseChain, DenoiseParams
+from minebl_ros.core.denoise import DenoiseParams
 from minebl_ros.core.detection import CENTRE_ERROR_MODELS
-from minebl_ros.core.localizer import DistractorMap, label_frame, labelled_anchors, node_ranges, target_velocities
-from minebl_ros.core.ranging import DENOISE_MODES, NodeRanger, RangingParams
-from minebl_ros.core.tracking import TargetTracker, TrackerConfig
+from minebl_ros.core.frame import RangingStep
+from minebl_ros.core.identification import IdentifierConfig
+from minebl_ros.core.localizer import DistractorMap
+from minebl_ros.core.ranging import DENOISE_MODES, RangingParams
+from minebl_ros.core.tracking import TrackerConfig
 from minebl_ros.core.transforms import Transform
 from minebl_ros.ros import diagnostics as diag
 from minebl_ros.ros import inputs, qos
 from minebl_ros.ros.convert import (
     ConversionError,
+    DuplicateError,
     RawImage,
     anchor_map_from_msg,
     detections_to_numpy,
@@ -210,13 +211,21 @@ class _Depth(NamedTuple):
 
 
 class RangingNode(Node):
+    """Identified ball centres and ranges from detections and aligned depth.
+
+    Consumes /minebl/detections, the aligned depth image and its camera_info (paired by stamp), the
+    colour camera_info (size check), /minebl/pose and the latched last pose (the pose track
+    identification predicts from) and /minebl/anchors (latched map). Publishes /minebl/ranges
+    (RangeArray), /minebl/depth/denoised (16UC1 mm, with ``publish_denoised``) and /diagnostics.
+    The per-frame work is :class:`~minebl_ros.core.frame.RangingStep`'s; this node converts and publishes.
+    """
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("ranging_node", **kwargs)
         self._anchors: CoreAnchorMap | None = None
         self._map_source = AnchorMapSource(self, self._use_anchors)
         self._pending_pose: PoseWithCovarianceStamped | None = None
-        self._identifier: AnchorIdentifier | None = None
-        self._view: tuple[CameraIntrinsics, ViewModel] | None = None
+        self._step: RangingStep | None = None
         self.health = diag.NodeHealth(f"{self.get_name()}: ranging", self.get_logger(), ("det", "depth", "info"))
         self._color_size: tuple[int, int] | None = None
         self._params = ParamBinding(self, SPECS, RangingConfig.build, self._on_config)
@@ -240,21 +249,27 @@ class RangingNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.RELIABLE)
         self.create_timer(0.5, self._publish_diagnostics)
 
+    def _new_step(self, anchors: CoreAnchorMap, cfg: RangingConfig) -> RangingStep:
+        return RangingStep(
+            anchors,
+            cfg.camera_in_base,
+            cfg.ranging,
+            cfg.identifier,
+            cfg.tracker,
+            cfg.initial_pose,
+            distractors=cfg.distractors,
+            centre_model=CENTRE_ERROR_MODELS.get(cfg.centre_error_model),
+        )
+
     def _on_config(self, cfg: RangingConfig) -> None:
-        old = getattr(self, "_ranger", None)
-        self._ranger = NodeRanger(cfg.ranging)
-        if old is not None and old.params.baseline == cfg.ranging.baseline:
-            self._ranger.offset = old.offset  # same camera: keep its calibration
-        self._chain: DenoiseChain | None = None
-        self._last_stamp: float | None = None
-        self._tracker = TargetTracker(cfg.tracker)
+        old = self._step
+        self._step = None if self._anchors is None else self._new_step(self._anchors, cfg)
+        if old is not None and self._step is not None and old.ranger.params.baseline == cfg.ranging.baseline:
+            self._step.ranger.offset = old.ranger.offset  # same camera: keep its calibration
         self._sync = StampSynchronizer(
             ["det", "depth", "info"], self._on_frame, slop_ns=cfg.sync_slop_ns, on_event=self._on_sync_event
         )
-        self._view = None
         self._lag = inputs.LagGate(cfg.max_input_age)
-        if self._anchors is not None:
-            self._identifier = AnchorIdentifier(self._anchors, cfg.camera_in_base, cfg.identifier, cfg.initial_pose)
 
     def _on_det(self, msg: NodeDetectionArray) -> None:
         self.health.input("det")
@@ -292,11 +307,8 @@ class RangingNode(Node):
     def _on_sync_event(self, kind: str, message: str) -> None:
         """Time faults of the synchroniser; a bag loop or a jump drops every state predicted over time."""
         self.health.fault(kind, message)
-        if kind in ("time_backwards", "time_jump"):
-            self._tracker.reset()
-            self._ranger.reset()
-            if self._identifier is not None:
-                self._identifier.reset()
+        if kind in ("time_backwards", "time_jump") and self._step is not None:
+            self._step.reset()
 
     def _publish_diagnostics(self) -> None:
         conflict = self._map_source.check()
@@ -307,14 +319,13 @@ class RangingNode(Node):
         self._diag_pub.publish(diag.array(self.get_clock().now().to_msg(), self.health.status()))
 
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
-        if self._identifier is None:
+        if self._step is None:
             return
         stamp = stamp_to_ns(msg.header.stamp) * 1e-9
-        if self._last_stamp is not None and stamp > self._last_stamp + 1.0:
+        last = self._step.last_stamp
+        if last is not None and stamp > last + 1.0:
             # No pose can be newer than the frames it was computed from: one stamped ahead would stop prediction.
-            self.health.fault(
-                "future_pose", f"/minebl/pose stamped {stamp - self._last_stamp:.3f} s after the last frame: ignored"
-            )
+            self.health.fault("future_pose", f"/minebl/pose stamped {stamp - last:.3f} s after the last frame: ignored")
             return
         try:
             base = pose_to_transform(msg.pose.pose)
@@ -322,12 +333,12 @@ class RangingNode(Node):
         except ValueError as exc:
             self.get_logger().warning(f"/minebl/pose ignored: {exc}", throttle_duration_sec=5.0)
             return
-        self._identifier.update_pose(base, cov, stamp)
+        self._step.identifier.update_pose(base, cov, stamp)
 
     def _on_last_pose(self, msg: PoseWithCovarianceStamped) -> None:
-        if self._identifier is None:
+        if self._step is None:
             self._pending_pose = msg  # taken in once the anchor map (and with it the identifier) is there
-        elif self._identifier.predictor.stamp is None:
+        elif self._step.identifier.predictor.stamp is None:
             self._on_pose(msg)
 
     def _on_anchors(self, msg: AnchorMap) -> None:
@@ -342,25 +353,18 @@ class RangingNode(Node):
         """The map in force from now on (AnchorMapSource decides: the pose solver's one)."""
         self.get_logger().info(f"anchor map in force: {len(anchors)} anchors, id {anchors.map_id}")
         self._anchors = anchors
-        if self._identifier is None:
-            cfg = self._params.snapshot
-            self._identifier = AnchorIdentifier(anchors, cfg.camera_in_base, cfg.identifier, cfg.initial_pose)
+        if self._step is None:
+            self._step = self._new_step(anchors, self._params.snapshot)
             if self._pending_pose is not None:
                 self._on_pose(self._pending_pose)
                 self._pending_pose = None
         else:
-            self._identifier.set_anchors(anchors)
-
-    def _view_model(self, intr: CameraIntrinsics, cfg: RangingConfig) -> ViewModel:
-        if self._view is None or self._view[0] != intr:
-            r = cfg.ranging
-            self._view = (intr, ViewModel(intr, r.min_depth, r.max_depth, 0.5, self._anchors.radius))
-        return self._view[1]
+            self._step.set_anchors(anchors)
 
     def _on_frame(self, det: NodeDetectionArray, depth: _Depth, info: CameraInfo) -> None:
         t0 = time.perf_counter()
-        cfg = self._params.snapshot
-        if self._identifier is None:
+        cfg, step = self._params.snapshot, self._step
+        if step is None:
             self.health.fault("no_anchor_map", "no anchor map received on /minebl/anchors yet", diag.ERROR)
             return
         try:
@@ -371,52 +375,30 @@ class RangingNode(Node):
             if kept.dropped:
                 self.health.fault("detection_outside", kept.reason)
             stamp = stamp_to_ns(det.header.stamp) * 1e-9
-            track = self._identifier.predictor.stamp
-            if track is not None and track > stamp + 1.0:  # a pose track from the future predicts nothing
-                self._on_sync_event("time_backwards", f"pose track {track - stamp:.3f} s ahead of the frame: reset")
-            motion = camera_motion(self._identifier, self._last_stamp, stamp)
-            model = CENTRE_ERROR_MODELS.get(cfg.centre_error_model)
-            measured = self._ranger.measure(kept.uvr, depth_m, intr, stamp, motion, model)
-            self._last_stamp = stamp
+            res = step.step(kept.uvr, depth_m, intr, stamp, step.view(intr), denoised=cfg.publish_denoised)
+            out = range_array_msg(res.labels.nodes, res.ranges, det.header)
         except inputs.InputError as exc:
             self.health.fault(exc.fault, f"frame skipped: {exc}")
+            return
+        except DuplicateError as exc:  # a node labelled twice: published once would count twice
+            self.health.fault(exc.fault, f"ranges not published: {exc}")
             return
         except (ConversionError, ValueError) as exc:
             self.health.fault("bad_frame", f"frame skipped: {exc}")
             return
-        measured = [m for m in measured if m is not None]
-        if cfg.publish_denoised:
-            self._publish_denoised(depth.msg, depth_m, intr, cfg)
-        ident = self._identifier.identify(measured, stamp, view=self._view_model(intr, cfg))
-        if not ident.ok:
-            self.get_logger().info(f"anchors not identified: {ident.reason}", throttle_duration_sec=5.0)
-        labels = label_frame(measured, ident, self._tracker, stamp, cfg.distractors)
-        self._ranger.set_velocities(target_velocities(labels, measured))
-        ranges = node_ranges(labels.nodes, set(self._anchors.ids))
-        try:
-            out = range_array_msg(labels.nodes, ranges, det.header)
-        except ConversionError as exc:  # a node labelled twice: published once would count twice
-            self.health.fault(getattr(exc, "fault", "bad_frame"), f"ranges not published: {exc}")
-            return
+        if res.reset:
+            self.health.fault("time_backwards", res.reset)
+        if res.denoised_depth is not None:
+            mm = np.clip(np.rint(res.denoised_depth * 1000.0), 0, 65535).astype(np.uint16)
+            self._pub_denoised.publish(numpy_to_image(mm, "16UC1", depth.msg.header))
         self._pub.publish(out)
         self.health.output("/minebl/ranges")
         self.health.processing(time.perf_counter() - t0)
-        self.health.values.update(detections=len(kept.uvr), measured=len(measured), anchors=ident.num_anchors)
+        ident = res.identification
+        self.health.values.update(detections=res.detections, measured=len(res.measurements), anchors=ident.num_anchors)
         if not ident.ok:
+            self.get_logger().info(f"anchors not identified: {ident.reason}", throttle_duration_sec=5.0)
             self.health.no_output(f"anchors not identified: {ident.reason}")
-        if labels.nodes:
-            self._ranger.update_offset(*labelled_anchors(labels.nodes, self._anchors), stamp)
-
-    def _publish_denoised(self, depth: Image, depth_m: np.ndarray, intr: CameraIntrinsics, cfg: RangingConfig) -> None:
-        """The full-frame chain's depth as 16UC1 mm on the depth image's header (its own temporal state)."""
-        frame = self._ranger.last_frame
-        if frame is None:
-            fb = intr.fx * cfg.ranging.baseline
-            if self._chain is None or self._chain.focal_baseline != fb:
-                self._chain = DenoiseChain(fb, cfg.ranging.denoise)
-            frame = self._chain.process(depth_m)
-        mm = np.clip(np.rint(frame.depth_m * 1000.0), 0, 65535).astype(np.uint16)
-        self._pub_denoised.publish(numpy_to_image(mm, "16UC1", depth.header))
 
 
 def _centre_error_choice(value: str) -> str:

@@ -33,8 +33,8 @@ from minebl_ros.core.anchors import AnchorMap as CoreAnchorMap
 from minebl_ros.core.camera_model import CameraIntrinsics, CameraModelError
 from minebl_ros.core.localizer import LabelledNode, RangeRecord
 from minebl_ros.core.pose import matrix_to_quaternion
-from minebl_ros.core.ranging import NodeMeasurement
 from minebl_ros.core.transforms import Transform
+from minebl_ros.core.types import NodeMeasurement
 
 # Image decoding is shared with the bag tools (ROS-free, any object with Image's fields).
 ConversionError = BagConversionError

@@ -15,10 +15,12 @@ import time
 import numpy as np
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.association import IdentifierConfig, MapIndex, PosePrior, identify_tracked
+from minebl_ros.core.association import identify_tracked
 from minebl_ros.core.camera_model import CameraIntrinsics
-from minebl_ros.core.ranging import NodeMeasurement
+from minebl_ros.core.global_search import MapIndex
+from minebl_ros.core.identification import IdentifierConfig
 from minebl_ros.core.transforms import OPTICAL_IN_BODY, Transform, yaw_to_rotation
+from minebl_ros.core.types import NodeMeasurement, PosePrior
 from minebl_ros.sim.layouts import N, long_mine
 
 

@@ -27,7 +27,8 @@ from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.camera_model import CameraIntrinsics, back_project
 from minebl_ros.core.denoise import depth_to_disparity
 from minebl_ros.core.detection.classical import detect_nodes
-from minebl_ros.core.ranging import NodeMeasurement, NodeRanger, RangingParams, measure_window, point_range
+from minebl_ros.core.ranging import NodeRanger, RangingParams, measure_window, point_range
+from minebl_ros.core.types import NodeMeasurement
 from minebl_ros.sim.render import SimFrame, TunnelSimulator
 from minebl_ros.sim.scenario import Scenario
 
