@@ -155,7 +155,7 @@ def test_ranging_pose_from_the_future_does_not_stop_prediction(ros) -> None:
     msg.pose.covariance = list(np.eye(6).ravel() * 0.01)
     rig.node._on_pose(msg)
     rig.fault_logged("future_pose", "after the last frame")
-    track = rig.node._identifier.predictor.stamp
+    track = rig.node._step.identifier.predictor.stamp
     assert track is None or track <= rig.stamp * 1e-9 + 1.0
     s = rig.good()
     rig.next_ranges(s, 1)
@@ -288,7 +288,9 @@ def test_a_restarted_ranging_node_tracks_from_the_latched_latest_pose(ros, other
         )
     )
     node._on_anchors(anchor_map_msg(bundled_anchors(), Header(frame_id="map")))
-    assert ros.spin_until(lambda: node._identifier.predictor.stamp is not None), "latched latest pose not taken in"
+    assert ros.spin_until(lambda: node._step is not None and node._step.identifier.predictor.stamp is not None), (
+        "latched latest pose not taken in"
+    )
     probe = ros.add(Node("probe_restarted_ranging", context=ros.context))
     got: list[RangeArray] = []
     probe.create_subscription(RangeArray, "/minebl/ranges", got.append, qos.RELIABLE)
