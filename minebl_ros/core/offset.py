@@ -10,6 +10,8 @@ import numpy as np
 from minebl_ros.core.pose import PoseError, rigid_align
 from minebl_ros.core.stats import chi2_isf
 
+_EYE3 = np.eye(3)
+
 
 @dataclass(frozen=True)
 class OffsetConfig:
@@ -74,20 +76,20 @@ class DisparityOffsetEstimator:
         g = p * (p[:, 2:3] / focal_baseline)  # d p / d offset, along each ray
         C = np.asarray(covariances, float).reshape(n, 3, 3) - self.variance * g[:, :, None] * g[:, None, :]
         try:
-            W = np.linalg.inv(C + 1e-12 * np.eye(3))
+            W = np.linalg.inv(C + 1e-12 * _EYE3)
             T = rigid_align(m, p)  # map -> camera
         except (np.linalg.LinAlgError, PoseError) as exc:
             return OffsetUpdate(float("nan"), float("nan"), False, f"no fit: {exc}")
         A, b, delta = T.rotation.copy(), T.translation.copy(), 0.0
+        J = np.zeros((n, 3, 7))  # the translation and offset columns stay; the rotation's follow q
+        J[:, :, 3:6] = _EYE3
+        J[:, :, 6] = -g
         for _ in range(cfg.iterations):
             q = m @ A.T + b
             e = q - p - g * delta
-            J = np.zeros((n, 3, 7))
             J[:, 0, 1], J[:, 0, 2] = q[:, 2], -q[:, 1]
             J[:, 1, 0], J[:, 1, 2] = -q[:, 2], q[:, 0]
             J[:, 2, 0], J[:, 2, 1] = q[:, 1], -q[:, 0]
-            J[:, :, 3:6] = np.eye(3)
-            J[:, :, 6] = -g
             H = np.einsum("nki,nkl,nlj->ij", J, W, J)
             r = np.einsum("nki,nkl,nl->i", J, W, e)
             try:
@@ -96,8 +98,9 @@ class DisparityOffsetEstimator:
                 return OffsetUpdate(float("nan"), float("nan"), False, "degenerate anchor geometry")
             w, beta = step[:3], step[3:6]
             K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-            U, _, Vt = np.linalg.svd(np.eye(3) + K)
-            A, b = U @ Vt @ A, (np.eye(3) + K) @ b + beta
+            IK = _EYE3 + K
+            U, _, Vt = np.linalg.svd(IK)
+            A, b = U @ Vt @ A, IK @ b + beta
             delta += step[6]
         q = m @ A.T + b
         e = q - p - g * delta

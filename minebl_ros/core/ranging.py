@@ -610,7 +610,8 @@ class NodeRanger:
                 centre_sigma_knee_px=centre_model.knee_px,
             )
         depth_m = _check_depth(depth_m, intr)
-        dets = [tuple(float(x) for x in d[:3]) for d in detections]
+        arr = np.asarray(detections, dtype=float)
+        dets = [tuple(d) for d in arr.reshape(len(arr), -1)[:, :3].tolist()] if len(arr) else []
         h, w = depth_m.shape
         for u, v, r in dets:
             _check_detection(u, v, r, w, h)
@@ -710,14 +711,15 @@ class NodeRanger:
                     preds.append(
                         (track, moved, intr.fx * moved[0] / moved[2] + intr.cx, intr.fy * moved[1] / moved[2] + intr.cy)
                     )
-        pairs = []
-        for i, (m, (u, v, r)) in enumerate(zip(ms, dets, strict=True)):
-            if m is None:
-                continue
-            for k, (_, _, pu, pv) in enumerate(preds):
-                dist = math.hypot(u - pu, v - pv)
-                if dist <= 0.5 * r + 2.0:
-                    pairs.append((dist, i, k))
+        pairs: list[tuple[float, int, int]] = []
+        live = [i for i, m in enumerate(ms) if m is not None]
+        if preds and live:  # every (detection, prediction) pair within reach, nearest first
+            uvr = np.array([dets[i] for i in live], dtype=float)
+            pu = np.array([q[2] for q in preds])
+            pv = np.array([q[3] for q in preds])
+            dist = np.hypot(uvr[:, 0:1] - pu[None, :], uvr[:, 1:2] - pv[None, :])
+            rows, cols = np.nonzero(dist <= 0.5 * uvr[:, 2:3] + 2.0)
+            pairs = list(zip(dist[rows, cols].tolist(), [live[j] for j in rows.tolist()], cols.tolist(), strict=True))
         match: dict[int, int] = {}
         used: set[int] = set()
         for _, i, k in sorted(pairs):
