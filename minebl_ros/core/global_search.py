@@ -47,7 +47,7 @@ class MapIndex:
     """The anchor map's pairwise distances, sorted, for looking up anchor pairs by a measured distance.
 
     With ``max_distance`` only the pairs closer than that (from the k-d tree): O(N) pairs for a long
-    mine instead of N^2/2 (10,000 anchors: 50 million pairs, 4 GB and 48 s to build).
+    mine instead of N^2/2 (10,000 anchors: 50 million pairs; BENCHMARKS.md, Notes).
     """
 
     def __init__(self, anchors: AnchorMap, max_distance: float | None = None) -> None:

@@ -72,8 +72,7 @@ class IdentifierConfig:
     ``global_min_anchors``: anchors the global search needs when no pose prior narrows it (start-up
     without an initial pose, re-acquisition after ``max_pose_age``). Four points leave only 6 dof
     of residual, and a map of regularly spaced anchors lit by regularly spaced lamps has four-point
-    coincidences far from the truth (the clutter scenario: 6 frames, 11 and 28 m off, chi-square
-    10-22); five leave 9.
+    coincidences far from the truth (BENCHMARKS.md, Notes); five leave 9.
     """
 
     gate_probability: float = 0.9999
