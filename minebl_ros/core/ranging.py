@@ -631,9 +631,7 @@ class NodeRanger:
         off, off_var = (self.offset.value, self.offset.variance) if p.estimate_offset else (0.0, 0.0)
         kw = {"offset_px": off, "offset_var": off_var}
         if p.denoise_mode in ("raw", "guarded"):
-            ms = measure_windows(
-                [_raw_window(u, v, r, depth_m, intr, p) for u, v, r in dets], intr, p, depth_m=depth_m, **kw
-            )
+            ms = measure_windows(_raw_windows(dets, depth_m, intr, p), intr, p, depth_m=depth_m, **kw)
             return ms if p.denoise_mode == "raw" else self._fuse(ms, dets, intr, camera_motion, dt)
         if p.denoise_mode == "full_frame":
             fr = self._chain.process(depth_m)
@@ -794,6 +792,24 @@ def _raw_window(
     rows, cols = ball_window(u, v, radius_px, depth_m.shape, params.window_scale)
     disp = depth_to_disparity(depth_m[rows, cols], intr.fx * params.baseline)
     return BallWindow(u, v, radius_px, disp, cols.start, rows.start)
+
+
+def _raw_windows(
+    dets: Sequence[tuple[float, float, float]], depth_m: np.ndarray, intr: CameraIntrinsics, params: RangingParams
+) -> list[BallWindow]:
+    """:func:`_raw_window` of every detection, their pixels converted to disparity in one call (the
+    conversion is per pixel, so the same values; a dozen calls on 20-60 pixels cost ten times more)."""
+    boxes = [ball_window(u, v, r, depth_m.shape, params.window_scale) for u, v, r in dets]
+    pieces = [depth_m[rows, cols] for rows, cols in boxes]
+    if not pieces:
+        return []
+    flat = np.concatenate([z.reshape(-1) for z in pieces]).reshape(1, -1)
+    disp = depth_to_disparity(flat, intr.fx * params.baseline).reshape(-1)
+    parts = np.split(disp, np.cumsum([z.size for z in pieces])[:-1])
+    return [
+        BallWindow(u, v, r, d.reshape(z.shape), cols.start, rows.start)
+        for (u, v, r), (rows, cols), z, d in zip(dets, boxes, pieces, parts, strict=True)
+    ]
 
 
 def ball_window(u: float, v: float, radius_px: float, shape: tuple[int, ...], scale: float = 1.0) -> tuple[slice, ...]:
