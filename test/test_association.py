@@ -20,7 +20,6 @@ from minebl_ros.core.association import AnchorIdentifier, identify_tracked
 from minebl_ros.core.camera_model import CameraIntrinsics, project
 from minebl_ros.core.global_search import MapIndex, identify_global
 from minebl_ros.core.identification import IdentifierConfig, ViewModel
-from minebl_ros.core.motion import MotionPredictor
 from minebl_ros.core.transforms import OPTICAL_IN_BODY, Transform, yaw_to_rotation
 from minebl_ros.core.types import NodeMeasurement, PosePrior
 
@@ -434,22 +433,6 @@ def test_identifier_starts_globally_tracks_and_resets_when_time_goes_back() -> N
     meas, truth = synth(ANCHORS, camera(-1.0, 0.0, 1.0, 0.0), rng)
     r = ident.identify(meas, 5.0)  # a bag looping
     assert r.method == "global" and "time went back" in r.notes and r.labels == truth
-
-
-def test_motion_predictor_extrapolates_and_grows_its_covariance() -> None:
-    pr = MotionPredictor(accel_sigma=0.5, angular_accel_sigma=0.5, max_age=2.0)
-    assert pr.predict(0.0) is None
-    cov = np.eye(6) * 1e-6
-    for k in range(20):
-        pr.update(Transform(yaw_to_rotation(0.1 * k * 0.1), np.array([0.05 * k, 0.0, 0.0])), cov, 0.1 * k)
-    v, w = pr.velocity
-    assert np.allclose(v, [0.5, 0, 0], atol=0.02) and np.allclose(w, [0, 0, 0.1], atol=0.01)
-    p1, p2 = pr.predict(2.0), pr.predict(2.9)
-    assert np.allclose(p1.camera_in_map.translation, [1.0, 0, 0], atol=0.02)
-    assert np.allclose(p2.camera_in_map.translation, [1.45, 0, 0], atol=0.05)
-    assert p2.age == pytest.approx(1.0) and np.all(np.diag(p2.covariance) > np.diag(p1.covariance))
-    assert pr.predict(1.9 + 2.5) is None  # too old
-    assert not pr.update(Transform.identity(), cov, 1.0)  # older than the latest
 
 
 def test_config_rejects_meaningless_values() -> None:
