@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from test_association import ANCHORS, camera, point_cov
 
-from minebl_ros.core.association import Identification
+from minebl_ros.core.identification import Identification
 from minebl_ros.core.labelling import DistractorMap, LabelledNode, label_frame, node_ranges
-from minebl_ros.core.ranging import NodeMeasurement
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
+from minebl_ros.core.types import NodeMeasurement
 
 CAM = camera(-1.0, 0.0, 1.0, 0.0)
 TARGET = np.array([4.5, 0.6, 1.4])

@@ -18,13 +18,13 @@ import numpy as np
 
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.arrays import skew
-from minebl_ros.core.association import chi2_isf
 from minebl_ros.core.errors import MineblError, NoResult
 from minebl_ros.core.labelling import CAMERA_ID, LabelledNode, RangeRecord
 from minebl_ros.core.pose import PoseError, PoseEstimate, compose_base_pose, estimate_camera_pose
-from minebl_ros.core.ranging import NodeMeasurement
 from minebl_ros.core.solver import DEFAULT_METHOD, LocateResult, locate, locate_batch, range_sensitivity
+from minebl_ros.core.stats import chi2_isf
 from minebl_ros.core.transforms import Transform
+from minebl_ros.core.types import NodeMeasurement
 
 POSE_METHODS = ("rigid", "multilateration")
 

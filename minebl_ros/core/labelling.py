@@ -16,9 +16,11 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from minebl_ros.core.anchors import AnchorMap
-from minebl_ros.core.association import Identification, chi2_isf, points_to_map
 from minebl_ros.core.errors import MineblError
-from minebl_ros.core.ranging import NodeMeasurement, point_range
+from minebl_ros.core.identification import Identification, points_to_map
+from minebl_ros.core.ranging import point_range
+from minebl_ros.core.stats import chi2_isf
+from minebl_ros.core.types import NodeMeasurement
 
 if TYPE_CHECKING:  # the pose solver does not track, so it does not import the tracker (nor scipy.optimize)
     from minebl_ros.core.tracking import TargetTracker, TrackState
