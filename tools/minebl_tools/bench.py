@@ -494,6 +494,23 @@ def run(out_root: Path) -> int:
     return 0
 
 
+NOTES = [
+    "## Notes",
+    "",
+    "Findings behind defaults, measured once when the code was written (not re-run by `make bench`).",
+    "",
+    "- Global identification without a pose prior, four anchors (`global_min_anchors` 4,",
+    "  `minebl_ros.core.identification`): in the clutter scenario, lamps every 4 m made four-point",
+    "  coincidences with the regularly spaced anchors in 6 frames, 11 and 28 m from the truth, at",
+    "  chi-square 10 to 22 (6 dof); five anchors (9 dof) removed them, hence the default of 5.",
+    "- The map index of all anchor pairs (`minebl_ros.core.global_search.MapIndex` without `max_distance`):",
+    "  10,000 anchors give 50 million pairs, 4 GB and 48 s to build; with `max_pair_distance` (twice",
+    "  `max_depth` in the ranging node) the index holds O(N) pairs.",
+    "",
+]
+"""Written at the end of BENCHMARKS.md: the experiment notes that used to live in docstrings."""
+
+
 def write_markdown(results: dict, out_root: Path) -> None:
     """BENCHMARKS.md from the figures (also usable on an existing bench/results.json)."""
     meta = results["meta"]
@@ -592,6 +609,7 @@ def write_markdown(results: dict, out_root: Path) -> None:
         *(restart_benchmark.markdown(results["restart_sigkill"]) if "restart_sigkill" in results else []),
         *(large_map_benchmark.markdown(results["large_anchor_map"]) if "large_anchor_map" in results else []),
         *(survey_benchmark.markdown(results["survey"]) if "survey" in results else []),
+        *NOTES,
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
