@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from minebl_ros.core.metrics import pair_by_stamp, wrap_angle
+from minebl_ros.core.metrics import continuity, pair_by_stamp, wrap_angle
 
 PAPER_REFERENCES = {
     "corridor": {"median": 0.127, "p90": 0.256},
@@ -215,6 +215,7 @@ def evaluate(data: EvalInput, name: str = "", mode: str = "") -> dict[str, Any]:
         summary["frames_4_anchors"] = len(seen4)
     if not data.truths:
         summary["note"] = f"the bag has no ground truth ({data.truth_source}): no error can be computed"
+        summary["continuity"] = _continuity(data, pose_stamps, None)
         return summary
     summary["truth_source"] = data.truth_source
     pe = pose_errors(data.poses, data.truths, data.truth_max_gap_ns)
@@ -226,11 +227,33 @@ def evaluate(data: EvalInput, name: str = "", mode: str = "") -> dict[str, Any]:
         "t_s": ((pe["stamps"] - min(data.frames)) * 1e-9).tolist() if frames else [],
         "position_error_m": pe["errors"].tolist(),
     }
+    summary["continuity"] = _continuity(data, pose_stamps, pe)
     if data.target_truths:
         te, false_targets = target_errors(data.targets, data.target_truths)
         summary["target_error_m"] = stats(te)
         summary["false_targets"] = false_targets
     return summary
+
+
+def _continuity(data: EvalInput, pose_stamps: np.ndarray, pe: dict[str, np.ndarray] | None) -> dict[str, Any]:
+    """Availability over all frames, first fix, longest gap and the anchor-free stretches (core.metrics.continuity).
+
+    A frame is anchor-free when the bag's ground-truth detections put no anchor in the camera's view
+    (``visible_anchors``; what the simulator records): the stretches the estimator must carry the robot
+    through whatever the pipeline detects. Bags without them get no stretches (``anchor_free_from`` None).
+    """
+    frames = np.array(sorted(data.frames), dtype=np.int64)
+    errors = np.full(frames.size, np.nan)
+    if pe is not None:
+        for i, j in pair_by_stamp(frames, pe["stamps"], PAIR_TOLERANCE_NS):
+            errors[i] = pe["errors"][j]
+    posed = np.array([_has(pose_stamps, int(s)) for s in frames], dtype=bool)
+    known = bool(data.visible_anchors)
+    free = np.array([known and data.visible_anchors.get(int(s), 0) == 0 for s in frames], dtype=bool)
+    t = (frames - frames[0]) * 1e-9 if frames.size else np.zeros(0)
+    out = continuity(t, posed, free, errors).as_dict()
+    out["anchor_free_from"] = "ground-truth anchors in view" if known else None
+    return out
 
 
 def _has(sorted_stamps: np.ndarray, s: int, tolerance_ns: int = PAIR_TOLERANCE_NS) -> bool:
@@ -348,6 +371,20 @@ def format_summary(summary: dict[str, Any]) -> str:
         lines.append(
             f"position error: median {pe['median']:.3f} m, p90 {pe['p90']:.3f} m, p95 {pe['p95']:.3f} m, "
             f"max {pe['max']:.3f} m; yaw median {y['median']:.2f} deg"
+        )
+    c = summary.get("continuity")
+    if c and c["first_fix_s"] is not None:
+        lines.append(
+            f"continuity: first fix after {c['first_fix_s']:.2f} s, {c['availability_after_first_fix']:.1%} of "
+            f"frames posed after it, longest gap between poses {c['longest_gap_s']:.2f} s"
+        )
+    if c and c["anchor_free_stretches"]:
+        mm = lambda v: "n/a" if v is None else f"{1000 * v:.0f} mm"  # noqa: E731
+        rec = "never" if c["recovery_s"] is None else f"{c['recovery_s']:.2f} s"
+        lines.append(
+            f"anchor-free: {c['anchor_free_stretches']} stretch(es), longest {c['longest_anchor_free_s']:.1f} s; "
+            f"error p95 in them {mm(c['anchor_free_error_p95_m'])}, 1 s after anchors return "
+            f"{mm(c['error_1s_after_anchors_m'])}, back under 3 cm in {rec}"
         )
     if summary["target_error_m"]["count"]:
         te = summary["target_error_m"]

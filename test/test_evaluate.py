@@ -162,3 +162,36 @@ def test_foxglove_layout_names_the_pipeline_topics() -> None:
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
 
     assert set(leaves(layout["layout"])) == panels
+
+
+def test_continuity_over_frames_and_the_anchor_free_stretch() -> None:
+    # 10 Hz for 8 s: the first pose at 0.5 s, no anchor in view from 3 s to 5 s (truth), the error 2 cm
+    # at the stretch's end and back to 5 mm 0.2 s after the anchors return.
+    ts = [0.1 * k for k in range(80)]
+    frames = [int(round(t * S)) for t in ts]
+    err = {k: 0.005 for k in range(5, 80)}
+    err.update({k: 0.005 + 0.00075 * (k - 30) for k in range(30, 50)})
+    err.update({50: 0.04, 51: 0.035})
+    poses = [ev.PoseSample(frames[k], np.array([e, 0.0, 0.0]), 0.0, np.eye(6) * 1e-4) for k, e in err.items()]
+    data = ev.EvalInput(
+        frames=frames,
+        poses=poses,
+        truths=[ev.PoseSample(f, np.zeros(3), 0.0) for f in frames],
+        visible_anchors={f: (0 if 30 <= k < 50 else 3) for k, f in enumerate(frames)},
+    )
+    s = ev.evaluate(data)
+    c = s["continuity"]
+    assert c["anchor_free_from"] == "ground-truth anchors in view"
+    assert c["availability"] == pytest.approx(75 / 80) and c["availability_after_first_fix"] == pytest.approx(1.0)
+    assert c["first_fix_s"] == pytest.approx(0.5) and c["longest_gap_s"] == pytest.approx(0.1)
+    assert c["anchor_free_stretches"] == 1 and c["longest_anchor_free_s"] == pytest.approx(2.0)
+    assert c["anchor_free_error_p95_m"] == pytest.approx(np.percentile([err[k] for k in range(30, 50)], 95))
+    assert c["error_1s_after_anchors_m"] == pytest.approx(0.005)
+    assert c["recovery_s"] == pytest.approx(0.2)
+    text = ev.format_summary(s)
+    assert "first fix after 0.50 s" in text and "longest 2.0 s" in text and "back under 3 cm in 0.20 s" in text
+    json.dumps(s)
+    # Without per-frame anchor visibility there are no stretches, and no truth still gives the first fix.
+    data.visible_anchors, data.truths = {}, []
+    c = ev.evaluate(data)["continuity"]
+    assert c["anchor_free_from"] is None and c["anchor_free_stretches"] == 0 and c["first_fix_s"] == pytest.approx(0.5)
