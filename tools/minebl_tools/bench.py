@@ -30,6 +30,7 @@ from minebl_ros.resources import params_dir, scenario_path
 from minebl_ros.sim.render import TunnelSimulator
 from minebl_ros.sim.scenario import Scenario
 from minebl_tools.benchmarks import centre_error as centre_error_benchmark
+from minebl_tools.benchmarks import continuous as continuous_benchmark
 from minebl_tools.benchmarks import detection as detection_benchmark
 from minebl_tools.benchmarks import guided as guided_benchmark
 from minebl_tools.benchmarks import large_map as large_map_benchmark
@@ -457,6 +458,7 @@ def run(out_root: Path) -> int:
     restart = restart_benchmark.run()
     large_map = large_map_benchmark.run()
     survey = survey_benchmark.run()
+    continuous = continuous_benchmark.run()
     machine = _machine()
     commit = _commit(out_root)
     results = {
@@ -484,6 +486,7 @@ def run(out_root: Path) -> int:
         "restart_sigkill": restart,
         "large_anchor_map": large_map,
         "survey": survey,
+        "continuous": continuous,
     }
     (out_root / "bench").mkdir(exist_ok=True)
     (out_root / "bench" / "results.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -575,6 +578,7 @@ def write_markdown(results: dict, out_root: Path) -> None:
         *(restart_benchmark.markdown(results["restart_sigkill"]) if "restart_sigkill" in results else []),
         *(large_map_benchmark.markdown(results["large_anchor_map"]) if "large_anchor_map" in results else []),
         *(survey_benchmark.markdown(results["survey"]) if "survey" in results else []),
+        *(continuous_benchmark.markdown(results["continuous"]) if "continuous" in results else []),
     ]
     (out_root / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
@@ -592,6 +596,7 @@ RERUNNABLE = {
     "centre_error": centre_error_benchmark.run,
     "guided_detection": guided_benchmark.run,
     "survey": survey_benchmark.run,
+    "continuous": continuous_benchmark.run,
 }
 
 
