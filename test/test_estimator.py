@@ -222,3 +222,20 @@ def test_without_odometry_a_second_without_anchors_is_lost():
     # With odometry the same stretch is carried.
     est = _started()
     assert est.add_frame(2.5, []).state is not None
+
+
+def test_odometry_carries_frames_a_few_ms_newer_than_its_newest_sample():
+    # A 3 Hz camera beside 50 Hz odometry: two frames in three end a few ms after the newest odometry
+    # sample (on a constant-velocity step); the odometry still carries them through 3 s without anchors.
+    est = Estimator(CAMERA_IN_BASE)
+    base, _, _ = truth_pose(FLAT, 0.0)
+    est.initialize(0.0, base, np.eye(6) * 1e-4)
+    fed = 0
+    for k in range(1, 10):
+        t = k / 3
+        while fed / 50 <= t:
+            est.add_odometry(fed / 50, truth_pose(FLAT, fed / 50)[0])
+            fed += 1
+        out = est.add_frame(t, [])
+        assert out.state is not None, out.reason
+        assert np.linalg.norm(out.state.base_in_map.translation - truth_pose(FLAT, t)[0].translation) < 0.02

@@ -60,7 +60,10 @@ class EstimatorConfig:
     ``odom_translation_noise`` (fraction of the distance, white per increment), ``odom_position_density``
     (m/sqrt(s)), ``odom_rotation_noise`` (fraction of the turned angle), ``odom_rotation_density``
     (rad/sqrt(s)); ``odom_vertical_density`` (m/sqrt(s), along base z) and ``odom_tilt_density``
-    (rad/sqrt(s), roll and pitch) for what a planar odometry does not see of an uneven floor.
+    (rad/sqrt(s), roll and pitch) for what a planar odometry does not see of an uneven floor. The floor's
+    grade is carried by the pitch (the gyro), so the vertical density only covers bumps of a centimetre
+    or so over an anchor-free stretch: a looser one lets the first distant anchor after the stretch pull
+    the height by its along-ray error.
     ``gyro_noise_density`` (rad/s/sqrt(Hz)) floor of the gyro's; ``gyro_bias_walk`` (rad/s/sqrt(s)).
     Constant-velocity model: ``accel_sigma`` (m/s^2/sqrt(Hz)), ``angular_accel_sigma``.
     Initial uncertainty of the velocity, gyro bias, odometry scale and yaw-rate bias:
@@ -81,7 +84,7 @@ class EstimatorConfig:
     odom_position_density: float = 0.0005
     odom_rotation_noise: float = 0.003
     odom_rotation_density: float = 0.0005
-    odom_vertical_density: float = 0.02
+    odom_vertical_density: float = 0.005
     odom_tilt_density: float = 0.005
     gyro_noise_density: float = 0.0003
     gyro_bias_walk: float = 1e-5
@@ -403,7 +406,7 @@ class Estimator:
             return f"lost: position uncertainty {sig:.2f} m exceeds max_position_sigma {cfg.max_position_sigma} m"
         if any(u.accepted for u in updates):
             st.corrected = stamp
-        elif not st.source.startswith("odometry") and stamp - st.corrected > cfg.max_coast:
+        elif not self._odometry_active(stamp) and stamp - st.corrected > cfg.max_coast:
             return f"lost: no anchor for {stamp - st.corrected:.2f} s without odometry (max_coast {cfg.max_coast} s)"
         if not updates:
             return ""
@@ -421,6 +424,15 @@ class Estimator:
                 f"(latest chi2 up to {worst:.0f}, gate {cfg.gate:.1f})"
             )
         return ""
+
+    def _odometry_active(self, stamp: float) -> bool:
+        """Odometry carries the estimate at ``stamp``: a sample within input_timeout before it (or later).
+
+        Not the model of the last prediction step: a frame a few ms newer than the newest odometry
+        sample ends on a constant-velocity step (at the odometry's last velocity) and is still carried.
+        """
+        od = self._odom
+        return bool(od) and od[0].t <= stamp + 1e-9 and od[-1].t >= stamp - self.config.input_timeout
 
     def _trim(self) -> None:
         if not self._checkpoints:
