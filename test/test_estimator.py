@@ -239,3 +239,14 @@ def test_odometry_carries_frames_a_few_ms_newer_than_its_newest_sample():
         out = est.add_frame(t, [])
         assert out.state is not None, out.reason
         assert np.linalg.norm(out.state.base_in_map.translation - truth_pose(FLAT, t)[0].translation) < 0.02
+
+
+def test_correlated_ranging_errors_are_consistent_with_the_correlation_model():
+    # Errors correlated over frames (AR(1), 1 s along the ray, 0.3 of the lateral) fused as independent
+    # are overconfident; the estimator's correlation model with the same time constant is consistent.
+    cfg = variant(SCENARIO, seed=0, noise_correlation_time=1.0)
+    white = summarize(run(cfg)[0])
+    modelled = summarize(run(cfg, EstimatorConfig(range_correlation_time=1.0))[0])
+    assert white.nees_per_dof > 2.0
+    assert 0.5 <= modelled.nees_per_dof <= 2.0 and modelled.availability == 1.0
+    assert modelled.p95_in_view < white.p95_in_view

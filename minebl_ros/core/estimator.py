@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -76,6 +76,12 @@ class EstimatorConfig:
     ``divergence_time``: every anchor of every frame failing its gate for this long is divergence;
     ``max_position_sigma``: position uncertainty (m, largest axis) beyond which the estimate is lost.
     ``input_timeout``: odometry or IMU silent for this long is not used to predict.
+    ``range_correlation_time`` (s) and ``lateral_correlated_fraction``: how an anchor's measurement
+    error carries over to its next frames (see :func:`_correlated`); 0 (the default) treats frames as
+    independent. On the rendered `sparse` scenario the along-ray error correlates 0.87 over 0.1 s and
+    0.42 over 1 s, the lateral about 0.3 at any lag: at camera rates of 10 Hz and more the independent
+    model is overconfident (BENCHMARKS.md); the inflation, though, also discards the frame-to-frame
+    information a correlated error still carries, and is underconfident on white noise.
     ``max_step``: longest prediction step (s). ``max_coast``: without odometry, this long (s) with no
     anchor accepted is a lost estimate too (the gyro and constant velocity do not carry a robot far).
     """
@@ -105,6 +111,8 @@ class EstimatorConfig:
     input_timeout: float = 0.5
     max_step: float = 0.05
     max_coast: float = 1.0
+    range_correlation_time: float = 0.0
+    lateral_correlated_fraction: float = 0.3
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
@@ -178,6 +186,7 @@ class _State:
     fail_since: float | None = None  # first frame of the current run whose anchors all failed their gates
     failures: int = 0  # anchor measurements failed in that run
     corrected: float = 0.0  # stamp of the last accepted anchor (or the fix)
+    seen: dict[str, float] = field(default_factory=dict)  # anchor id -> stamp it last corrected the state
 
     def copy(self) -> _State:
         return _State(
@@ -194,6 +203,7 @@ class _State:
             self.fail_since,
             self.failures,
             self.corrected,
+            dict(self.seen),
         )
 
 
@@ -373,6 +383,9 @@ class Estimator:
             H[:, P_] = -A
             H[:, TH] = A @ skew(d)
             Rz = o.covariance + cfg.anchor_sigma**2 * np.eye(3)
+            last = st.seen.get(o.anchor_id)
+            if cfg.range_correlation_time > 0.0 and last is not None and frame.stamp > last:
+                Rz = Rz + _correlated(o, frame.stamp - last, cfg)
             y = o.position - h
             S = H @ st.P @ H.T + Rz
             try:
@@ -388,6 +401,7 @@ class Estimator:
             _inject(st, K @ y)
             IKH = np.eye(N) - K @ H
             st.P = _sym(IKH @ st.P @ IKH.T + K @ Rz @ K.T)
+            st.seen[o.anchor_id] = frame.stamp
             updates.append(AnchorUpdate(o.anchor_id, d2, True))
         self._frames.append(frame)
         self._checkpoints.append(st)
@@ -693,6 +707,22 @@ def _public(st: _State) -> EstimateState:
         st.P[6:12, 6:12].copy(),
         st.source,
     )
+
+
+def _correlated(o: AnchorObservation, dt: float, cfg: EstimatorConfig) -> np.ndarray:
+    """What to add to the covariance of an anchor re-observed dt after it last corrected the state.
+
+    A ball's measurement error is much the same a moment later (stereo matching on the same texture,
+    the ranging's temporal filter): along the ray all of it, across the ray a fraction
+    (``lateral_correlated_fraction``). As an AR(1) sequence with correlation rho = exp(-dt / tau), a
+    re-observation carries (1 - rho) / (1 + rho) of the information of an independent one, so the
+    correlated part's variance is scaled by (1 + rho) / (1 - rho), whatever the frame rate.
+    """
+    rho = math.exp(-dt / cfg.range_correlation_time)
+    u = o.position / max(float(np.linalg.norm(o.position)), 1e-9)
+    along = float(u @ o.covariance @ u) * np.outer(u, u)
+    correlated = along + cfg.lateral_correlated_fraction * (o.covariance - along)
+    return (2.0 * rho / (1.0 - rho)) * _sym(correlated)
 
 
 def _checked(o: AnchorObservation) -> AnchorObservation:

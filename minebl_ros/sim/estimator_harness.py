@@ -56,6 +56,10 @@ class SyntheticConfig:
     """Along the ray: sigma = a + b z^2 (m)."""
     lateral_noise: tuple[float, float] = (0.001, 0.0005)
     """Across the ray: sigma = a + b z (m)."""
+    noise_correlation_time: float = 0.0
+    lateral_correlated_fraction: float = 0.3
+    """An anchor's error correlated over frames, as the rendered stereo's is (on the `sparse` scenario about
+    0.7 s, along the ray all of it, across about 0.3): AR(1) with this time constant (s); 0: white."""
     odometry: bool = True
     odom_rate: float = 50.0
     odom_scale_error: float = 0.03
@@ -163,13 +167,26 @@ def anchor_map(cfg: SyntheticConfig) -> tuple[list[str], np.ndarray]:
     return [f"a{i}" for i in range(len(pos))], np.array(pos, dtype=float)
 
 
-def _measure(cfg: SyntheticConfig, rng: np.random.Generator, pc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _measure(
+    cfg: SyntheticConfig, rng: np.random.Generator, pc: np.ndarray, state: np.ndarray | None, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The measured centre, its covariance and the anchor's correlated noise state (standard normal,
+    AR(1) over frames dt apart; None starts it afresh)."""
     z = float(np.linalg.norm(pc))
     u = pc / z
     sa = cfg.depth_noise[0] + cfg.depth_noise[1] * z * z
     sl = cfg.lateral_noise[0] + cfg.lateral_noise[1] * z
     C = sl * sl * np.eye(3) + (sa * sa - sl * sl) * np.outer(u, u)
-    return pc + rng.multivariate_normal(np.zeros(3), C), C
+    # abs: frames arrive a little out of stamp order (an AR(1) sequence reads the same backwards)
+    rho = math.exp(-abs(dt) / cfg.noise_correlation_time) if state is not None and cfg.noise_correlation_time else 0.0
+    n = rng.normal(size=3) if state is None else rho * state + math.sqrt(1.0 - rho * rho) * rng.normal(size=3)
+    white = rng.normal(size=2)
+    a = np.cross(u, [0.0, 0.0, 1.0])
+    a = a / np.linalg.norm(a) if np.linalg.norm(a) > 1e-9 else np.array([1.0, 0.0, 0.0])
+    b = np.cross(u, a)
+    f = cfg.lateral_correlated_fraction
+    lat = math.sqrt(f) * n[1:] + math.sqrt(1.0 - f) * white
+    return pc + sa * n[0] * u + sl * (lat[0] * a + lat[1] * b), C, n
 
 
 def run(
@@ -197,6 +214,7 @@ def run(
     tan_h, tan_v = math.tan(math.radians(cfg.hfov_deg / 2)), math.tan(math.radians(cfg.vfov_deg / 2))
     twist_cov = np.diag([(cfg.odom_speed_noise) ** 2, 1e-6, 1e-6, 1e-6, 1e-6, cfg.odom_rate_noise**2])
     records: list[FrameRecord] = []
+    noise: dict[int, tuple[float, np.ndarray]] = {}  # anchor -> (stamp, correlated noise state)
     while events:
         _, _, kind, t = heapq.heappop(events)
         if kind == "odom":
@@ -231,7 +249,9 @@ def run(
             )
             obs = []
             for j in np.flatnonzero(vis):
-                z, C = _measure(cfg, rng, pc[j])
+                prev = noise.get(j)
+                z, C, n = _measure(cfg, rng, pc[j], None if prev is None else prev[1], t - (prev or (t, None))[0])
+                noise[j] = (t, n)
                 obs.append(AnchorObservation(ids[j], A[j], z, C))
             est_pose, cov, accepted, source = None, None, 0, ""
             if not est.initialized:
