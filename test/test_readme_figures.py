@@ -68,6 +68,14 @@ def bands(row: dict, key: str = "cam_rmse", fmt: Callable[[float], str] = cm) ->
     return " / ".join(fmt(row[f"{key}_{b}"]) for b in ("2-5m", "5-8m", "8-10m"))
 
 
+CONT = R["continuous"]["scenarios"]
+HELD = CONT["sparse_heldout"]["rows"]["estimator, odometry + gyro"]
+HELD_GYRO = CONT["sparse_heldout"]["rows"]["estimator, gyro only (no odometry)"]
+DENSE = CONT["default"]["rows"]
+DENSE_OURS = DENSE["estimator, odometry + gyro"]
+TODAY = DENSE["per-frame rigid fit (>= 4 anchors, today's default)"]
+
+
 README: list[tuple[str, Callable[[], str]]] = [
     (
         "bench date and machine",
@@ -116,6 +124,34 @@ README: list[tuple[str, Callable[[], str]]] = [
         ),
     ),
     ("cold starts", lambda: "no wrong pose" if all(v["cold_start_wrong_poses"] == 0 for v in UNSEEN.values()) else "?"),
+    ("continuous: bench rate", lambda: f"every {R['continuous']['step']}th frame"),
+    (
+        "continuous: held-out availability and errors",
+        lambda: (
+            f"a pose on {pct(HELD['availability_after_first_fix'])} % of frames after the first fix, median "
+            f"{mm(HELD['median_in_view_m'])} mm and p95 {mm(HELD['p95_in_view_m'])} mm while anchors are in view, "
+            f"NEES per degree of freedom {f2(HELD['nees_per_dof'])} (position {f2(HELD['nees_position_per_dof'])})"
+        ),
+    ),
+    (
+        "continuous: held-out anchor-free stretch",
+        lambda: (
+            f"{1000 * HELD['anchor_free_end_error_m']:.0f} mm at the end of the {f1(HELD['anchor_free_s'])} s "
+            f"anchor-free stretch, {f2(HELD['end_error_vs_odometry_drift'])} times the odometry's own drift"
+        ),
+    ),
+    (
+        "continuous: held-out back under 3 cm at once",
+        lambda: "under 3 cm on the first frame with anchors again" if HELD["back_under_3cm_s"] == 0.0 else "?",
+    ),
+    ("continuous: gyro only", lambda: f"(no odometry) {pct(HELD_GYRO['availability_after_first_fix'])} % of frames"),
+    (
+        "continuous: dense default against today",
+        lambda: (
+            f"median {mm(DENSE_OURS['median_in_view_m'])} mm and p95 {mm(DENSE_OURS['p95_in_view_m'])} mm against "
+            f"{mm(TODAY['median_in_view_m'])} / {mm(TODAY['p95_in_view_m'])} mm"
+        ),
+    ),
     ("ranges, ours", lambda: f"RMSE is {bands(OURS)} cm at 2-5 / 5-8 / 8-10 m"),
     ("ranges, paper", lambda: f"{bands(PAPER)} cm for the paper's raw median"),
     ("ranges, librealsense", lambda: f"{bands(LRS)} cm for librealsense's filters"),
