@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from minebl_ros.core.errors import MineblError
-from minebl_ros.pipeline import NODES, Pipeline, apply_local_dds_defaults, default_param_files, scenario_setup
+from minebl_ros.launch.pipeline import NODES, Pipeline, apply_local_dds_defaults, default_param_files, scenario_setup
 
 
 class CliError(MineblError):
@@ -32,7 +32,7 @@ def _interrupt(*_: object) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from minebl_ros.ros.supervisor import RestartPolicy, Supervisor
+    from minebl_ros.launch.supervisor import RestartPolicy, Supervisor
 
     nodes = [n for n in NODES if not (args.no_camera and n == "camera_node")]
     pipe = _pipeline(args, nodes)
@@ -129,7 +129,7 @@ def _bag_pipeline(args: argparse.Namespace, inputs: tuple | None = None) -> tupl
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from minebl_ros.core.metrics import MetricsError, summarize
-    from minebl_ros.ros.live import LiveRunError, run_live
+    from minebl_ros.launch.live import LiveRunError, run_live
 
     if args.bag:
         pipe, duration, player = _bag_pipeline(args)
@@ -427,13 +427,14 @@ def _eval_into(args: argparse.Namespace, bag: Path, work: Path, out: Path) -> in
 def _eval_live(args: argparse.Namespace, bag: Path, out: Path, data, inputs: tuple) -> float:
     from minebl_ros import evaluate as ev
     from minebl_ros.bag.reader import bag_info
+    from minebl_ros.launch.live import ReplayError, replay_and_record
     from minebl_ros.ros.player import PlayerError
-    from minebl_ros.ros.recorder import RecorderError, ReplayError, replay_and_record
+    from minebl_ros.ros.recorder import RecorderError
 
     args.log_dir = str(out / "logs")
     pipe, timeout, player_factory = _bag_pipeline(args, inputs)
     if getattr(args, "domain_id", None) is not None:
-        from minebl_ros.pipeline import ros_env
+        from minebl_ros.launch.pipeline import ros_env
 
         pipe.env = ros_env(args.domain_id)
     recorded = out / "recorded"

@@ -250,7 +250,7 @@ def run(args: argparse.Namespace) -> int:
         if not (math.isfinite(args.duration) and args.duration > 0):
             raise CliError(f"--duration must be positive, got {args.duration}")
         from minebl_ros.cli import _param_value
-        from minebl_ros.pipeline import default_param_files
+        from minebl_ros.launch.pipeline import default_param_files
 
         cib = _param_value([default_param_files()[1], *files], "ranging_node", "camera_in_base")
         frames = live_frames(args.duration, anchors, Transform.from_xyzquat([float(x) for x in cib]))

@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from minebl_ros.pipeline import apply_local_dds_defaults
+from minebl_ros.launch.pipeline import apply_local_dds_defaults
 from minebl_ros.ros import domains
 
 apply_local_dds_defaults(os.environ)
@@ -42,7 +42,7 @@ def pytest_configure(config) -> None:
 
 
 # Every Python process the tests start dumps its stacks on a fatal signal (a hung node gets SIGABRT
-# at its shutdown deadline: see minebl_ros.pipeline.Pipeline.stop).
+# at its shutdown deadline: see minebl_ros.launch.pipeline.Pipeline.stop).
 os.environ.setdefault("PYTHONFAULTHANDLER", "1")
 
 

@@ -9,8 +9,8 @@ import pytest
 from simdata import gate
 
 from minebl_ros.cli import _bag_pipeline, build_parser
-from minebl_ros.pipeline import ros_env
-from minebl_ros.ros.live import run_live
+from minebl_ros.launch.live import run_live
+from minebl_ros.launch.pipeline import ros_env
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"
 

@@ -17,7 +17,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from simdata import gate
 
 from minebl_ros.bag.reader import open_reader, read_bag
-from minebl_ros.pipeline import ros_env
+from minebl_ros.launch.pipeline import ros_env
 
 ROOT = Path(__file__).resolve().parents[1]
 BAGS = ROOT / "bags"

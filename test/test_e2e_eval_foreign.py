@@ -21,7 +21,7 @@ from minebl_ros.bag import topics as T
 from minebl_ros.bag.convert import pose_to_transform, stamp_ns
 from minebl_ros.bag.reader import open_reader, read_bag
 from minebl_ros.bag.types import typestore
-from minebl_ros.pipeline import scenario_setup
+from minebl_ros.launch.pipeline import scenario_setup
 
 AGREE_FUSED_STAMP_M = 0.02
 """Per frame, live (fix fused with odometry by the estimator) against offline (the fix alone)."""

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from simdata import gate
 
-from minebl_ros.pipeline import Pipeline, ros_env
-from minebl_ros.ros.live import run_live
+from minebl_ros.launch.live import run_live
+from minebl_ros.launch.pipeline import Pipeline, ros_env
 
 NEEDED = 50
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from simdata import bundled_anchors, default_simulator, gate, scenario_simulator
 
+from minebl_ros.launch.pipeline import offset_prior
 from minebl_ros.offline import run_offline
-from minebl_ros.pipeline import offset_prior
 
 
 def test_offline_pipeline_tracks_the_default_run() -> None:

@@ -118,7 +118,7 @@ def test_minebl_record_cli_duration_and_sigint(ros, tmp_path) -> None:
 
     from rclpy.node import Node
 
-    from minebl_ros.pipeline import ros_env
+    from minebl_ros.launch.pipeline import ros_env
 
     node = ros.add(Node("minebl_test_record_cli", context=ros.context))
     pub = node.create_publisher(PoseWithCovarianceStamped, POSE, qos.RELIABLE)

@@ -23,9 +23,9 @@ from pathlib import Path
 
 import pytest
 
-from minebl_ros.pipeline import NODES, Pipeline, ros_env, scenario_setup
+from minebl_ros.launch.pipeline import NODES, Pipeline, ros_env, scenario_setup
+from minebl_ros.launch.supervisor import RestartPolicy, Supervisor, SupervisorError
 from minebl_ros.ros.shm import SEGMENT
-from minebl_ros.ros.supervisor import RestartPolicy, Supervisor, SupervisorError
 
 RECOVERY_DEADLINE_S = 30.0
 """A failure bound (no pose after the kill), not the recovery time."""

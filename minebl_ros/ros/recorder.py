@@ -31,7 +31,6 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from minebl_ros.bag.types import typestore
 from minebl_ros.core.errors import MineblError
 from minebl_ros.ros import qos
-from minebl_ros.ros.live import stop_run, wait_nodes_answer
 from minebl_ros.ros.player import header_stamp_ns, message_class, topic_qos
 
 SKIP_ALWAYS = ("/rosout", "/parameter_events")
@@ -299,66 +298,3 @@ def _counts(bag: Path) -> dict[str, int]:
 
     with Reader(bag) as r:
         return {c.topic: c.msgcount for c in r.connections}
-
-
-class ReplayError(MineblError, RuntimeError):
-    """A node process died, or the bag was not played out in time."""
-
-
-def replay_and_record(
-    pipe: Any,
-    player_factory: Any,
-    out: Path,
-    topics: Iterable[str],
-    timeout: float,
-    domain_id: int | None = None,
-    quiet_s: float = 0.5,
-) -> tuple[Any, BagRecorder, dict[str, int]]:
-    """Start the node processes, play the bag into them and record their outputs to ``out``.
-
-    Playback starts once the pipeline subscribes to the camera topics and the recorder has found
-    every output topic's publisher; the run ends when the bag is played out and no output has
-    arrived for ``quiet_s``. Returns the player, the (closed) recorder and the nodes' exit codes.
-    """
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-
-    topics = list(topics)
-    ctx = Context()
-    rclpy.init(args=[], context=ctx, domain_id=domain_id)
-    executor = SingleThreadedExecutor(context=ctx)
-    recorder = player = None
-    t0 = time.monotonic()
-    try:
-        recorder = BagRecorder(out, topics=topics, context=ctx)
-        executor.add_node(recorder)
-        # The player's publishers exist before the nodes start, so each node's camera readers find
-        # them in the first discovery exchange rather than racing the first (best-effort) frame.
-        player = player_factory(ctx)
-        executor.add_node(player)
-        pipe.start()
-
-        def spin() -> None:
-            executor.spin_once(timeout_sec=0.05)
-            dead = pipe.dead()
-            if dead:
-                raise ReplayError(f"node exited early: {dead} (logs in {pipe.log_dir})")
-            if time.monotonic() - t0 > timeout:
-                raise ReplayError(f"the bag was not played out within {timeout:.0f} s (logs in {pipe.log_dir})")
-
-        while not (player.subscribed() and recorder.matched(topics)):
-            spin()
-        wait_nodes_answer(recorder, [n for n in pipe.nodes], spin)
-        player.start()
-        while not (player.done.is_set() and time.monotonic() - max(recorder.last_message, _done_at(player)) > quiet_s):
-            spin()
-    finally:
-        codes = stop_run(pipe, executor, ctx, recorder, player)
-    return player, recorder, codes
-
-
-def _done_at(player: Any) -> float:
-    if not hasattr(player, "_done_at"):
-        player._done_at = time.monotonic()
-    return player._done_at

@@ -82,7 +82,7 @@ _placeholder: Node | None = None
 
 def hold_participant(args: Sequence[str]) -> None:
     """rclpy.init with the node's arguments and a hidden placeholder node: the DDS participant exists
-    (and is discovered by the others) before the real node is created in it (ros.warm's spares)."""
+    (and is discovered by the others) before the real node is created in it (minebl_ros.launch.warm's spares)."""
     global _placeholder
     rclpy.init(args=list(args))
     _placeholder = Node(

@@ -311,8 +311,8 @@ def bench_unseen(cold_starts: int = 5, cold_frames: int = 20) -> dict[str, dict[
 
 def bench_live(duration: float = 20.0) -> dict[str, float]:
     """The four nodes as processes over DDS on the default scenario, as `make demo` runs them."""
-    from minebl_ros.pipeline import Pipeline  # noqa: PLC0415 - rclpy only for this benchmark
-    from minebl_ros.ros.live import run_live  # noqa: PLC0415
+    from minebl_ros.launch.live import run_live  # noqa: PLC0415
+    from minebl_ros.launch.pipeline import Pipeline  # noqa: PLC0415 - rclpy only for this benchmark
 
     run = run_live(Pipeline(), duration)
     lat = run.latencies * 1e3

@@ -153,8 +153,8 @@ def _role_feed(args: argparse.Namespace) -> int:
     from sensor_msgs.msg import CameraInfo, Image
     from std_msgs.msg import Header
 
+    from minebl_ros.launch.pipeline import default_param_files
     from minebl_ros.nodes.camera_node import COLOR_NS, DEPTH_NS, _simulator
-    from minebl_ros.pipeline import default_param_files
     from minebl_ros.ros import qos
     from minebl_ros.ros.convert import intrinsics_to_camera_info, ns_to_stamp, numpy_to_image
 
@@ -394,10 +394,10 @@ def soak(
     from rclpy.node import Node
 
     from minebl_msgs.msg import RangeArray
-    from minebl_ros.pipeline import NODES, Pipeline, ros_env, scenario_setup
+    from minebl_ros.launch.live import stop_run, wait_nodes_answer
+    from minebl_ros.launch.pipeline import NODES, Pipeline, ros_env, scenario_setup
     from minebl_ros.ros import qos
     from minebl_ros.ros.convert import stamp_to_ns
-    from minebl_ros.ros.live import stop_run, wait_nodes_answer
 
     files, overrides = scenario_setup("default")
     overrides.pop("camera_node", None)

@@ -1,6 +1,6 @@
 """Restart after SIGKILL: each node of the live pipeline killed again and again, under load.
 
-The four nodes run as processes under :class:`~minebl_ros.ros.supervisor.Supervisor` (warm spares)
+The four nodes run as processes under :class:`~minebl_ros.launch.supervisor.Supervisor` (warm spares)
 on the default simulator scenario, publishing poses at full rate (the load: every core busy with
 rendering, detection and ranging). Each trial waits until the pipeline is steady (poses arriving, a
 spare imported for every node), SIGKILLs one node and measures the time from the kill to the first
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from minebl_ros.pipeline import NODES, Pipeline, ros_env, scenario_setup
+from minebl_ros.launch.pipeline import NODES, Pipeline, ros_env, scenario_setup
 
 TARGET_S = 1.0
 OUTPUT = {
@@ -51,9 +51,9 @@ def run(trials: int = 20, nodes: tuple[str, ...] = NODES, domain_id: int | None 
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
+    from minebl_ros.launch.supervisor import RestartPolicy, Supervisor
     from minebl_ros.ros import qos
     from minebl_ros.ros.convert import stamp_to_ns
-    from minebl_ros.ros.supervisor import RestartPolicy, Supervisor
 
     domain = domain_id if domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", "44"))
     files, overrides = scenario_setup("default")

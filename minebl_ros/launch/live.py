@@ -1,10 +1,16 @@
-"""Run the node processes over DDS while collecting their poses in this process (demo, bench, e2e)."""
+"""Run the node processes over DDS against this process: collect their poses (``run_live``: demo,
+bench, e2e) or play a bag into them and record their outputs (``replay_and_record``: ``minebl eval``).
+
+Both start the player's (or collector's) endpoints before the nodes, and wait until every node
+answers a service call before the first frame, so no best-effort frame meets a reader still matching.
+"""
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -13,9 +19,10 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from minebl_ros.core.errors import MineblError
-from minebl_ros.pipeline import Pipeline
+from minebl_ros.launch.pipeline import Pipeline
 from minebl_ros.ros.collector import PoseCollector
 from minebl_ros.ros.player import BagPlayer
+from minebl_ros.ros.recorder import BagRecorder
 
 
 class LiveRunError(MineblError, RuntimeError):
@@ -152,3 +159,62 @@ def wait_nodes_answer(
     finally:
         for client, _, _ in pending.values():
             node.destroy_client(client)
+
+
+class ReplayError(MineblError, RuntimeError):
+    """A node process died, or the bag was not played out in time."""
+
+
+def replay_and_record(
+    pipe: Pipeline,
+    player_factory: Callable[[Context], BagPlayer],
+    out: Path,
+    topics: Iterable[str],
+    timeout: float,
+    domain_id: int | None = None,
+    quiet_s: float = 0.5,
+) -> tuple[BagPlayer, BagRecorder, dict[str, int]]:
+    """Start the node processes, play the bag into them and record their outputs to ``out``.
+
+    Playback starts once the pipeline subscribes to the camera topics and the recorder has found
+    every output topic's publisher; the run ends when the bag is played out and no output has
+    arrived for ``quiet_s``. Returns the player, the (closed) recorder and the nodes' exit codes.
+    """
+    topics = list(topics)
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, domain_id=domain_id)
+    executor = SingleThreadedExecutor(context=ctx)
+    recorder = player = None
+    t0 = time.monotonic()
+    try:
+        recorder = BagRecorder(out, topics=topics, context=ctx)
+        executor.add_node(recorder)
+        # The player's publishers exist before the nodes start, so each node's camera readers find
+        # them in the first discovery exchange rather than racing the first (best-effort) frame.
+        player = player_factory(ctx)
+        executor.add_node(player)
+        pipe.start()
+
+        def spin() -> None:
+            executor.spin_once(timeout_sec=0.05)
+            dead = pipe.dead()
+            if dead:
+                raise ReplayError(f"node exited early: {dead} (logs in {pipe.log_dir})")
+            if time.monotonic() - t0 > timeout:
+                raise ReplayError(f"the bag was not played out within {timeout:.0f} s (logs in {pipe.log_dir})")
+
+        while not (player.subscribed() and recorder.matched(topics)):
+            spin()
+        wait_nodes_answer(recorder, [n for n in pipe.nodes], spin)
+        player.start()
+        while not (player.done.is_set() and time.monotonic() - max(recorder.last_message, _done_at(player)) > quiet_s):
+            spin()
+    finally:
+        codes = stop_run(pipe, executor, ctx, recorder, player)
+    return player, recorder, codes
+
+
+def _done_at(player: BagPlayer) -> float:
+    if not hasattr(player, "_done_at"):
+        player._done_at = time.monotonic()
+    return player._done_at

@@ -1,6 +1,6 @@
 """A node process started ahead of need: imports its node module, then waits for a line on stdin.
 
-``python -m minebl_ros.ros.warm minebl_ros.nodes.detector_node --ros-args ...`` pays Python's
+``python -m minebl_ros.launch.warm minebl_ros.nodes.detector_node --ros-args ...`` pays Python's
 start-up and the imports (numpy, scipy, OpenCV, rclpy: about 1 s of a 1.2 s start here) at once,
 then initialises rclpy with the node's arguments (parameter files parsed) and creates its DDS
 participant under a hidden placeholder node (``_minebl_spare_<pid>``, no topics, no services), so
@@ -39,7 +39,7 @@ def _run(argv: list[str]) -> int:
     if len(argv) >= 2 and argv[0] == "--ready-fd":
         ready_fd, argv = int(argv[1]), argv[2:]
     if not argv:
-        raise WarmStartError("usage: python -m minebl_ros.ros.warm [--ready-fd FD] <module> [--ros-args ...]")
+        raise WarmStartError("usage: python -m minebl_ros.launch.warm [--ready-fd FD] <module> [--ros-args ...]")
     module_name, node_args = argv[0], argv[1:]
     from minebl_ros.ros.runtime import die_with_supervisor
 

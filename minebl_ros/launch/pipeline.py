@@ -143,14 +143,14 @@ class Pipeline:
             out = open(self.log_dir / f"{node}.log", mode)  # noqa: SIM115 - closed in stop()
             self._logs.append(out)
         cmd = node_command(node, self.param_files, self.overrides.get(node))
-        # Nodes die with us (ros.runtime.die_with_supervisor). Linux ties the parent-death signal to the
+        # Nodes die with us (minebl_ros.ros.runtime.die_with_supervisor). Linux ties the parent-death signal to the
         # thread that forks: start and restart nodes from a thread that lives as long as the pipeline.
         # Faulthandler on: a node aborted at the shutdown deadline (stop()) logs where it hung.
         env = {"PYTHONFAULTHANDLER": "1", **self.env, "MINEBL_SUPERVISOR_PID": str(os.getpid())}
         if not warm:
             return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
         r, w = os.pipe()
-        cmd[1:3] = ["-m", "minebl_ros.ros.warm", "--ready-fd", str(w), f"minebl_ros.nodes.{node}"]
+        cmd[1:3] = ["-m", "minebl_ros.launch.warm", "--ready-fd", str(w), f"minebl_ros.nodes.{node}"]
         try:
             proc = subprocess.Popen(
                 cmd, env=env, stdin=subprocess.PIPE, stdout=out, stderr=subprocess.STDOUT, text=True, pass_fds=(w,)
@@ -190,7 +190,7 @@ class Pipeline:
             os.close(fd)
 
     def _go(self, proc: subprocess.Popen) -> None:
-        from minebl_ros.ros.warm import GO
+        from minebl_ros.launch.warm import GO
 
         self._forget_ready(proc)
         self._ready_pids.discard(proc.pid)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from functools import partial
 
 from minebl_ros.core.errors import MineblError
-from minebl_ros.pipeline import Pipeline
+from minebl_ros.launch.pipeline import Pipeline
 from minebl_ros.ros.shm import Cleanup, remove_stale_segments
 
 
