@@ -8,15 +8,28 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from minebl_ros.core.errors import MineblError
 from minebl_ros.launch.pipeline import NODES, Pipeline, apply_local_dds_defaults, default_param_files, scenario_setup
 
+if TYPE_CHECKING:
+    from minebl_ros.evaluate import BagRun, ReplayInputs
 
-class CliError(MineblError):
-    """A user-facing failure: printed as one line, exit code 1, no traceback."""
+
+EXIT_ERROR = 1
+"""Exit code of a command that failed on a fault it can name (MineblError): one line, no traceback."""
+
+
+class CliError(MineblError, ValueError):
+    """A bad combination of options: printed as one line, exit code EXIT_ERROR."""
+
+
+def one_line(exc: BaseException) -> str:
+    """An error's message on one line (a YAML parser's message spans several)."""
+    return " ".join(str(exc).split())
 
 
 def _pipeline(args: argparse.Namespace, nodes=NODES) -> Pipeline:
@@ -54,94 +67,54 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _replay_inputs(args: argparse.Namespace, bag: Path):
-    """What a replay of this bag uses: its summary, the topic remaps and the anchor map (with a note).
+def _replay_inputs(args: argparse.Namespace, bag: Path) -> ReplayInputs:
+    """evaluate.replay_inputs from the command line's --params, --anchors, --camera-ns and --remap."""
+    from minebl_ros.evaluate import replay_inputs
 
-    The anchor map comes from --anchors, else --params, else the bag's /minebl/anchors; the bag
-    must hold colour and aligned depth once remapped (--camera-ns, --remap).
-    """
-    from minebl_ros import replay
-    from minebl_ros.bag.reader import BagError, bag_info, read_anchor_map
-
-    if not bag.exists():
-        raise CliError(f"bag '{bag}' does not exist")
-    try:
-        info = bag_info(bag)
-        remap = replay.topic_map(info.topics, getattr(args, "camera_ns", None), getattr(args, "remap", None))
-        replay.require_camera(bag, info.topics, remap)
-        params = [Path(p) for p in args.params] if args.params else None
-        anchor_file = Path(args.anchors) if getattr(args, "anchors", None) else None
-        source = replay.choose_anchors(anchor_file, params, lambda: read_anchor_map(bag))
-    except (BagError, replay.ReplayInputError) as exc:
-        raise CliError(str(exc)) from exc
-    print(f"{args.command}: {source.note()}", flush=True)
-    return info, remap, source
+    inputs = replay_inputs(
+        bag,
+        params=[Path(p) for p in args.params] if args.params else None,
+        anchors=Path(args.anchors) if getattr(args, "anchors", None) else None,
+        camera_ns=getattr(args, "camera_ns", None),
+        remaps=getattr(args, "remap", None),
+    )
+    print(f"{args.command}: {inputs.source.note()}", flush=True)
+    return inputs
 
 
-def _dock_setup(args: argparse.Namespace, bag: Path, info) -> tuple[list[Path], dict[str, dict[str, str]]]:
-    """Parameter files and overrides: --params (else the bundled minebl.yaml), and the scenario's
-    dock pose as the ranging node's initial_pose when the bag (or --scenario) names a scenario."""
-    scenario = args.scenario or info.custom_data.get("minebl.scenario")
-    _, overrides = scenario_setup(scenario) if scenario else ([], {})
-    overrides.pop("camera_node", None)
-    files = [Path(p) for p in args.params] if args.params else [default_param_files()[1]]
-    if "ranging_node" not in overrides and _param_value(files, "ranging_node", "initial_pose") is None:
-        raise CliError(
-            f"bag '{bag}' names no scenario and the parameter files set no ranging_node initial_pose;"
-            " pass --scenario for its dock pose or --params with initial_pose"
-        )
-    return files, overrides
+def _check_rate(rate: float) -> None:
+    if not 0.1 <= rate <= 10.0:
+        raise CliError(f"--rate must be within 0.1 and 10, got {rate:g}")
 
 
-def _bag_pipeline(args: argparse.Namespace, inputs: tuple | None = None) -> tuple[Pipeline, float, object]:
-    """The pipeline without camera_node, parameterised for the bag, and its player."""
-    from minebl_ros import replay
-    from minebl_ros.ros.player import BagPlayer
+def _bag_run(args: argparse.Namespace, inputs: ReplayInputs | None = None) -> BagRun:
+    """evaluate.bag_pipeline from the command line: the pipeline without camera_node, and its player."""
+    from minebl_ros.evaluate import bag_pipeline
 
-    bag = Path(args.bag)
-    if not 0.1 <= args.rate <= 10.0:
-        raise CliError(f"--rate must be within 0.1 and 10, got {args.rate:g}")
-    info, remap, source = inputs if inputs is not None else _replay_inputs(args, bag)
-    files, overrides = _dock_setup(args, bag, info)
-    log_dir = Path(args.log_dir)
-    log_dir.mkdir(parents=True, exist_ok=True)
-    anchors_file = log_dir / "anchors.yaml"
-    anchors_file.write_text(replay.anchor_map_yaml(source.anchors))
-    # The chosen anchor map last, so it is the one in force whatever the other files say.
-    files = [*files, anchors_file]
-    # The nodes run on the bag's clock and the player waits for each frame's ranges before the next
-    # (BagPlayer wait_for): lateness is judged in bag time, so any rate and any load give the same poses.
-    for node in NODES[1:]:
-        overrides.setdefault(node, {})["use_sim_time"] = "true"
-    pipe = Pipeline(param_files=files, overrides=overrides, nodes=NODES[1:], log_dir=log_dir)
-    notes: list[str] = []
-
-    def player(ctx):
-        p = BagPlayer(bag, rate=args.rate, clock=True, remap=remap, wait_for="/minebl/ranges", context=ctx)
-        if p.skipped and not notes:
-            notes.append(p.skipped_note())
-            print(f"{args.command}: {notes[0]}", flush=True)
-        return p
-
-    duration = info.duration_ns * 1e-9 / args.rate + 60.0
-    return pipe, duration, player
+    _check_rate(args.rate)
+    inputs = inputs if inputs is not None else _replay_inputs(args, Path(args.bag))
+    return bag_pipeline(
+        inputs,
+        Path(args.log_dir),
+        rate=args.rate,
+        params=[Path(p) for p in args.params] if args.params else None,
+        scenario=args.scenario,
+        note=lambda m: print(f"{args.command}: {m}", flush=True),
+    )
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from minebl_ros.core.metrics import MetricsError, summarize
-    from minebl_ros.launch.live import LiveRunError, run_live
+    from minebl_ros.launch.live import run_live
 
     if args.bag:
-        pipe, duration, player = _bag_pipeline(args)
+        pipe, duration, player = _bag_run(args)
         print(f"demo: 3 nodes as processes over DDS, fed by bag '{args.bag}' at {args.rate:g}x")
     else:
         pipe, duration, player = _pipeline(args), args.duration, None
         scenario = args.scenario or "default"
         print(f"demo: {len(NODES)} nodes as processes over DDS, scenario '{scenario}', {args.duration:.0f} s")
-    try:
-        run = run_live(pipe, duration, player_factory=player)
-    except LiveRunError as exc:
-        raise CliError(str(exc)) from exc
+    run = run_live(pipe, duration, player_factory=player)
     try:
         summary = summarize(run.errors, run.yaw_errors)
     except MetricsError as exc:
@@ -164,66 +137,30 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _spin_until_done(executor, done, duration: float | None) -> None:
-    deadline = time.monotonic() + duration if duration else None
-    while not done() and (deadline is None or time.monotonic() < deadline):
-        executor.spin_once(timeout_sec=0.1)
-
-
-def _ros_context():
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    ctx = Context()
-    rclpy.init(args=[], context=ctx, signal_handler_options=SignalHandlerOptions.NO)
-    return ctx, SingleThreadedExecutor(context=ctx)
-
-
-def _close_context(ctx, executor, nodes) -> None:
-    import rclpy
-
-    for n in nodes:
-        if n is not None:
-            executor.remove_node(n)
-            n.destroy_node()
-    executor.shutdown()
-    rclpy.try_shutdown(context=ctx)
-
-
 def cmd_play(args: argparse.Namespace) -> int:
     from minebl_ros import replay
     from minebl_ros.bag.reader import bag_info
-    from minebl_ros.bag.types import BagError
-    from minebl_ros.ros.player import BagPlayer, PlayerError
+    from minebl_ros.launch.live import close_context, ros_context, spin_until
+    from minebl_ros.ros.player import BagPlayer
 
-    if not Path(args.bag).exists():
-        raise CliError(f"bag '{args.bag}' does not exist")
-
-    try:
-        remap = replay.topic_map(bag_info(Path(args.bag)).topics, args.camera_ns, args.remap)
-    except (replay.ReplayInputError, BagError) as exc:
-        raise CliError(str(exc)) from exc
-    ctx, executor = _ros_context()
+    bag = replay.require_bag(Path(args.bag))
+    remap = replay.topic_map(bag_info(bag).topics, args.camera_ns, args.remap)
+    ctx, executor = ros_context()
     player = None
     try:
-        try:
-            player = BagPlayer(
-                Path(args.bag),
-                remap=remap,
-                with_anchors=args.with_anchors,
-                rate=args.rate,
-                loop=args.loop,
-                topics=args.topics,
-                clock=args.clock,
-                start=args.start,
-                duration=args.duration,
-                progress=True,
-                context=ctx,
-            )
-        except (PlayerError, BagError) as exc:
-            raise CliError(str(exc)) from exc
+        player = BagPlayer(
+            bag,
+            remap=remap,
+            with_anchors=args.with_anchors,
+            rate=args.rate,
+            loop=args.loop,
+            topics=args.topics,
+            clock=args.clock,
+            start=args.start,
+            duration=args.duration,
+            progress=True,
+            context=ctx,
+        )
         executor.add_node(player)
         if player.skipped:
             print(f"play: {player.skipped_note()}", flush=True)
@@ -234,33 +171,30 @@ def cmd_play(args: argparse.Namespace) -> int:
         )
         player.start()
         try:
-            _spin_until_done(executor, player.done.is_set, None)
+            spin_until(executor, player.done.is_set, None)
         except KeyboardInterrupt:
             print("play: interrupted")
         print(f"play: published {player.published} messages")
     finally:
-        _close_context(ctx, executor, [player])
+        close_context(ctx, executor, [player])
     return 0
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    from minebl_ros.launch.live import close_context, ros_context, spin_until
+    from minebl_ros.ros.recorder import BagRecorder
 
-    from minebl_ros.ros.recorder import BagRecorder, RecorderError
-
-    ctx, executor = _ros_context()
+    ctx, executor = ros_context()
     recorder = None
     stop = {"now": False}
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
     try:
-        try:
-            recorder = BagRecorder(Path(args.out), topics=args.topics, context=ctx)
-        except RecorderError as exc:
-            raise CliError(str(exc)) from exc
+        recorder = BagRecorder(Path(args.out), topics=args.topics, context=ctx)
         executor.add_node(recorder)
         what = ", ".join(args.topics) if args.topics else "all topics"
         print(f"record: {what} -> {args.out}; Ctrl-C stops", flush=True)
         try:
-            _spin_until_done(executor, lambda: stop["now"], args.duration if args.duration > 0 else None)
+            spin_until(executor, lambda: stop["now"], args.duration if args.duration > 0 else None)
         except KeyboardInterrupt:
             pass
         recorder.close()
@@ -268,7 +202,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         print(f"record: wrote {recorder.total} messages to {args.out} ({counts})")
     finally:
         signal.signal(signal.SIGTERM, previous)
-        _close_context(ctx, executor, [recorder])
+        close_context(ctx, executor, [recorder])
     return 0
 
 
@@ -284,64 +218,6 @@ def cmd_bag_reindex(args: argparse.Namespace) -> int:
     return 0
 
 
-def _param_value(files: list[Path], node: str, key: str):
-    """A parameter as the node would get it from these files (later files and node sections win)."""
-    import yaml
-
-    value = None
-    for f in files:
-        doc = yaml.safe_load(Path(f).read_text()) or {}
-        for section in ("/**", node, f"/{node}"):
-            params = (doc.get(section) or {}).get("ros__parameters") or {}
-            if key in params:
-                value = params[key]
-    return value
-
-
-def _offline_setup(args: argparse.Namespace, bag: Path, info, source):
-    import ast
-
-    from minebl_ros.core.transforms import Transform
-    from minebl_ros.evaluate import OfflineSetup
-
-    files, overrides = _dock_setup(args, bag, info)
-    initial = _param_value(files, "ranging_node", "initial_pose")
-    if "ranging_node" in overrides:
-        initial = ast.literal_eval(overrides["ranging_node"]["initial_pose"])
-    cib = _param_value(files, "ranging_node", "camera_in_base")
-    if cib is None and "minebl.camera_in_base" in info.custom_data:
-        cib = [float(x) for x in info.custom_data["minebl.camera_in_base"].split()]
-    if cib is None:
-        from minebl_ros.ros.params import DEFAULT_CAMERA_IN_BASE
-
-        cib = DEFAULT_CAMERA_IN_BASE
-    min_score = _param_value(files, "detector_node", "min_score")
-    return OfflineSetup(
-        anchors=source.anchors,
-        initial_pose=Transform.from_xyzquat([float(x) for x in initial]),
-        camera_in_base=Transform.from_xyzquat([float(x) for x in cib]),
-        min_score=0.2 if min_score is None else float(min_score),
-    )
-
-
-def _truth(args: argparse.Namespace, bag: Path):
-    """(label, samples) from --truth-topic / --truth-file, or None for the bag's /minebl/ground_truth/pose."""
-    from minebl_ros import replay
-
-    if args.truth_topic and args.truth_file:
-        raise CliError("give --truth-topic or --truth-file, not both")
-    try:
-        if args.truth_file:
-            return f"file {args.truth_file}", replay.truth_from_csv(Path(args.truth_file))
-        topic = args.truth_topic or ("/tf" if args.truth_frame else None)
-        if topic:
-            label = f"{topic}{f' ({args.truth_frame} in map)' if args.truth_frame else ''}"
-            return label, replay.truth_from_topic(bag, topic, args.truth_frame)
-    except replay.ReplayInputError as exc:
-        raise CliError(str(exc)) from exc
-    return None
-
-
 EVAL_EXIT_BOUND = 3
 """Exit code of `minebl eval` when a bound is exceeded (1: the evaluation itself failed)."""
 
@@ -352,11 +228,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     import shutil
     import tempfile
 
-    bag = Path(args.bag)
-    if not bag.exists():
-        raise CliError(f"bag '{bag}' does not exist")
-    if not 0.1 <= args.rate <= 10.0:
-        raise CliError(f"--rate must be within 0.1 and 10, got {args.rate:g}")
+    from minebl_ros.replay import require_bag
+
+    bag = require_bag(Path(args.bag))
+    _check_rate(args.rate)
     out = Path(args.out) if args.out else Path("eval") / bag.name
     out.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
@@ -372,7 +247,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         failed = out.with_name(out.name + ".failed")
         shutil.rmtree(failed, ignore_errors=True)
         work.rename(failed)
-        if isinstance(exc, CliError):
+        if isinstance(exc, MineblError):
             kept = f"{out} is as it was" if out.exists() else f"nothing written to {out}"
             raise CliError(f"{exc} ({kept}; this run's files are in {failed})") from exc
         raise
@@ -389,29 +264,28 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def _eval_into(args: argparse.Namespace, bag: Path, work: Path, out: Path) -> int:
     """The evaluation with every file written under work (summary paths name out, where it lands)."""
     from minebl_ros import evaluate as ev
-    from minebl_ros.bag.types import BagError
 
     mode = "offline" if args.offline else "live"
-    info, remap, source = _replay_inputs(args, bag)
-    truth = _truth(args, bag)
-    try:
-        data = ev.bag_ground_truth(bag, remap, truth)
-        data.truth_max_gap_ns = int(args.truth_max_gap * 1e9)
-        if not data.frames:
-            raise CliError(f"bag '{bag}' has no camera frames to replay")
-        if args.offline:
-            t0 = time.monotonic()
-            data.poses, data.targets, data.range_frames = ev.run_offline_bag(
-                bag, _offline_setup(args, bag, info, source), remap=remap
-            )
-            wall = time.monotonic() - t0
-        else:
-            wall = _eval_live(args, bag, work, data, (info, remap, source))
-    except BagError as exc:
-        raise CliError(str(exc)) from exc
+    inputs = _replay_inputs(args, bag)
+    truth = ev.ground_truth_source(
+        bag, args.truth_topic, args.truth_frame, Path(args.truth_file) if args.truth_file else None
+    )
+    data = ev.bag_ground_truth(bag, inputs.remap, truth)
+    data.truth_max_gap_ns = int(args.truth_max_gap * 1e9)
+    if not data.frames:
+        raise CliError(f"bag '{bag}' has no camera frames to replay")
+    params = [Path(p) for p in args.params] if args.params else None
+    if args.offline:
+        t0 = time.monotonic()
+        setup = ev.offline_setup(inputs, params, args.scenario)
+        data.poses, data.targets, data.range_frames = ev.run_offline_bag(bag, setup, remap=inputs.remap)
+        wall = time.monotonic() - t0
+    else:
+        args.log_dir = str(work / "logs")
+        wall = ev.eval_live(data, _bag_run(args, inputs), work, domain_id=args.domain_id)
     summary = ev.evaluate(data, name=bag.name, mode=mode)
     summary["wall_time_s"] = wall
-    summary["anchor_map"] = source.note()
+    summary["anchor_map"] = inputs.source.note()
     if not args.offline:
         summary["recorded"] = str(out / "recorded")
     ev.write_report(summary, work)
@@ -422,41 +296,6 @@ def _eval_into(args: argparse.Namespace, bag: Path, work: Path, out: Path) -> in
         print(f"minebl eval: FAIL {bag.name} ({mode}): " + "; ".join(failures), file=sys.stderr)
         return EVAL_EXIT_BOUND
     return 0
-
-
-def _eval_live(args: argparse.Namespace, bag: Path, out: Path, data, inputs: tuple) -> float:
-    from minebl_ros import evaluate as ev
-    from minebl_ros.bag.reader import bag_info
-    from minebl_ros.launch.live import ReplayError, replay_and_record
-    from minebl_ros.ros.player import PlayerError
-    from minebl_ros.ros.recorder import RecorderError
-
-    args.log_dir = str(out / "logs")
-    pipe, timeout, player_factory = _bag_pipeline(args, inputs)
-    if getattr(args, "domain_id", None) is not None:
-        from minebl_ros.launch.pipeline import ros_env
-
-        pipe.env = ros_env(args.domain_id)
-    recorded = out / "recorded"
-    t0 = time.monotonic()
-    try:
-        player, recorder, codes = replay_and_record(
-            pipe, player_factory, recorded, ev.OUTPUT_TOPICS, timeout, domain_id=getattr(args, "domain_id", None)
-        )
-    except (ReplayError, PlayerError, RecorderError) as exc:
-        raise CliError(str(exc)) from exc
-    wall = time.monotonic() - t0
-    bad = {n: c for n, c in codes.items() if c != 0}
-    if bad:
-        raise CliError(f"node exit codes {bad} (logs in {args.log_dir})")
-    data.poses, data.targets, data.range_frames = ev.recorded_outputs(recorded)
-    data.latencies = [
-        t_recv - player.frame_times[s]
-        for t_recv, s in recorder.receive_times.get(ev.POSE_TOPIC, [])
-        if s in player.frame_times
-    ]
-    bag_info(recorded)  # the recorded bag must be readable
-    return wall
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -578,9 +417,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (CliError, FileNotFoundError, ValueError) as exc:
-        print(f"minebl {args.command}: error: {exc}", file=sys.stderr)
-        return 1
+    except MineblError as exc:
+        print(f"minebl {args.command}: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_ERROR
     except KeyboardInterrupt:
         return 130
 

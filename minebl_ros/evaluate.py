@@ -8,14 +8,15 @@ from the bag's ground truth. Plots use matplotlib's Agg backend, so no display i
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from minebl_ros.core.errors import MineblError
 from minebl_ros.core.metrics import pair_by_stamp, wrap_angle
 
 PAPER_REFERENCES = {
@@ -490,3 +491,197 @@ def run_offline_bag(
 
 def _from_step(result: Any) -> tuple[Any, list]:
     return result.pose, list(result.targets) if result.pose is not None else []
+
+
+# ---------------------------------------------------------------------------------------------
+# Set-up of a replay: what `minebl eval`, `minebl demo --bag` and `minebl survey` run a bag with
+
+
+class EvalSetupError(MineblError, ValueError):
+    """A bag, parameter set or ground truth a replay cannot use: the message names the fault."""
+
+
+@dataclass(frozen=True)
+class ReplayInputs:
+    """What a replay of one bag uses: its summary, the topic remaps and the anchor map (with its origin)."""
+
+    bag: Path
+    info: Any  # bag.reader.BagSummary
+    remap: dict[str, str]
+    source: Any  # replay.AnchorSource
+
+
+def replay_inputs(
+    bag: Path,
+    params: Sequence[Path] | None = None,
+    anchors: Path | None = None,
+    camera_ns: str | None = None,
+    remaps: Sequence[str] | None = None,
+) -> ReplayInputs:
+    """The bag (which must exist), its remaps and the anchor map: ``anchors``, else the ``params``
+    files', else the bag's /minebl/anchors. The bag must hold colour and aligned depth once remapped."""
+    from minebl_ros import replay
+    from minebl_ros.bag.reader import bag_info, read_anchor_map
+
+    bag = replay.require_bag(Path(bag))
+    info = bag_info(bag)
+    remap = replay.topic_map(info.topics, camera_ns, remaps)
+    replay.require_camera(bag, info.topics, remap)
+    source = replay.choose_anchors(anchors, list(params) if params else None, lambda: read_anchor_map(bag))
+    return ReplayInputs(bag, info, remap, source)
+
+
+def replay_params(
+    inputs: ReplayInputs, params: Sequence[Path] | None = None, scenario: str | None = None
+) -> tuple[list[Path], dict[str, dict[str, Any]]]:
+    """Parameter files and overrides for the nodes on this bag: ``params`` (else the bundled
+    minebl.yaml), and the scenario's dock pose as the ranging node's initial_pose when the bag (or
+    ``scenario``) names a scenario; without either, the files must set initial_pose."""
+    from minebl_ros.launch.pipeline import default_param_files, scenario_dock
+    from minebl_ros.resources import node_params
+
+    scenario = scenario or inputs.info.custom_data.get("minebl.scenario")
+    overrides: dict[str, dict[str, Any]] = (
+        {"ranging_node": {"initial_pose": scenario_dock(scenario)}} if scenario else {}
+    )
+    files = [Path(p) for p in params] if params else [default_param_files()[1]]
+    if not overrides and node_params(files, "ranging_node").get("initial_pose") is None:
+        raise EvalSetupError(
+            f"bag '{inputs.bag}' names no scenario and the parameter files set no ranging_node initial_pose;"
+            " pass --scenario for its dock pose or --params with initial_pose"
+        )
+    return files, overrides
+
+
+def offline_setup(
+    inputs: ReplayInputs, params: Sequence[Path] | None = None, scenario: str | None = None
+) -> OfflineSetup:
+    """The in-process run's parameters, as the nodes would get them (``replay_params``): initial
+    pose, camera_in_base (else the bag's recorded one, else the default) and the detector's min_score."""
+    from minebl_ros.core.transforms import Transform
+    from minebl_ros.resources import node_params
+
+    files, overrides = replay_params(inputs, params, scenario)
+    ranging = node_params(files, "ranging_node")
+    initial = overrides.get("ranging_node", {}).get("initial_pose", ranging.get("initial_pose"))
+    cib = ranging.get("camera_in_base")
+    if cib is None and "minebl.camera_in_base" in inputs.info.custom_data:
+        cib = [float(x) for x in inputs.info.custom_data["minebl.camera_in_base"].split()]
+    if cib is None:
+        from minebl_ros.ros.params import DEFAULT_CAMERA_IN_BASE
+
+        cib = DEFAULT_CAMERA_IN_BASE
+    min_score = node_params(files, "detector_node").get("min_score")
+    try:
+        return OfflineSetup(
+            anchors=inputs.source.anchors,
+            initial_pose=Transform.from_xyzquat([float(x) for x in initial]),
+            camera_in_base=Transform.from_xyzquat([float(x) for x in cib]),
+            min_score=0.2 if min_score is None else float(min_score),
+        )
+    except (TypeError, ValueError) as exc:
+        raise EvalSetupError(f"initial_pose {initial}, camera_in_base {cib} or min_score {min_score}: {exc}") from exc
+
+
+def ground_truth_source(
+    bag: Path, truth_topic: str | None = None, truth_frame: str | None = None, truth_file: Path | None = None
+) -> tuple[str, list] | None:
+    """(label, samples) from a truth topic (``/tf`` when only ``truth_frame`` is given) or a truth CSV;
+    None for the bag's /minebl/ground_truth/pose."""
+    from minebl_ros import replay
+
+    if truth_topic and truth_file:
+        raise EvalSetupError("give --truth-topic or --truth-file, not both")
+    if truth_file:
+        return f"file {truth_file}", replay.truth_from_csv(Path(truth_file))
+    topic = truth_topic or ("/tf" if truth_frame else None)
+    if topic:
+        label = f"{topic}{f' ({truth_frame} in map)' if truth_frame else ''}"
+        return label, replay.truth_from_topic(bag, topic, truth_frame)
+    return None
+
+
+def live_outputs(data: EvalInput, player: Any, recorder: Any, recorded: Path) -> None:
+    """Fill ``data`` from a live replay's recording: poses, targets, range frames, and each pose's
+    latency from its colour frame's publication (the recorded bag must open)."""
+    from minebl_ros.bag.reader import bag_info
+
+    data.poses, data.targets, data.range_frames = recorded_outputs(recorded)
+    data.latencies = [
+        t_recv - player.frame_times[s]
+        for t_recv, s in recorder.receive_times.get(POSE_TOPIC, [])
+        if s in player.frame_times
+    ]
+    bag_info(recorded)
+
+
+class BagRun(NamedTuple):
+    """The pipeline without camera_node, parameterised for a bag, its timeout and its player."""
+
+    pipeline: Any  # launch.pipeline.Pipeline
+    timeout: float
+    player_factory: Callable[[Any], Any]  # rclpy Context -> ros.player.BagPlayer
+
+
+def bag_pipeline(
+    inputs: ReplayInputs,
+    log_dir: Path,
+    rate: float = 1.0,
+    params: Sequence[Path] | None = None,
+    scenario: str | None = None,
+    note: Callable[[str], None] = print,
+) -> BagRun:
+    """The detector, ranging and pose-solver processes on the bag's clock, fed by a player of the bag.
+
+    The chosen anchor map is written to ``log_dir/anchors.yaml`` and passed last, so it is the one in
+    force whatever the other files say. The nodes run on the bag's clock and the player waits for each
+    frame's ranges before the next (BagPlayer wait_for): lateness is judged in bag time, so any rate
+    and any load give the same poses. ``note`` gets the player's note on topics it cannot play.
+    """
+    from minebl_ros import replay
+    from minebl_ros.launch.pipeline import NODES, Pipeline
+
+    files, overrides = replay_params(inputs, params, scenario)
+    log_dir = Path(log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    anchors_file = log_dir / "anchors.yaml"
+    anchors_file.write_text(replay.anchor_map_yaml(inputs.source.anchors))
+    files = [*files, anchors_file]
+    for node in NODES[1:]:
+        overrides.setdefault(node, {})["use_sim_time"] = True
+    pipe = Pipeline(param_files=files, overrides=overrides, nodes=NODES[1:], log_dir=log_dir)
+    noted: list[str] = []
+
+    def player(ctx: Any) -> Any:
+        from minebl_ros.ros.player import BagPlayer
+
+        p = BagPlayer(inputs.bag, rate=rate, clock=True, remap=inputs.remap, wait_for="/minebl/ranges", context=ctx)
+        if p.skipped and not noted:
+            noted.append(p.skipped_note())
+            note(noted[0])
+        return p
+
+    return BagRun(pipe, inputs.info.duration_ns * 1e-9 / rate + 60.0, player)
+
+
+def eval_live(data: EvalInput, run: BagRun, work: Path, domain_id: int | None = None) -> float:
+    """Replay the bag through ``run``'s node processes, record their outputs to ``work/recorded`` and
+    fill ``data`` from the recording (``live_outputs``); returns the wall time (s) of the replay."""
+    import time
+
+    from minebl_ros.launch.live import replay_and_record
+    from minebl_ros.launch.pipeline import ros_env
+
+    if domain_id is not None:
+        run.pipeline.env = ros_env(domain_id)
+    recorded = Path(work) / "recorded"
+    t0 = time.monotonic()
+    player, recorder, codes = replay_and_record(
+        run.pipeline, run.player_factory, recorded, OUTPUT_TOPICS, run.timeout, domain_id=domain_id
+    )
+    wall = time.monotonic() - t0
+    bad = {n: c for n, c in codes.items() if c != 0}
+    if bad:
+        raise EvalSetupError(f"node exit codes {bad} (logs in {run.pipeline.log_dir})")
+    live_outputs(data, player, recorder, recorded)
+    return wall

@@ -49,26 +49,17 @@ class AnchorSource:
 
 def anchors_from_params(files: Sequence[Path]) -> AnchorMap | None:
     """The anchor map a pose_solver_node would get from these parameter files (later files win)."""
-    ids = flat = radius = None
-    for f in files:
-        doc = _yaml(Path(f))
-        for section in ("/**", "pose_solver_node", "/pose_solver_node"):
-            params = (doc.get(section) or {}).get("ros__parameters") or {} if isinstance(doc, dict) else {}
-            ids = params.get("anchor_ids", ids)
-            flat = params.get("anchor_positions", flat)
-            radius = params.get("anchor_radius", radius)
+    from minebl_ros.resources import ParamFileError, node_params
+
+    try:
+        params = node_params(files, "pose_solver_node")
+    except ParamFileError as exc:
+        raise ReplayInputError(str(exc)) from None
+    ids, flat = params.get("anchor_ids"), params.get("anchor_positions")
     if ids is None and flat is None:
         return None
-    return _map(ids or [], flat or [], radius, f"parameter files {', '.join(str(f) for f in files)}")
-
-
-def _yaml(path: Path) -> Any:
-    try:
-        return yaml.safe_load(path.read_text()) or {}
-    except FileNotFoundError:
-        raise ReplayInputError(f"file '{path}' does not exist") from None
-    except (OSError, yaml.YAMLError) as exc:
-        raise ReplayInputError(f"'{path}' is not readable YAML: {' '.join(str(exc).split())}") from None
+    where = f"parameter files {', '.join(str(f) for f in files)}"
+    return _map(ids or [], flat or [], params.get("anchor_radius"), where)
 
 
 def _map(ids: Sequence[Any], flat: Sequence[Any], radius: Any, where: str) -> AnchorMap:
@@ -109,6 +100,13 @@ def load_anchor_file(path: Path) -> AnchorMap:
         except (IndexError, ValueError):
             raise ReplayInputError(f"anchor file '{path}' line {n}: expected id,x,y,z numbers, got {row}") from None
     return _map(ids, flat, None, f"'{path}'")
+
+
+def require_bag(bag: Path) -> Path:
+    """The bag path, checked to exist before anything reads it."""
+    if not Path(bag).exists():
+        raise ReplayInputError(f"bag '{bag}' does not exist")
+    return Path(bag)
 
 
 def anchor_map_yaml(amap: AnchorMap) -> str:

@@ -21,6 +21,7 @@ import numpy as np
 from minebl_ros.core.anchors import AnchorMap
 from minebl_ros.core.arrays import skew
 from minebl_ros.core.camera_model import CameraIntrinsics
+from minebl_ros.core.errors import MineblError
 from minebl_ros.core.survey import BallObservation, SurveyConfig, SurveyError, SurveyFrame, SurveyResult, survey
 from minebl_ros.core.transforms import Transform
 
@@ -89,11 +90,11 @@ def live_frames(duration: float, anchors: AnchorMap, camera_in_base: Transform) 
     from geometry_msgs.msg import PoseWithCovarianceStamped
 
     from minebl_msgs.msg import NodeDetectionArray, RangeArray
-    from minebl_ros.cli import _close_context, _ros_context, _spin_until_done
+    from minebl_ros.launch.live import close_context, ros_context, spin_until
     from minebl_ros.ros import qos
     from minebl_ros.ros.convert import pose_to_transform, stamp_to_ns
 
-    ctx, executor = _ros_context()
+    ctx, executor = ros_context()
     node = None
     ranges: dict[int, object] = {}
     poses: dict[int, object] = {}
@@ -127,11 +128,11 @@ def live_frames(duration: float, anchors: AnchorMap, camera_in_base: Transform) 
             f"survey: listening to /minebl/ranges, /minebl/pose and /minebl/detections for {duration:g} s", flush=True
         )
         try:
-            _spin_until_done(executor, lambda: False, duration)
+            spin_until(executor, lambda: False, duration)
         except KeyboardInterrupt:
             pass
     finally:
-        _close_context(ctx, executor, [node])
+        close_context(ctx, executor, [node])
     ids = set(anchors.ids)
     out = []
     for stamp in sorted(set(ranges) & set(poses)):
@@ -205,17 +206,6 @@ def map_yaml(anchors: AnchorMap, result: SurveyResult, command: str = "") -> str
     return "\n".join(head + body) + "\n"
 
 
-def _anchor_map_from_params(files: Sequence[Path]) -> AnchorMap | None:
-    from minebl_ros.cli import _param_value
-
-    ids = _param_value(list(files), "pose_solver_node", "anchor_ids")
-    pos = _param_value(list(files), "pose_solver_node", "anchor_positions")
-    if ids is None or pos is None:
-        return None
-    radius = _param_value(list(files), "pose_solver_node", "anchor_radius")
-    return AnchorMap.from_flat([str(i) for i in ids], [float(x) for x in pos], radius=float(radius or 0.035))
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="minebl survey", description=__doc__.split("\n\n")[0])
     p.add_argument("bags", nargs="*", help="bag directories of drives (each with some surveyed anchors in view)")
@@ -229,62 +219,61 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from minebl_ros.bag.types import BagError
-    from minebl_ros.cli import CliError, _offline_setup, _replay_inputs
+    from dataclasses import replace
+
+    from minebl_ros.evaluate import offline_setup, replay_inputs
+    from minebl_ros.replay import anchors_from_params, require_bag
+    from minebl_ros.resources import node_params
 
     files = [Path(p) for p in args.params]
     for f in files:
         if not f.is_file():
-            raise CliError(f"parameter file '{f}' does not exist")
-    anchors = _anchor_map_from_params(files)
+            raise SurveyError(f"parameter file '{f}' does not exist")
+    anchors = anchors_from_params(files)
     if anchors is None:
-        raise CliError(f"no anchor_ids/anchor_positions in {', '.join(map(str, files))}: nothing to extend")
+        raise SurveyError(f"no anchor_ids/anchor_positions in {', '.join(map(str, files))}: nothing to extend")
     out = Path(args.out)
     if out.exists() and out.is_dir():
-        raise CliError(f"--out '{out}' is a directory; give a file name")
+        raise SurveyError(f"--out '{out}' is a directory; give a file name")
     cfg = SurveyConfig(max_sigma=args.max_sigma)
     frames: list[SurveyFrame] = []
     if args.live == bool(args.bags):
-        raise CliError("give bags or --live (not both)")
+        raise SurveyError("give bags or --live (not both)")
     if args.live:
         if not (math.isfinite(args.duration) and args.duration > 0):
-            raise CliError(f"--duration must be positive, got {args.duration}")
-        from minebl_ros.cli import _param_value
+            raise SurveyError(f"--duration must be positive, got {args.duration}")
         from minebl_ros.launch.pipeline import default_param_files
+        from minebl_ros.ros.params import DEFAULT_CAMERA_IN_BASE
 
-        cib = _param_value([default_param_files()[1], *files], "ranging_node", "camera_in_base")
+        cib = node_params([default_param_files()[1], *files], "ranging_node").get(
+            "camera_in_base", DEFAULT_CAMERA_IN_BASE
+        )
         frames = live_frames(args.duration, anchors, Transform.from_xyzquat([float(x) for x in cib]))
         print(f"live: {len(frames)} frames with a pose")
     for drive, bag in enumerate(Path(b) for b in args.bags):
-        if not bag.exists():
-            raise CliError(f"bag '{bag}' does not exist")
-        try:
-            info, _remap, source = _replay_inputs(args, bag)
-            setup = _offline_setup(args, bag, info, source)
-            from dataclasses import replace
-
-            got = bag_frames(bag, replace(setup, anchors=anchors), drive)
-        except BagError as exc:
-            raise CliError(str(exc)) from exc
+        inputs = replay_inputs(require_bag(bag), params=files)
+        print(f"survey: {inputs.source.note()}", flush=True)
+        setup = offline_setup(inputs, files, args.scenario)
+        got = bag_frames(bag, replace(setup, anchors=anchors), drive)
         print(f"{bag}: {len(got)} frames with a pose")
         frames += got
     result = survey(frames, anchors, cfg)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(map_yaml(anchors, result, " ".join(["minebl survey", *sys.argv[2:]])))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(map_yaml(anchors, result, " ".join(["minebl survey", *sys.argv[2:]])))
+    except OSError as exc:
+        raise SurveyError(f"cannot write '{out}': {exc}") from exc
     print("\n".join(report_lines(result)))
     print(f"wrote {out}")
     return 0
 
 
 def main(argv: Iterable[str] | None = None) -> int:
-    from minebl_ros.cli import CliError
-
     args = build_parser().parse_args(list(argv) if argv is not None else None)
-    args.command = "survey"  # named in the notes of the shared replay set-up (minebl_ros.cli)
     try:
         return run(args)
-    except (CliError, SurveyError, FileNotFoundError, ValueError, OSError) as exc:
-        print(f"minebl survey: error: {exc}", file=sys.stderr)
+    except MineblError as exc:  # one line, exit 1, as minebl's own subcommands (cli.EXIT_ERROR)
+        print(f"minebl survey: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         return 130

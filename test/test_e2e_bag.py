@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from simdata import gate
 
-from minebl_ros.cli import _bag_pipeline, build_parser
+from minebl_ros.evaluate import bag_pipeline, replay_inputs
 from minebl_ros.launch.live import run_live
 from minebl_ros.launch.pipeline import ros_env
 
@@ -17,8 +17,7 @@ BAGS = Path(__file__).resolve().parents[1] / "bags"
 
 @pytest.mark.parametrize("name", ["corridor", "tunnel"])
 def test_bundled_bag_replays_through_the_live_nodes(name: str, tmp_path, domain_id: int) -> None:
-    args = build_parser().parse_args(["demo", "--bag", str(BAGS / name), "--log-dir", str(tmp_path)])
-    pipe, duration, player = _bag_pipeline(args)
+    pipe, duration, player = bag_pipeline(replay_inputs(BAGS / name), tmp_path)
     pipe.env = ros_env(domain_id)
     run = run_live(pipe, duration, domain_id=domain_id, player_factory=player)
     logs = {p.name: p.read_text()[-1500:] for p in tmp_path.glob("*.log")}

@@ -136,7 +136,7 @@ def write_foreign_bag(src: Path, dst: Path) -> Path:
     for f in files:
         for section, body in (yaml.safe_load(f.read_text()) or {}).items():
             merged.setdefault(section, {"ros__parameters": {}})["ros__parameters"].update(body["ros__parameters"])
-    dock = yaml.safe_load(overrides["ranging_node"]["initial_pose"])
+    dock = list(overrides["ranging_node"]["initial_pose"])
     merged.setdefault("ranging_node", {"ros__parameters": {}})["ros__parameters"]["initial_pose"] = dock
     params = dst.parent / "site.yaml"
     params.write_text(yaml.safe_dump(merged))

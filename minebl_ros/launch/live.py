@@ -107,6 +107,33 @@ def run_live(
     )
 
 
+def ros_context() -> tuple[Context, SingleThreadedExecutor]:
+    """A context of this process's own (rclpy's signal handlers off: the caller handles Ctrl-C) and
+    an executor on it, for a CLI that spins a player, recorder or listener."""
+    from rclpy.signals import SignalHandlerOptions
+
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    return ctx, SingleThreadedExecutor(context=ctx)
+
+
+def close_context(ctx: Context, executor: SingleThreadedExecutor, nodes: Iterable[Node | None]) -> None:
+    """Destroy the nodes, the executor and the context of ``ros_context``."""
+    for n in nodes:
+        if n is not None:
+            executor.remove_node(n)
+            n.destroy_node()
+    executor.shutdown()
+    rclpy.try_shutdown(context=ctx)
+
+
+def spin_until(executor: SingleThreadedExecutor, done: Callable[[], bool], duration: float | None) -> None:
+    """Spin until ``done()`` or, when given, ``duration`` seconds have passed."""
+    deadline = time.monotonic() + duration if duration else None
+    while not done() and (deadline is None or time.monotonic() < deadline):
+        executor.spin_once(timeout_sec=0.1)
+
+
 def _spin_checked(executor: SingleThreadedExecutor, pipe: Pipeline) -> None:
     executor.spin_once(timeout_sec=0.1)
     dead = pipe.dead()

@@ -1,4 +1,9 @@
-"""Start the four nodes as separate processes (the launch package has no wheel) and stop them cleanly."""
+"""The node processes of one pipeline run: their command lines, start, restart (from a warm spare
+when one is ready) and a clean stop with a deadline.
+
+Its own launcher because ros2 launch has no wheel for the venv install; ``launch/minebl.launch.py``
+starts the same nodes with the same parameter files for a ROS install.
+"""
 
 from __future__ import annotations
 
@@ -12,10 +17,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from minebl_ros.resources import params_dir
+from minebl_ros.resources import ParamFileError, params_dir
 
 if TYPE_CHECKING:
     from minebl_ros.core.transforms import Transform
+
+ParamValue = str | bool | int | float | Sequence[str | bool | int | float]
+"""A parameter override: typed, or a string taken as YAML (as on a ros2 command line)."""
 
 NODES = ("camera_node", "detector_node", "ranging_node", "pose_solver_node")
 ABORT_GRACE_S = 5.0
@@ -25,6 +33,7 @@ MANAGED_NODES = ("pose_solver_node",)
 
 
 def default_param_files() -> list[Path]:
+    """The bundled anchor map and node settings (params/anchors.yaml, params/minebl.yaml)."""
     d = params_dir()
     return [d / "anchors.yaml", d / "minebl.yaml"]
 
@@ -51,28 +60,34 @@ def offset_prior(base_in_map: Transform, offset_sigmas: tuple[float, float, floa
     return Transform(yaw_to_rotation(syaw * r) @ base_in_map.rotation, t)
 
 
-def scenario_setup(scenario: str) -> tuple[list[Path], dict[str, dict[str, str]]]:
-    """Parameter files and overrides to run the pipeline on a simulator scenario.
+def scenario_dock(scenario: str) -> list[float]:
+    """The ranging node's initial_pose (x y z qx qy qz qw, base_link in map) for a simulator scenario:
+    the robot's dock (where the scenario starts it) off by the prior's documented sigmas
+    (``offset_prior``), as an operator would set it, roughly, on a real robot."""
+    from minebl_ros.core.transforms import Transform, yaw_to_rotation
 
-    The anchor map is the one the scene was laid out for (the scenario's ``anchor_map``), and the
-    ranging node's initial_pose is the robot's dock (where the scenario starts it) off by the prior's
-    documented sigmas (``offset_prior``), as an operator would set it, roughly, on a real robot.
-    """
+    x, y, yaw = _scenario(scenario).robot.pose_at(0.0)
+    return [float(v) for v in offset_prior(Transform(yaw_to_rotation(yaw), [x, y, 0.0])).to_xyzquat()]
+
+
+def scenario_setup(scenario: str) -> tuple[list[Path], dict[str, dict[str, ParamValue]]]:
+    """Parameter files and overrides to run the pipeline on a simulator scenario: the anchor map the
+    scene was laid out for (the scenario's ``anchor_map``) and its dock as ``initial_pose``."""
+    files = [params_dir() / _scenario(scenario).anchor_map, params_dir() / "minebl.yaml"]
+    overrides: dict[str, dict[str, ParamValue]] = {
+        "camera_node": {"scenario": scenario},
+        "ranging_node": {"initial_pose": scenario_dock(scenario)},
+    }
+    return files, overrides
+
+
+def _scenario(scenario: str):  # noqa: ANN202 - sim.scenario.Scenario, imported only when used
     import yaml
 
-    from minebl_ros.core.transforms import Transform, yaw_to_rotation
     from minebl_ros.resources import scenario_path
     from minebl_ros.sim.scenario import Scenario
 
-    sc = Scenario.from_dict(yaml.safe_load(scenario_path(scenario).read_text()) or {})
-    x, y, yaw = sc.robot.pose_at(0.0)
-    dock = offset_prior(Transform(yaw_to_rotation(yaw), [x, y, 0.0])).to_xyzquat()
-    files = [params_dir() / sc.anchor_map, params_dir() / "minebl.yaml"]
-    overrides = {
-        "camera_node": {"scenario": scenario},
-        "ranging_node": {"initial_pose": "[" + ", ".join(repr(float(v)) for v in dock) + "]"},
-    }
-    return files, overrides
+    return Scenario.from_dict(yaml.safe_load(scenario_path(scenario).read_text()) or {})
 
 
 def apply_local_dds_defaults(env: dict[str, str] | os._Environ) -> None:
@@ -94,7 +109,19 @@ def ros_env(domain_id: int | None = None) -> dict[str, str]:
     return env
 
 
-def node_command(node: str, param_files: Sequence[Path], overrides: dict[str, str] | None = None) -> list[str]:
+def param_arg(value: ParamValue) -> str:
+    """A parameter value as ``-p node:name:=VALUE`` takes it (YAML): a string is passed as it is."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(param_arg(v) for v in value) + "]"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def node_command(node: str, param_files: Sequence[Path], overrides: dict[str, ParamValue] | None = None) -> list[str]:
+    """The command line of one node process: its module, the parameter files, then the overrides."""
     cmd = [sys.executable, "-m", f"minebl_ros.nodes.{node}", "--ros-args"]
     for f in param_files:
         cmd += ["--params-file", str(f)]
@@ -102,7 +129,7 @@ def node_command(node: str, param_files: Sequence[Path], overrides: dict[str, st
         cmd += ["-p", f"{node}:autostart:=true"]
     # Node-qualified: rcl ranks a node's own section of a parameter file above wildcard overrides.
     for k, v in (overrides or {}).items():
-        cmd += ["-p", f"{node}:{k}:={v}"]
+        cmd += ["-p", f"{node}:{k}:={param_arg(v)}"]
     return cmd
 
 
@@ -111,7 +138,7 @@ class Pipeline:
     """The node processes of one pipeline run."""
 
     param_files: list[Path] = field(default_factory=default_param_files)
-    overrides: dict[str, dict[str, str]] = field(default_factory=dict)
+    overrides: dict[str, dict[str, ParamValue]] = field(default_factory=dict)
     nodes: Sequence[str] = NODES
     env: dict[str, str] = field(default_factory=ros_env)
     log_dir: Path | None = None
@@ -129,7 +156,7 @@ class Pipeline:
     def start(self) -> None:
         for f in self.param_files:
             if not Path(f).is_file():
-                raise FileNotFoundError(f"parameter file '{f}' does not exist")
+                raise ParamFileError(f"parameter file '{f}' does not exist")
         for node in self.nodes:
             self.procs[node] = self._popen(node, "w", warm=False)
         if self.warm_spares:

@@ -3,7 +3,9 @@
 A node lists its parameters as ``ParamSpec``s and supplies ``build(values) -> snapshot``, which
 raises ValueError naming the fault. ``ParamBinding`` declares them, rejects any set that would make
 ``build`` fail (the reason goes back to the caller of set_parameters), and after an accepted set
-hands the node the new snapshot, so nothing else calls get_parameter.
+hands the node the new snapshot, so nothing else calls get_parameter. Values the node starts with
+that ``build`` refuses raise ``ParamError``: the node cannot run, and ``ros.runtime.spin_node``
+exits with one line naming the fault.
 """
 
 from __future__ import annotations
@@ -18,7 +20,13 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from minebl_ros.core.errors import MineblError
+
 S = TypeVar("S")
+
+
+class ParamError(MineblError, ValueError):
+    """Parameter values a node cannot start with (or a spec that cannot be declared)."""
 
 
 @dataclass(frozen=True)
@@ -45,7 +53,7 @@ class ParamSpec:
 
     def param_type(self) -> Parameter.Type:
         if isinstance(self.default, (list, tuple)) and not self.default:
-            raise ValueError(f"parameter '{self.name}': an empty list default needs an explicit type")
+            raise ParamError(f"parameter '{self.name}': an empty list default needs an explicit type")
         return Parameter.Type.from_parameter_value(self.default)
 
 
@@ -76,7 +84,10 @@ class ParamBinding(Generic[S]):
             else:
                 node.declare_parameter(s.name, s.default, s.descriptor())
         self._values = {name: self._initial(name) for name in self._specs}
-        self.snapshot: S = build(dict(self._values))
+        try:
+            self.snapshot: S = build(dict(self._values))
+        except ValueError as exc:
+            raise ParamError(f"{node.get_name()}: {exc}") from exc
         node.add_on_set_parameters_callback(self._validate)
         node.add_post_set_parameters_callback(self._apply)
 
@@ -128,8 +139,8 @@ def workspace_from(lo: list, hi: list) -> tuple[np.ndarray, np.ndarray] | None:
     if not lo and not hi:
         return None
     if len(lo) != 3 or len(hi) != 3:
-        raise ValueError(f"workspace_min and workspace_max need 3 values each, got {len(lo)} and {len(hi)}")
+        raise ParamError(f"workspace_min and workspace_max need 3 values each, got {len(lo)} and {len(hi)}")
     a, b = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
     if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(a < b)):
-        raise ValueError(f"workspace_min {a.tolist()} must be finite and below workspace_max {b.tolist()}")
+        raise ParamError(f"workspace_min {a.tolist()} must be finite and below workspace_max {b.tolist()}")
     return a, b

@@ -1,4 +1,9 @@
-"""Process entry point shared by the nodes: init, spin, clean shutdown on SIGINT or external shutdown."""
+"""Process entry point shared by the nodes: init, spin, clean shutdown on SIGINT or external shutdown.
+
+A node that cannot start (``MineblError`` from its construction: parameter values it refuses, a
+device or file it cannot open) exits 2 with one line naming the fault, so a supervisor's log says
+why; anything raised while spinning is a fault of the node and keeps its traceback.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +17,8 @@ from collections.abc import Callable, Sequence
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+
+from minebl_ros.core.errors import MineblError
 
 LAST_POSE_TOPIC = "minebl/pose/latest"
 """The pose solver's latest pose, latched (transient local, depth 1): what a restarted node resumes from."""
@@ -109,7 +116,8 @@ SHUTDOWN_RACE_S = 1.0
 
 
 def spin_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """Create the node after rclpy.init, spin it, and shut down without a traceback.
+    """Create the node after rclpy.init, spin it, and shut down cleanly; returns the exit code (0, or
+    2 with one line on stderr when the node cannot start: a MineblError from its construction).
 
     In a warm spare rclpy is initialised already (hold_participant): the node joins that participant.
     """
@@ -117,10 +125,13 @@ def spin_node(factory: Callable[[], Node], args: Sequence[str] | None = None) ->
     if _placeholder is None:
         rclpy.init(args=list(args) if args is not None else sys.argv)
     node = None
-    code = 0
     shut_down = threading.Event()
     try:
-        node = factory()
+        try:
+            node = factory()
+        except MineblError as exc:
+            print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+            return 2
         node.context.on_shutdown(shut_down.set)
         release_participant()
         rclpy.spin(node)
@@ -132,12 +143,8 @@ def spin_node(factory: Callable[[], Node], args: Sequence[str] | None = None) ->
         # context reports the shutdown. Only a shutdown within a second of the failure is a clean exit.
         if not shut_down.wait(SHUTDOWN_RACE_S):
             raise
-    except ValueError as exc:
-        # A parameter file that fails validation at start-up: say why, exit non-zero.
-        print(f"error: {exc}", file=sys.stderr)
-        code = 2
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return code
+    return 0
