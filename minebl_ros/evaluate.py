@@ -1,8 +1,10 @@
 """Scoring of a replayed bag against its ground truth (ROS-free): pairing, statistics, summary.json, plots.
 
-Inputs are plain samples (stamps in ns, positions in the map frame); :mod:`minebl_ros.cli`'s
-``eval`` builds them from the recorded outputs (live) or the in-process pipeline (offline) and
-from the bag's ground truth. Plots use matplotlib's Agg backend, so no display is needed.
+Inputs are plain samples (stamps in ns, positions in the map frame), built from the recorded
+outputs (live) or the in-process pipeline (offline) and from the bag's ground truth. The set-up of
+a replay (the last section: ``replay_inputs``, ``offline_setup``, ``bag_pipeline``, ``eval_live``) is
+here too, so ``minebl eval``, ``minebl demo --bag`` and ``minebl survey`` only parse their arguments.
+Plots use matplotlib's Agg backend, so no display is needed; ROS is imported only by the live run.
 """
 
 from __future__ import annotations
@@ -498,7 +500,7 @@ def _from_step(result: Any) -> tuple[Any, list]:
 
 
 class EvalSetupError(MineblError, ValueError):
-    """A bag, parameter set or ground truth a replay cannot use: the message names the fault."""
+    """A bag, parameter set or ground truth a replay cannot use, or a live replay whose nodes failed."""
 
 
 @dataclass(frozen=True)

@@ -60,7 +60,7 @@ from minebl_ros.bag.reader import BagSummary, bag_info
 from minebl_ros.bag.robot import robot_messages
 from minebl_ros.bag.types import BagError, typestore
 from minebl_ros.core.anchors import AnchorMap, AnchorMapError
-from minebl_ros.resources import params_dir, scenario_path
+from minebl_ros.resources import ParamFileError, params_dir, read_param_file, scenario_path
 from minebl_ros.sim.odometry import SimRobotData
 from minebl_ros.sim.render import SimFrame, TunnelSimulator
 from minebl_ros.sim.scenario import Scenario
@@ -81,14 +81,13 @@ def load_anchor_map(path: Path | None = None) -> AnchorMap:
     if not p.is_file():
         raise AnchorMapError(f"anchor map file '{p}' does not exist")
     try:
-        doc = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise AnchorMapError(f"anchor map file '{p}' is not valid YAML: {' '.join(str(exc).split())}") from exc
-    candidates = [doc] if isinstance(doc, Mapping) else []
-    if isinstance(doc, Mapping):
-        for v in doc.values():
-            if isinstance(v, Mapping) and isinstance(v.get("ros__parameters"), Mapping):
-                candidates.append(v["ros__parameters"])
+        doc = read_param_file(p)
+    except ParamFileError as exc:
+        raise AnchorMapError(f"anchor map file: {exc}") from exc
+    candidates = [doc]
+    for v in doc.values():
+        if isinstance(v, Mapping) and isinstance(v.get("ros__parameters"), Mapping):
+            candidates.append(v["ros__parameters"])
     for c in candidates:
         if "anchor_ids" in c and "anchor_positions" in c:
             radius = c.get("anchor_radius", 0.035)

@@ -1,15 +1,15 @@
 """A node process started ahead of need: imports its node module, then waits for a line on stdin.
 
 ``python -m minebl_ros.launch.warm minebl_ros.nodes.detector_node --ros-args ...`` pays Python's
-start-up and the imports (numpy, scipy, OpenCV, rclpy: about 1 s of a 1.2 s start here) at once,
-then initialises rclpy with the node's arguments (parameter files parsed) and creates its DDS
-participant under a hidden placeholder node (``_minebl_spare_<pid>``, no topics, no services), so
-the other participants have discovered it long before it is needed. When ``go`` arrives on stdin
-it runs the module's ``main(argv)`` as ``python -m minebl_ros.nodes.detector_node --ros-args ...``
-would, in that context: the real node's endpoints are matched by the participants that already
-know it (endpoint discovery only, tens of ms, instead of participant discovery: measured 0.4 to 1 s
-of a 1.4 to 2.7 s restart). End of stdin without ``go`` (the supervisor stopped or died) exits 0.
-With ``--ready-fd FD`` it writes one byte to FD once ready (Pipeline.spares_ready).
+start-up and the imports at once, then initialises rclpy with the node's arguments (parameter files
+parsed) and creates its DDS participant under a hidden placeholder node (``_minebl_spare_<pid>``, no
+topics, no services), so the other participants have discovered it long before it is needed. When
+``go`` arrives on stdin it runs the module's ``main(argv)`` as ``python -m minebl_ros.nodes.detector_node
+--ros-args ...`` would, in that context: the real node's endpoints are matched by participants that
+already know it (endpoint discovery only, instead of participant discovery), so a restart from a spare
+costs neither the imports nor discovery (figures: BENCHMARKS.md, restart after SIGKILL). End of stdin
+without ``go`` (the supervisor stopped or died) exits 0. With ``--ready-fd FD`` it writes one byte to FD
+once ready (Pipeline.spares_ready).
 """
 
 from __future__ import annotations

@@ -26,7 +26,7 @@ from minebl_ros.core.errors import MineblError
 from minebl_ros.core.solver import METHODS, locate
 from minebl_ros.core.transforms import Transform
 from minebl_ros.offline import OfflineConfig, labels_verdict, pnp_errors, run_offline
-from minebl_ros.resources import params_dir, scenario_path
+from minebl_ros.resources import node_params, params_dir, scenario_path
 from minebl_ros.sim.render import TunnelSimulator
 from minebl_ros.sim.scenario import Scenario
 from minebl_tools.benchmarks import centre_error as centre_error_benchmark
@@ -109,7 +109,7 @@ def bench_simulator(frames: int = 20) -> dict[str, dict[str, float]]:
     out = {}
     for path in sorted((params_dir() / "scenarios").glob("*.yaml")):
         sc = Scenario.from_dict(yaml.safe_load(path.read_text()))
-        p = yaml.safe_load((params_dir() / sc.anchor_map).read_text())["/**"]["ros__parameters"]
+        p = node_params([params_dir() / sc.anchor_map])
         sim = TunnelSimulator(sc, p["anchor_ids"], np.reshape(p["anchor_positions"], (-1, 3)))
         sim.frame(0)
         ks = np.linspace(0, sim.num_frames - 1, frames).astype(int)
@@ -138,7 +138,7 @@ def _offline_errors(results) -> np.ndarray:
 
 def _load_scene(name: str) -> tuple[TunnelSimulator, AnchorMap]:
     sc = Scenario.from_dict(yaml.safe_load(scenario_path(name).read_text()))
-    p = yaml.safe_load((params_dir() / sc.anchor_map).read_text())["/**"]["ros__parameters"]
+    p = node_params([params_dir() / sc.anchor_map])
     amap = AnchorMap.from_flat(p["anchor_ids"], p["anchor_positions"], radius=p["anchor_radius"])
     return TunnelSimulator(sc, list(amap.ids), amap.positions), amap
 
@@ -267,7 +267,7 @@ def unseen_scene(base: str, seed: int, duration_s: float = 10.0) -> tuple[Tunnel
         {"start_x": float(rng.uniform(3, 10)), "start_y": float(rng.uniform(-1, 1)), "height": 1.6, "speed": 0.35}
     )
     sc = Scenario.from_dict(d)
-    p = yaml.safe_load((params_dir() / sc.anchor_map).read_text())["/**"]["ros__parameters"]
+    p = node_params([params_dir() / sc.anchor_map])
     amap = AnchorMap.from_flat(p["anchor_ids"], p["anchor_positions"], radius=p["anchor_radius"])
     keep = rng.uniform(size=len(amap.ids)) >= 0.125
     pos = amap.positions[keep].copy()

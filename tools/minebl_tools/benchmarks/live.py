@@ -206,16 +206,12 @@ def _role_feed(args: argparse.Namespace) -> int:
 
 def _sim_params(files: list[Path]) -> dict:
     """camera_node's parameter values for the default scenario from the parameter files."""
-    import yaml
-
+    from minebl_ros.resources import node_params
     from minebl_ros.ros.params import DEFAULT_CAMERA_IN_BASE
 
     v = {"scenario": "default", "seed": -1, "rate_hz": 0.0, "anchor_radius": 0.035}
     v["camera_in_base"] = list(DEFAULT_CAMERA_IN_BASE)
-    for f in files:
-        doc = yaml.safe_load(Path(f).read_text()) or {}
-        for section in ("/**", "camera_node"):
-            v.update((doc.get(section) or {}).get("ros__parameters") or {})
+    v.update(node_params(files, "camera_node"))
     return v
 
 

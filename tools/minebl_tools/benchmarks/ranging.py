@@ -28,6 +28,7 @@ from minebl_ros.core.camera_model import CameraIntrinsics, back_project
 from minebl_ros.core.denoise import depth_to_disparity
 from minebl_ros.core.detection.classical import detect_nodes
 from minebl_ros.core.ranging import NodeMeasurement, NodeRanger, RangingParams, measure_window, point_range
+from minebl_ros.resources import node_params
 from minebl_ros.sim.render import SimFrame, TunnelSimulator
 from minebl_ros.sim.scenario import Scenario
 
@@ -38,7 +39,7 @@ PARAMS_DIR = Path(__file__).resolve().parents[3] / "params"
 
 def load_scene(name: str) -> tuple[TunnelSimulator, AnchorMap]:
     sc = Scenario.from_dict(yaml.safe_load((PARAMS_DIR / "scenarios" / f"{name}.yaml").read_text()))
-    p = yaml.safe_load((PARAMS_DIR / sc.anchor_map).read_text())["/**"]["ros__parameters"]
+    p = node_params([PARAMS_DIR / sc.anchor_map])
     amap = AnchorMap.from_flat(p["anchor_ids"], p["anchor_positions"], radius=p["anchor_radius"])
     return TunnelSimulator(sc, list(amap.ids), amap.positions), amap
 

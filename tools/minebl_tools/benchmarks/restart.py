@@ -167,6 +167,15 @@ def run(trials: int = 20, nodes: tuple[str, ...] = NODES, domain_id: int | None 
     }
 
 
+WARM_SPARES_NOTE = (
+    "Why warm spares (`minebl_ros.launch.warm`), as measured when they were added: Python's start-up and the "
+    "imports (numpy, scipy, OpenCV, rclpy) took about 1 s of a node's 1.2 s start, and participant discovery "
+    "0.4 to 1 s of a 1.4 to 2.7 s restart; a spare has paid both before it is told to go, which leaves endpoint "
+    "discovery (tens of ms)."
+)
+"""Experiment note kept with the restart figures (it was in launch/warm.py's docstring)."""
+
+
 def _load_line(results: dict) -> str:
     if "loadavg_start" in results:
         return (
@@ -188,6 +197,8 @@ def markdown(results: dict) -> list[str]:
         "Each node SIGKILLed in turn, 20 times, while the pipeline runs the default scenario; time from the kill to "
         "the first pose computed from a frame taken after it (phases: medians from the kill; camera, detections, "
         "ranges: the first message of that stage stamped after the kill).",
+        "",
+        WARM_SPARES_NOTE,
         "",
         _load_line(results),
         "",

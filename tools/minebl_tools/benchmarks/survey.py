@@ -33,7 +33,7 @@ from minebl_ros.core.survey import SurveyFrame, SurveyResult, survey
 from minebl_ros.core.tracking import TrackerConfig
 from minebl_ros.core.transforms import Transform
 from minebl_ros.offline import OfflineConfig, OfflinePipeline, depth_mm_to_m
-from minebl_ros.resources import params_dir, scenario_path
+from minebl_ros.resources import node_params, params_dir, scenario_path
 from minebl_ros.sim.render import TunnelSimulator
 from minebl_ros.sim.scenario import Scenario
 from minebl_ros.survey_cli import frame_observations
@@ -55,7 +55,7 @@ def _scene(name: str, second: bool = False) -> tuple[TunnelSimulator, AnchorMap]
         robot = d.setdefault("robot", {})
         robot["start_y"] = float(robot.get("start_y", 0.0)) + (0.6 if float(robot.get("start_y", 0.0)) <= 0 else -0.6)
     sc = Scenario.from_dict(d)
-    p = yaml.safe_load((params_dir() / sc.anchor_map).read_text())["/**"]["ros__parameters"]
+    p = node_params([params_dir() / sc.anchor_map])
     amap = AnchorMap.from_flat(p["anchor_ids"], p["anchor_positions"], radius=p["anchor_radius"])
     return TunnelSimulator(sc, list(amap.ids), amap.positions), amap
 
