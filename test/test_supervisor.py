@@ -268,3 +268,15 @@ def _abort(pids: list[int]) -> None:
 
 def _logs(d: Path) -> str:
     return "\n".join(f"--- {p.name}\n{p.read_text()[-3000:]}" for p in sorted(d.glob("*.log")))
+
+
+def test_overrides_are_typed_and_passed_as_ros_yaml() -> None:
+    from minebl_ros.launch.pipeline import node_command, param_arg, scenario_dock
+
+    assert param_arg(True) == "true" and param_arg("default") == "default" and param_arg(3) == "3"
+    assert param_arg([0.5, -1.25, 1e-3]) == "[0.5, -1.25, 0.001]"
+    files, overrides = scenario_setup("default")
+    dock = overrides["ranging_node"]["initial_pose"]
+    assert dock == scenario_dock("default") and len(dock) == 7 and all(isinstance(v, float) for v in dock)
+    cmd = node_command("ranging_node", files, overrides["ranging_node"])
+    assert cmd[-1] == "ranging_node:initial_pose:=[" + ", ".join(repr(v) for v in dock) + "]"
