@@ -21,7 +21,7 @@ from minebl_ros.bag import topics as T
 from minebl_ros.bag.convert import pose_to_transform, stamp_ns
 from minebl_ros.bag.reader import open_reader, read_bag
 from minebl_ros.bag.types import typestore
-from minebl_ros.pipeline import scenario_setup
+from minebl_ros.launch.pipeline import scenario_setup
 
 AGREE_FUSED_STAMP_M = 0.02
 """Per frame, live (fix fused with odometry by the estimator) against offline (the fix alone)."""
@@ -136,7 +136,7 @@ def write_foreign_bag(src: Path, dst: Path) -> Path:
     for f in files:
         for section, body in (yaml.safe_load(f.read_text()) or {}).items():
             merged.setdefault(section, {"ros__parameters": {}})["ros__parameters"].update(body["ros__parameters"])
-    dock = yaml.safe_load(overrides["ranging_node"]["initial_pose"])
+    dock = list(overrides["ranging_node"]["initial_pose"])
     merged.setdefault("ranging_node", {"ros__parameters": {}})["ros__parameters"]["initial_pose"] = dock
     params = dst.parent / "site.yaml"
     params.write_text(yaml.safe_dump(merged))

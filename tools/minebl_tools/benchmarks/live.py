@@ -153,8 +153,8 @@ def _role_feed(args: argparse.Namespace) -> int:
     from sensor_msgs.msg import CameraInfo, Image
     from std_msgs.msg import Header
 
+    from minebl_ros.launch.pipeline import default_param_files
     from minebl_ros.nodes.camera_node import COLOR_NS, DEPTH_NS, _simulator
-    from minebl_ros.pipeline import default_param_files
     from minebl_ros.ros import qos
     from minebl_ros.ros.convert import intrinsics_to_camera_info, ns_to_stamp, numpy_to_image
 
@@ -206,16 +206,12 @@ def _role_feed(args: argparse.Namespace) -> int:
 
 def _sim_params(files: list[Path]) -> dict:
     """camera_node's parameter values for the default scenario from the parameter files."""
-    import yaml
-
+    from minebl_ros.resources import node_params
     from minebl_ros.ros.params import DEFAULT_CAMERA_IN_BASE
 
     v = {"scenario": "default", "seed": -1, "rate_hz": 0.0, "anchor_radius": 0.035}
     v["camera_in_base"] = list(DEFAULT_CAMERA_IN_BASE)
-    for f in files:
-        doc = yaml.safe_load(Path(f).read_text()) or {}
-        for section in ("/**", "camera_node"):
-            v.update((doc.get(section) or {}).get("ros__parameters") or {})
+    v.update(node_params(files, "camera_node"))
     return v
 
 
@@ -394,10 +390,10 @@ def soak(
     from rclpy.node import Node
 
     from minebl_msgs.msg import RangeArray
-    from minebl_ros.pipeline import NODES, Pipeline, ros_env, scenario_setup
+    from minebl_ros.launch.live import stop_run, wait_nodes_answer
+    from minebl_ros.launch.pipeline import NODES, Pipeline, ros_env, scenario_setup
     from minebl_ros.ros import qos
     from minebl_ros.ros.convert import stamp_to_ns
-    from minebl_ros.ros.live import stop_run, wait_nodes_answer
 
     files, overrides = scenario_setup("default")
     overrides.pop("camera_node", None)

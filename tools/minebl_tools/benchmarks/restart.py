@@ -1,6 +1,6 @@
 """Restart after SIGKILL: each node of the live pipeline killed again and again, under load.
 
-The four nodes run as processes under :class:`~minebl_ros.ros.supervisor.Supervisor` (warm spares)
+The four nodes run as processes under :class:`~minebl_ros.launch.supervisor.Supervisor` (warm spares)
 on the default simulator scenario, publishing poses at full rate (the load: every core busy with
 rendering, detection and ranging). Each trial waits until the pipeline is steady (poses arriving, a
 spare imported for every node), SIGKILLs one node and measures the time from the kill to the first
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from minebl_ros.pipeline import NODES, Pipeline, ros_env, scenario_setup
+from minebl_ros.launch.pipeline import NODES, Pipeline, ros_env, scenario_setup
 
 TARGET_S = 1.0
 OUTPUT = {
@@ -51,9 +51,9 @@ def run(trials: int = 20, nodes: tuple[str, ...] = NODES, domain_id: int | None 
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
+    from minebl_ros.launch.supervisor import RestartPolicy, Supervisor
     from minebl_ros.ros import qos
     from minebl_ros.ros.convert import stamp_to_ns
-    from minebl_ros.ros.supervisor import RestartPolicy, Supervisor
 
     domain = domain_id if domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", "44"))
     files, overrides = scenario_setup("default")
@@ -167,6 +167,15 @@ def run(trials: int = 20, nodes: tuple[str, ...] = NODES, domain_id: int | None 
     }
 
 
+WARM_SPARES_NOTE = (
+    "Why warm spares (`minebl_ros.launch.warm`), as measured when they were added: Python's start-up and the "
+    "imports (numpy, scipy, OpenCV, rclpy) took about 1 s of a node's 1.2 s start, and participant discovery "
+    "0.4 to 1 s of a 1.4 to 2.7 s restart; a spare has paid both before it is told to go, which leaves endpoint "
+    "discovery (tens of ms)."
+)
+"""Experiment note kept with the restart figures (it was in launch/warm.py's docstring)."""
+
+
 def _load_line(results: dict) -> str:
     if "loadavg_start" in results:
         return (
@@ -188,6 +197,8 @@ def markdown(results: dict) -> list[str]:
         "Each node SIGKILLed in turn, 20 times, while the pipeline runs the default scenario; time from the kill to "
         "the first pose computed from a frame taken after it (phases: medians from the kill; camera, detections, "
         "ranges: the first message of that stage stamped after the kill).",
+        "",
+        WARM_SPARES_NOTE,
         "",
         _load_line(results),
         "",
