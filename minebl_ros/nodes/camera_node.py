@@ -181,6 +181,14 @@ def _simulator(v: dict[str, Any]) -> TunnelSimulator:
 
 
 class CameraNode(Node):
+    """A camera as realsense-ros publishes it, fed by the simulator or a RealSense.
+
+    Consumes nothing (frames come from a FrameSource on a thread of its own). Publishes
+    camera/camera/color/{image_raw,camera_info}, camera/camera/aligned_depth_to_color/{image_raw,
+    camera_info} and the left infrared image; with the simulator also minebl/ground_truth/{pose,targets,
+    detections} and, when the scenario records them, /odom, odom->base_link on /tf, the camera IMU and the
+    mount on /tf_static; /diagnostics (rate met or not)."""
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("camera_node", **kwargs)
         # Relative names (the constants are what they resolve to in namespace "/"), so __ns moves them.

@@ -81,6 +81,12 @@ class DetectorConfig:
 
 
 class DetectorNode(Node):
+    """Ball detection in the colour (or left infrared) image.
+
+    Consumes camera/camera/color/image_raw (or the infrared image, by ``input_stream``). Publishes
+    minebl/detections (NodeDetectionArray with the image's header: centre, radius and score of each
+    ball) and /diagnostics; a bad image is reported there and publishes nothing."""
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("detector_node", **kwargs)
         self._classical = ClassicalParams()
