@@ -388,11 +388,11 @@ class RangingNode(Node):
             return
         if res.reset:
             self.health.fault("time_backwards", res.reset)
+        self._pub.publish(out)  # the pose waits on this; the denoised image (a whole frame) does not
+        self.health.output("/minebl/ranges")
         if res.denoised_depth is not None:
             mm = np.clip(np.rint(res.denoised_depth * 1000.0), 0, 65535).astype(np.uint16)
             self._pub_denoised.publish(numpy_to_image(mm, "16UC1", depth.msg.header))
-        self._pub.publish(out)
-        self.health.output("/minebl/ranges")
         self.health.processing(time.perf_counter() - t0)
         ident = res.identification
         self.health.values.update(detections=res.detections, measured=len(res.measurements), anchors=ident.num_anchors)
