@@ -24,6 +24,7 @@ from minebl_ros.core.labelling import (
     DistractorMap,
     FrameLabels,
     RangeRecord,
+    implied_size,
     label_frame,
     labelled_anchors,
     node_ranges,
@@ -63,6 +64,10 @@ class RangingResult:
         return self.labels.identification
 
 
+def _key(m: NodeMeasurement) -> tuple[float, float]:
+    return round(float(m.u), 4), round(float(m.v), 4)
+
+
 class RangingStep:
     """The ranging node's per-frame state and sequence: ranger, identifier (pose track) and tracker.
 
@@ -96,6 +101,8 @@ class RangingStep:
         self._anchor_ids = set(anchors.ids)
         self._chain: DenoiseChain | None = None
         self._view: tuple[CameraIntrinsics, float, ViewModel] | None = None
+        self._radii: dict[tuple[float, float], float] = {}  # last measured frame's image radius (px) per centre
+        self._fx = float("nan")
 
     def set_anchors(self, anchors: AnchorMap) -> None:
         """A new anchor map from the next frame on (the pose track and the calibration are kept)."""
@@ -130,7 +137,10 @@ class RangingStep:
         motion = camera_motion(self.identifier, self.last_stamp, stamp)
         measured = self.ranger.measure(detections, depth_m, intr, stamp, motion, self.centre_model)
         self.last_stamp = stamp
-        return [m for m in measured if m is not None]
+        out = [m for m in measured if m is not None]
+        self._radii = {_key(m): float(d[2]) for d, m in zip(detections, measured, strict=True) if m is not None}
+        self._fx = intr.fx
+        return out
 
     def label(
         self, measurements: Sequence[NodeMeasurement], stamp: float, view: ViewModel | None = None
@@ -141,7 +151,11 @@ class RangingStep:
         if not ident.ok and self.fallback is not None and measurements:
             ident = self.fallback(measurements, stamp, ident)
         t1 = time.perf_counter()
-        labels = label_frame(measurements, ident, self.tracker, stamp, self.distractors)
+        sizes = None
+        if self.tracker.config.size_gate and ident.ok and ident.target_indices:
+            radii = [self._radii.get(_key(m), float("nan")) for m in measurements]
+            sizes = implied_size(measurements, radii, self._fx, self.ranger.params.ball_radius)
+        labels = label_frame(measurements, ident, self.tracker, stamp, self.distractors, sizes)
         self.ranger.set_velocities(target_velocities(labels, measurements))
         ranges = node_ranges(labels.nodes, self._anchor_ids)
         if labels.nodes:

@@ -9,6 +9,7 @@ solver (:mod:`minebl_ros.core.frame_solver`) consumes.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
@@ -111,19 +112,39 @@ def target_velocities(
     return [(measurements[i], Rt @ t.velocity) for t, i in pairs if t.confirmed]
 
 
+def implied_size(
+    measurements: Sequence[NodeMeasurement], radii_px: Sequence[float], fx: float, ball_radius: float
+) -> np.ndarray:
+    """Log of each ball's implied over true radius (M,): image radius (px) times range over fx, NaN when unknown.
+
+    The image of a sphere off the optical axis stretches by 1/cos^2 radially and 1/cos tangentially;
+    the detector's radius is taken as their geometric mean, so the range is scaled by cos^1.5 of the
+    angle between the centre's ray and the axis (a pinhole model, no distortion).
+    """
+    out = np.full(len(measurements), np.nan)
+    for k, (m, r) in enumerate(zip(measurements, radii_px, strict=True)):
+        d = float(np.linalg.norm(m.position))
+        if math.isfinite(r) and r > 0 and d > 0 and m.position[2] > 0:
+            out[k] = math.log(r * d * (float(m.position[2]) / d) ** 1.5 / (fx * ball_radius))
+    return out
+
+
 def label_frame(
     measurements: Sequence[NodeMeasurement],
     identification: Identification,
     tracker: TargetTracker,
     stamp: float,
     distractors: DistractorMap | None = None,
+    sizes: np.ndarray | None = None,
 ) -> FrameLabels:
     """Anchor labels from the identification; balls that are not anchors tracked in the map frame.
 
     Target positions are mapped through the identification's camera pose, with its uncertainty
     added to each point's covariance, and tracked with the camera position as their viewpoint (the
     tracker's evidence of a static ball). A ball at a mapped distractor (``distractors``) is no
-    target: it is neither tracked nor labelled. Only confirmed tracks become labelled nodes. When
+    target: it is neither tracked nor labelled. ``sizes`` (:func:`implied_size`, one per
+    measurement) go to the tracker's size test of the targets (never of anchors). Only confirmed
+    tracks become labelled nodes. When
     the identification failed (or was ambiguous) nothing is labelled and the tracker is not updated.
     """
     if not identification.ok or not measurements:
@@ -140,7 +161,8 @@ def label_frame(
         if distractors is not None and len(distractors.positions):
             keep = ~distractors.matches(pos, cov)
             free, pos, cov = [i for i, k in zip(free, keep, strict=True) if k], pos[keep], cov[keep]
-        tracks = tracker.update(pos, stamp, cov, viewpoints=identification.camera_in_map.translation)
+        sz = None if sizes is None else np.asarray(sizes, dtype=float)[free]
+        tracks = tracker.update(pos, stamp, cov, viewpoints=identification.camera_in_map.translation, sizes=sz)
         nodes += [LabelledNode(t.id, measurements[i]) for i, t in zip(free, tracks, strict=True) if t.confirmed]
     return FrameLabels(nodes, identification, tracks, free)
 

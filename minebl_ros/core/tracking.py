@@ -28,6 +28,11 @@ EVIDENCE_MIN_HITS = 5
 """Hits before a track's evidence is weighed: a constant-velocity fit (6 unknowns) needs 9 more values to be tested."""
 
 
+def _z_isf(p: float) -> float:
+    """The standard normal's upper p quantile."""
+    return math.sqrt(chi2_isf(2.0 * p, 1)) if p < 0.5 else -math.sqrt(chi2_isf(2.0 * (1.0 - p), 1))
+
+
 class TrackingError(MineblError, ValueError):
     """Tracker parameters or inputs that cannot be used."""
 
@@ -53,6 +58,12 @@ class TrackerConfig:
     ``evidence_p``) seen over lines of sight at least ``evidence_view_deg`` apart. A saturated lamp
     whose measured centre scatters beyond its covariance fails both; without viewpoints
     (``update(..., viewpoints=None)``) only the motion counts.
+
+    ``size_gate``: a track is confirmed only while its measurements' implied ball size is consistent
+    with a ball's (``update(..., sizes=)``: log of implied over true radius, NaN unknown): the mean
+    of its sizes minus ``size_log_bias`` (the detector's radius bias) must pass the two-sided z test
+    at ``size_p`` with per-measurement sigma ``size_log_sigma`` (a dome lamp ranges like a larger
+    ball, a small glint like a smaller one). Without sizes it does not apply.
     """
 
     gate_probability: float = 0.9999
@@ -68,6 +79,10 @@ class TrackerConfig:
     evidence_p: float = 1e-3
     static_speed: float = 0.05
     evidence_view_deg: float = 5.0
+    size_gate: bool = True
+    size_p: float = 0.01
+    size_log_bias: float = 0.22
+    size_log_sigma: float = 0.21
 
     def __post_init__(self) -> None:
         if not 0.0 < self.gate_probability < 1.0:
@@ -86,6 +101,10 @@ class TrackerConfig:
             raise TrackingError(f"static_speed must be finite and >= 0, got {self.static_speed}")
         if not (math.isfinite(self.evidence_view_deg) and 0.0 <= self.evidence_view_deg < 180.0):
             raise TrackingError(f"evidence_view_deg must lie in [0, 180), got {self.evidence_view_deg}")
+        if not 0.0 < self.size_p < 1.0:
+            raise TrackingError(f"size_p must lie in (0, 1), got {self.size_p}")
+        if not (math.isfinite(self.size_log_sigma) and self.size_log_sigma > 0.0 and math.isfinite(self.size_log_bias)):
+            raise TrackingError(f"size_log_sigma must be finite and positive, got {self.size_log_sigma}")
         if not (math.isfinite(self.accel_sigma) and self.accel_sigma >= 0.0):
             raise TrackingError(f"accel_sigma must be finite and >= 0, got {self.accel_sigma}")
 
@@ -127,6 +146,20 @@ class _Track:
     info_c: float = 0.0
     sight: np.ndarray | None = None  # first unit line of sight
     view_cos: float = 1.0  # smallest cosine between it and a later one
+    size_sum: float = 0.0  # sum of the log implied-size ratios seen, and how many
+    size_n: int = 0
+
+    def observe_size(self, size: float) -> None:
+        if math.isfinite(size):
+            self.size_sum += size
+            self.size_n += 1
+
+    def size_ok(self, cfg: TrackerConfig) -> bool:
+        """Its mean implied size is consistent with a ball's (two-sided z test at size_p)."""
+        if not cfg.size_gate or not self.size_n:
+            return True
+        mean = self.size_sum / self.size_n - cfg.size_log_bias
+        return abs(mean) <= cfg.size_log_sigma * _z_isf(0.5 * cfg.size_p) / math.sqrt(self.size_n)
 
     def observe(self, z: np.ndarray, R: np.ndarray, stamp: float, viewpoint: np.ndarray | None) -> None:
         W = np.linalg.inv(R)
@@ -236,12 +269,14 @@ class TargetTracker:
         stamp: float,
         covariances_map: np.ndarray | Sequence[np.ndarray] | None = None,
         viewpoints: np.ndarray | None = None,
+        sizes: np.ndarray | Sequence[float] | None = None,
     ) -> list[TrackState]:
         """Assign this frame's target positions (M, 3) to tracks; one TrackState per position, in order.
 
         ``covariances_map`` (M, 3, 3): measurement covariances in the map frame (default
         isotropic ``default_sigma``). ``viewpoints``: the camera position (3,) or one per
-        measurement (M, 3), for the evidence of a static ball. Time going back resets the tracker first.
+        measurement (M, 3), for the evidence of a static ball. ``sizes`` (M,): log of each measurement's
+        implied over true ball radius (NaN: unknown), for ``size_gate``. Time going back resets the tracker first.
         """
         cfg = self.config
         z = np.asarray(positions_map, dtype=float).reshape(-1, 3)
@@ -258,6 +293,9 @@ class TargetTracker:
             vp = np.broadcast_to(np.asarray(viewpoints, dtype=float), z.shape)
             if not np.all(np.isfinite(vp)):
                 raise TrackingError("viewpoints contain NaN or inf")
+        sz = np.full(len(z), np.nan) if sizes is None else np.asarray(sizes, dtype=float).reshape(-1)
+        if len(sz) != len(z):
+            raise TrackingError(f"{len(sz)} sizes for {len(z)} positions")
         if self._stamp is not None and stamp < self._stamp - 1e-6:
             self.reset()
         self._stamp = stamp
@@ -290,6 +328,7 @@ class TargetTracker:
             tr.stamp = tr.seen = stamp
             tr.hits += 1
             tr.observe(z[i], Rz[i], stamp, None if vp is None else vp[i])
+            tr.observe_size(float(sz[i]))
             hit[j] = True
         for j, tr in enumerate(self._tracks):
             if not hit[j]:
@@ -299,7 +338,7 @@ class TargetTracker:
             while len(tr.history) > cfg.confirm_window:
                 tr.history.popleft()
             if not tr.confirmed and sum(tr.history) >= cfg.confirm_hits:
-                tr.confirmed = not cfg.require_evidence or tr.evidence(cfg)
+                tr.confirmed = (not cfg.require_evidence or tr.evidence(cfg)) and tr.size_ok(cfg)
         # A tentative track that can no longer reach confirm_hits within its first confirm_window updates
         # is dropped (this only happens on a miss, so no measurement loses its track here).
         keep = []
@@ -315,7 +354,8 @@ class TargetTracker:
             tr = _Track(f"{cfg.prefix}{self._next}", np.concatenate([z[i], np.zeros(3)]), P, stamp, stamp, stamp)
             tr.history.append(True)
             tr.observe(z[i], Rz[i], stamp, None if vp is None else vp[i])
-            tr.confirmed = cfg.confirm_hits <= 1 and not cfg.require_evidence
+            tr.observe_size(float(sz[i]))
+            tr.confirmed = cfg.confirm_hits <= 1 and not cfg.require_evidence and tr.size_ok(cfg)
             self._next += 1
             keep.append(tr)
             out[i] = tr.state()

@@ -77,6 +77,10 @@ SPECS = [
         (0.05, 3600.0),
     ),
     ParamSpec("target_require_evidence", True, "Publish a track only once it moves or ranges as one ball."),
+    ParamSpec(
+        "target_size_gate", True, "Publish a track only while its implied ball size (image radius x range) fits a ball."
+    ),
+    ParamSpec("target_size_p", 0.01, "Significance of the size test (two-sided, on a track's mean log size).", (1e-9, 0.5)),
     ParamSpec("target_evidence_view_deg", 5.0, "Lines of sight a static ball's evidence needs (deg).", (0.0, 179.0)),
     ParamSpec(
         "distractor_positions",
@@ -181,6 +185,8 @@ class RangingConfig:
                 timeout_s=float(v["target_timeout_s"]),
                 require_evidence=bool(v["target_require_evidence"]),
                 evidence_view_deg=float(v["target_evidence_view_deg"]),
+                size_gate=bool(v["target_size_gate"]),
+                size_p=float(v["target_size_p"]),
             ),
             sync_slop_ns=int(float(v["sync_slop_ms"]) * 1e6),
             max_input_age=float(v["max_input_age"]),
