@@ -80,7 +80,7 @@ SPECS = [
     ParamSpec(
         "target_size_gate", True, "Publish a track only while its implied ball size (image radius x range) fits a ball."
     ),
-    ParamSpec("target_size_p", 0.01, "Significance of the size test (two-sided, on a track's mean log size).", (1e-9, 0.5)),
+    ParamSpec("target_size_p", 0.01, "Significance of the size test (two-sided, on a track's mean size).", (1e-9, 0.5)),
     ParamSpec("target_evidence_view_deg", 5.0, "Lines of sight a static ball's evidence needs (deg).", (0.0, 179.0)),
     ParamSpec(
         "distractor_positions",

@@ -12,9 +12,11 @@ each with its own state), so the variants see the same frames:
   checked against the truth (a hidden anchor within 10 cm, never a lamp or a target);
 - localization of drive 1 on the extended map against the full map (median pose error ratio);
 - phantom targets of drive 1 on the full map: published target fixes more than 0.5 m from every
-  true target, with today's M-of-N confirmation, with the evidence rule, and with the evidence
-  rule plus the distractor map surveyed from drive 2; recall: the share of true targets within
-  10 m in view of which a fix lies within 0.5 m.
+  true target, with today's M-of-N confirmation, with the evidence rule, with the evidence
+  rule plus the distractor map surveyed from drive 2, and each of the two with the size test
+  (``TrackerConfig.size_gate``, the default); recall: the share of true targets within 10 m in
+  view of which a fix lies within 0.5 m. The size test's bias and spread were measured on drive 2
+  of the tunnel and clutter scenarios (the survey drives), never on drive 1.
 """
 
 from __future__ import annotations
@@ -165,7 +167,8 @@ def bench_scene(name: str, frames: Sequence[int] | None = None, with_survey: boo
     sim2, _ = _scene(name, second=True)
     frames = range(sim.num_frames) if frames is None else frames
     part, hidden = hide_third(full, sim.base_pose(0.0).translation[0])
-    today = OfflineConfig(tracker=TrackerConfig(require_evidence=False))
+    today = OfflineConfig(tracker=TrackerConfig(require_evidence=False, size_gate=False))
+    no_size = OfflineConfig(tracker=TrackerConfig(size_gate=False))
     base = OfflineConfig()
     # Drive 2: the survey of the distractors (on the full map) and of the new balls (partial map).
     v2 = {"full": _variant(sim2, full, base)}
@@ -176,8 +179,10 @@ def bench_scene(name: str, frames: Sequence[int] | None = None, with_survey: boo
     dmap = DistractorMap(np.array([d.position for d in distractor_survey.distractors]).reshape(-1, 3))
     v1 = {
         "today": _variant(sim, full, today),
-        "evidence": _variant(sim, full, base),
-        "evidence+map": _variant(sim, full, base, dmap),
+        "evidence": _variant(sim, full, no_size),
+        "evidence+map": _variant(sim, full, no_size, dmap),
+        "size": _variant(sim, full, base),
+        "size+map": _variant(sim, full, base, dmap),
     }
     if with_survey:
         v1["part"] = _variant(sim, part, base)
@@ -190,6 +195,8 @@ def bench_scene(name: str, frames: Sequence[int] | None = None, with_survey: boo
                 **_phantom(v1["evidence+map"]),
                 "mapped_distractors": len(dmap.positions),
             },
+            "evidence + size, no map": _phantom(v1["size"]),
+            "evidence + size + distractor map": _phantom(v1["size+map"]),
         }
     }
     if not with_survey:
@@ -197,15 +204,15 @@ def bench_scene(name: str, frames: Sequence[int] | None = None, with_survey: boo
     one = survey(v1["part"].frames, part)
     two = survey(v1["part"].frames + v2["part"].frames, part)
     out["survey"] = {"one drive": _survey_row(one, sim, hidden), "two drives": _survey_row(two, sim, hidden)}
-    # Localize drive 1 again on the extended maps; the full map's run is v1["evidence"].
+    # Localize drive 1 again on the extended maps; the full map's run is v1["size"] (the defaults).
     v3 = {
         "one": _variant(sim, one.extended_map(part), base),
         "two": _variant(sim, two.extended_map(part), base),
     }
     _drive(sim, v3, frames, drive=0)
-    ref = float(np.median(v1["evidence"].pose_errors))
+    ref = float(np.median(v1["size"].pose_errors))
     out["localization"] = {
-        "full map": {"median_error_m": ref, "poses": len(v1["evidence"].pose_errors), "ratio_vs_full": 1.0},
+        "full map": {"median_error_m": ref, "poses": len(v1["size"].pose_errors), "ratio_vs_full": 1.0},
         "partial map": _loc(v1["part"], ref),
         "extended, one drive": _loc(v3["one"], ref),
         "extended, two drives": _loc(v3["two"], ref),
@@ -258,6 +265,8 @@ def markdown(res: dict) -> list[str]:
         f"Phantom target fixes (> {PHANTOM_M:g} m from every true target) and recall (true targets within",
         f"{RECALL_RANGE_M:g} m in view with a fix within {PHANTOM_M:g} m), drive 1 on the full map; the distractor",
         "map is surveyed from drive 2. Target: <= 1 % with a map, <= 5 % without, recall no lower than today's.",
+        "The size test's detector bias and spread come from drive 2 of tunnel and clutter (tuning); the other",
+        "scenes were not used to tune it.",
         "",
         "| scene | confirmation | fixes | phantom share | recall within 10 m |",
         "|---|---|---|---|---|",
