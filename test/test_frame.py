@@ -78,3 +78,24 @@ def test_a_pose_track_from_the_future_resets_the_step() -> None:
     res = step.step(d1, z1, sim.intrinsics, f1.stamp)
     assert "ahead of the frame" in res.reset
     assert res.identification.ok and res.identification.method == "global"
+
+
+def test_the_step_gives_the_tracker_each_targets_implied_size_and_anchors_stay_labelled() -> None:
+    """With the detector's bias set far off, every true target looks the wrong size and none is
+    published; the anchors are labelled as before. With the measured bias the targets are published."""
+    sim = default_simulator()
+    first = _frames()[0][0]
+    published = {}
+    for name, bias in (("measured", TrackerConfig().size_log_bias), ("off", 3.0)):
+        cfg = TrackerConfig(require_evidence=False, confirm_hits=2, confirm_window=3, size_log_bias=bias)
+        step = RangingStep(
+            bundled_anchors(), sim.camera_in_base, RangingParams(), IdentifierConfig(), cfg, first.base_in_map
+        )
+        targets, anchors = set(), 0
+        for f, dets, depth in _frames():
+            res = step.step(dets, depth, sim.intrinsics, f.stamp, step.view(sim.intrinsics))
+            targets |= {n.id for n in res.labels.nodes if n.id.startswith("target_")}
+            anchors += sum(n.id in bundled_anchors().ids for n in res.labels.nodes)
+        published[name] = (targets, anchors)
+    assert published["measured"][0] and not published["off"][0]
+    assert published["measured"][1] == published["off"][1] > 0

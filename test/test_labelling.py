@@ -7,7 +7,7 @@ import pytest
 from test_association import ANCHORS, camera, point_cov
 
 from minebl_ros.core.identification import Identification
-from minebl_ros.core.labelling import DistractorMap, LabelledNode, label_frame, node_ranges
+from minebl_ros.core.labelling import DistractorMap, LabelledNode, implied_size, label_frame, node_ranges
 from minebl_ros.core.tracking import TargetTracker, TrackerConfig
 from minebl_ros.core.types import NodeMeasurement
 
@@ -61,3 +61,27 @@ def test_label_frame_does_not_track_a_ball_at_a_mapped_distractor() -> None:
         DistractorMap.from_flat([1.0, 2.0])
     with pytest.raises(ValueError, match="NaN"):
         DistractorMap.from_flat([1.0, 2.0, np.nan])
+
+
+def test_implied_size_is_image_radius_times_range_over_fx_scaled_off_axis() -> None:
+    fx, r = 400.0, 0.035
+    on_axis = NodeMeasurement(0.0, 0.0, np.array([0.0, 0.0, 5.0]), np.eye(3), 20)
+    off_axis = NodeMeasurement(0.0, 0.0, np.array([5.0, 0.0, 5.0]), np.eye(3), 20)  # 45 degrees
+    sizes = implied_size([on_axis, off_axis, on_axis], [2.8 * 1.25, 2.8 * 1.25, np.nan], fx, r)
+    assert sizes[0] == pytest.approx(np.log(1.25))  # 2.8 px is a 35 mm ball at 5 m
+    assert sizes[1] == pytest.approx(np.log(1.25 * np.sqrt(2) * 0.5**0.75))
+    assert np.isnan(sizes[2])
+
+
+def test_label_frame_sizes_gate_targets_and_never_anchors() -> None:
+    nodes, _ = noisy_frame(np.random.default_rng(7))
+    meas = [n.measurement for n in nodes]
+    labels = [n.id for n in nodes[:-1]] + [None]
+    ident = Identification(labels, "tracked", camera_in_map=CAM, covariance=np.eye(6) * 1e-6)
+    cfg = TrackerConfig(confirm_hits=1, confirm_window=1, require_evidence=False)
+    lamp = np.full(len(meas), np.log(3.0))  # every ball, anchors too, three times a ball's size
+    out = label_frame(meas, ident, TargetTracker(cfg), 0.0, sizes=lamp)
+    assert [n.id for n in out.nodes] == list(ANCHORS.ids) and not out.tracks[0].confirmed
+    ball = np.full(len(meas), cfg.size_log_bias)
+    out = label_frame(meas, ident, TargetTracker(cfg), 0.0, sizes=ball)
+    assert [n.id for n in out.nodes] == [*ANCHORS.ids, "target_1"]

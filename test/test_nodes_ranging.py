@@ -149,3 +149,15 @@ def test_ranging_node_publishes_no_target_at_a_mapped_distractor(ros) -> None:
     assert len([n for n in got[-1].nodes if n.id in bundled_anchors().ids]) >= 4
     res = node.set_parameters([Parameter("distractor_positions", value=[1.0, 2.0])])[0]
     assert not res.successful and "x, y, z per distractor" in res.reason
+
+
+def test_ranging_node_size_test_parameters(ros) -> None:
+    extra = [Parameter("target_size_gate", value=False), Parameter("target_size_p", value=0.05)]
+    node = ros.add(RangingNode(context=ros.context, parameter_overrides=extra))
+    cfg = node._params.snapshot.tracker
+    assert not cfg.size_gate and cfg.size_p == 0.05
+    res = node.set_parameters([Parameter("target_size_p", value=0.0)])[0]
+    assert not res.successful
+    res = node.set_parameters([Parameter("target_size_gate", value=True)])[0]
+    assert res.successful and node._params.snapshot.tracker.size_gate
+    assert node._params.snapshot.tracker.size_p == 0.05

@@ -195,3 +195,35 @@ def test_evidence_parameters_are_validated() -> None:
         TrackerConfig(evidence_view_deg=180.0)
     with pytest.raises(TrackingError, match="viewpoints"):
         TargetTracker(TrackerConfig()).update(np.zeros((1, 3)), 0.0, COV[None], viewpoints=np.full(3, np.nan))
+
+
+def test_a_static_ball_of_a_lamps_size_is_never_confirmed() -> None:
+    """Ranges as one ball from lines of sight apart, but its image is 1.7 times a ball's (a dome lamp)."""
+    cfg = TrackerConfig(evidence_view_deg=5.0)
+    ball, lamp = TargetTracker(cfg), TargetTracker(cfg)
+    rng = np.random.default_rng(11)
+    point = np.array([6.0, 2.0, 1.5])
+    ball_confirmed = False
+    for t, z, cam in _static_views(point, lambda d: np.zeros(3)):
+        size = cfg.size_log_bias + rng.normal(scale=cfg.size_log_sigma)
+        (b,) = ball.update(z[None], t, (0.01**2 * np.eye(3))[None], viewpoints=cam, sizes=[size])
+        (s,) = lamp.update(z[None], t, (0.01**2 * np.eye(3))[None], viewpoints=cam, sizes=[np.log(1.7) + size])
+        ball_confirmed |= b.confirmed
+        assert not s.confirmed, f"lamp-sized ball confirmed at {t:.2f} s"
+    assert ball_confirmed
+    # A glint smaller than a ball is refused too; unknown sizes (NaN) or the gate off do not refuse.
+    small = TargetTracker(TrackerConfig(require_evidence=False, confirm_hits=1, confirm_window=1))
+    assert not small.update(point[None], 0.0, COV[None], sizes=[np.log(0.5)])[0].confirmed
+    unknown = TargetTracker(TrackerConfig(require_evidence=False, confirm_hits=1, confirm_window=1))
+    assert unknown.update(point[None], 0.0, COV[None], sizes=[np.nan])[0].confirmed
+    off = TargetTracker(TrackerConfig(require_evidence=False, confirm_hits=1, confirm_window=1, size_gate=False))
+    assert off.update(point[None], 0.0, COV[None], sizes=[np.log(0.5)])[0].confirmed
+
+
+def test_size_parameters_are_validated() -> None:
+    with pytest.raises(TrackingError, match="size_p"):
+        TrackerConfig(size_p=1.0)
+    with pytest.raises(TrackingError, match="size_log_sigma"):
+        TrackerConfig(size_log_sigma=0.0)
+    with pytest.raises(TrackingError, match="sizes"):
+        TargetTracker(TrackerConfig()).update(np.zeros((1, 3)), 0.0, COV[None], sizes=[0.0, 0.0])
