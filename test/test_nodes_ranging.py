@@ -10,6 +10,7 @@ from simdata import bundled_anchors, default_simulator
 from std_msgs.msg import Header
 
 from minebl_msgs.msg import AnchorMap, NodeDetection, NodeDetectionArray, RangeArray
+from minebl_ros.core.labelling import SIZE_MODELS
 from minebl_ros.nodes.detector_node import DetectorNode
 from minebl_ros.nodes.ranging_node import RangingNode
 from minebl_ros.ros import qos
@@ -161,3 +162,6 @@ def test_ranging_node_size_test_parameters(ros) -> None:
     res = node.set_parameters([Parameter("target_size_gate", value=True)])[0]
     assert res.successful and node._params.snapshot.tracker.size_gate
     assert node._params.snapshot.tracker.size_p == 0.05
+    # The size error follows the detector whose detections arrive.
+    assert node.set_parameters([Parameter("centre_error_model", value="onnx")])[0].successful
+    assert node._params.snapshot.tracker.size_log_bias == SIZE_MODELS["onnx"].log_bias

@@ -220,6 +220,13 @@ def test_a_static_ball_of_a_lamps_size_is_never_confirmed() -> None:
     assert off.update(point[None], 0.0, COV[None], sizes=[np.log(0.5)])[0].confirmed
 
 
+def test_the_size_defaults_are_the_classical_detectors() -> None:
+    from minebl_ros.core.labelling import SIZE_MODELS
+
+    cfg = TrackerConfig()
+    assert (cfg.size_log_bias, cfg.size_log_sigma) == tuple(SIZE_MODELS["classical"])
+
+
 def test_size_parameters_are_validated() -> None:
     with pytest.raises(TrackingError, match="size_p"):
         TrackerConfig(size_p=1.0)

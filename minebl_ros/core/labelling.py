@@ -112,6 +112,22 @@ def target_velocities(
     return [(measurements[i], Rt @ t.velocity) for t, i in pairs if t.confirmed]
 
 
+class SizeModel(NamedTuple):
+    """A detector's implied-size error: mean and standard deviation of the log of implied over true radius."""
+
+    log_bias: float
+    log_sigma: float
+
+
+SIZE_MODELS: dict[str, SizeModel] = {
+    # benchmarks/survey.py's tuning drives (drive 2 of tunnel and clutter), true balls within 11 m: the
+    # detectors' radius exceeds the sphere's image radius by 25 % (classical) and 8 % (onnx).
+    "classical": SizeModel(0.22, 0.21),
+    "onnx": SizeModel(0.081, 0.198),
+}
+"""Measured implied-size model per detector name (TrackerConfig.size_log_bias, size_log_sigma)."""
+
+
 def implied_size(
     measurements: Sequence[NodeMeasurement], radii_px: Sequence[float], fx: float, ball_radius: float
 ) -> np.ndarray:

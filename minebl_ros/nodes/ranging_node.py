@@ -28,7 +28,7 @@ from minebl_ros.core.denoise import DenoiseParams
 from minebl_ros.core.detection import CENTRE_ERROR_MODELS
 from minebl_ros.core.frame import RangingStep
 from minebl_ros.core.identification import IdentifierConfig
-from minebl_ros.core.labelling import DistractorMap
+from minebl_ros.core.labelling import SIZE_MODELS, DistractorMap
 from minebl_ros.core.ranging import DENOISE_MODES, RangingParams
 from minebl_ros.core.tracking import TrackerConfig
 from minebl_ros.core.transforms import Transform
@@ -78,7 +78,10 @@ SPECS = [
     ),
     ParamSpec("target_require_evidence", True, "Publish a track only once it moves or ranges as one ball."),
     ParamSpec(
-        "target_size_gate", True, "Publish a track only while its implied ball size (image radius x range) fits a ball."
+        "target_size_gate",
+        True,
+        "Publish a track only while its implied ball size (image radius x range) fits a ball "
+        "(the detector's measured size error: centre_error_model's).",
     ),
     ParamSpec("target_size_p", 0.01, "Significance of the size test (two-sided, on a track's mean size).", (1e-9, 0.5)),
     ParamSpec("target_evidence_view_deg", 5.0, "Lines of sight a static ball's evidence needs (deg).", (0.0, 179.0)),
@@ -137,6 +140,7 @@ class RangingConfig:
     @classmethod
     def build(cls, v: dict[str, Any]) -> RangingConfig:
         pos_sigma = float(v["initial_position_sigma"])
+        size = SIZE_MODELS.get(str(v["centre_error_model"]), SIZE_MODELS["classical"])
         return cls(
             camera_in_base=Transform.from_xyzquat(v["camera_in_base"]),
             initial_pose=Transform.from_xyzquat(v["initial_pose"]),
@@ -187,6 +191,8 @@ class RangingConfig:
                 evidence_view_deg=float(v["target_evidence_view_deg"]),
                 size_gate=bool(v["target_size_gate"]),
                 size_p=float(v["target_size_p"]),
+                size_log_bias=size.log_bias,
+                size_log_sigma=size.log_sigma,
             ),
             sync_slop_ns=int(float(v["sync_slop_ms"]) * 1e6),
             max_input_age=float(v["max_input_age"]),
