@@ -198,16 +198,16 @@ def test_evidence_parameters_are_validated() -> None:
 
 
 def test_a_static_ball_of_a_lamps_size_is_never_confirmed() -> None:
-    """Ranges as one ball from lines of sight apart, but its image is 1.7 times a ball's (a dome lamp)."""
+    """Ranges as one ball from lines of sight apart, but its image is three times a ball's."""
     cfg = TrackerConfig(evidence_view_deg=5.0)
     ball, lamp = TargetTracker(cfg), TargetTracker(cfg)
     rng = np.random.default_rng(11)
     point = np.array([6.0, 2.0, 1.5])
     ball_confirmed = False
     for t, z, cam in _static_views(point, lambda d: np.zeros(3)):
-        size = cfg.size_log_bias + rng.normal(scale=cfg.size_log_sigma)
+        size = cfg.size_log_bias + rng.normal(scale=cfg.size_frame_sigma)
         (b,) = ball.update(z[None], t, (0.01**2 * np.eye(3))[None], viewpoints=cam, sizes=[size])
-        (s,) = lamp.update(z[None], t, (0.01**2 * np.eye(3))[None], viewpoints=cam, sizes=[np.log(1.7) + size])
+        (s,) = lamp.update(z[None], t, (0.01**2 * np.eye(3))[None], viewpoints=cam, sizes=[np.log(3.0) + size])
         ball_confirmed |= b.confirmed
         assert not s.confirmed, f"lamp-sized ball confirmed at {t:.2f} s"
     assert ball_confirmed
@@ -224,7 +224,7 @@ def test_the_size_defaults_are_the_classical_detectors() -> None:
     from minebl_ros.core.labelling import SIZE_MODELS
 
     cfg = TrackerConfig()
-    assert (cfg.size_log_bias, cfg.size_log_sigma) == tuple(SIZE_MODELS["classical"])
+    assert (cfg.size_log_bias, cfg.size_log_sigma, cfg.size_frame_sigma) == tuple(SIZE_MODELS["classical"])
 
 
 def test_size_parameters_are_validated() -> None:
@@ -232,5 +232,7 @@ def test_size_parameters_are_validated() -> None:
         TrackerConfig(size_p=1.0)
     with pytest.raises(TrackingError, match="size_log_sigma"):
         TrackerConfig(size_log_sigma=0.0)
+    with pytest.raises(TrackingError, match="size_frame_sigma"):
+        TrackerConfig(size_frame_sigma=-1.0)
     with pytest.raises(TrackingError, match="sizes"):
         TargetTracker(TrackerConfig()).update(np.zeros((1, 3)), 0.0, COV[None], sizes=[0.0, 0.0])

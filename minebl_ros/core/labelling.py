@@ -113,19 +113,22 @@ def target_velocities(
 
 
 class SizeModel(NamedTuple):
-    """A detector's implied-size error: mean and standard deviation of the log of implied over true radius."""
+    """A detector's implied-size error (log of implied over true radius): the centre of a ball's mean,
+    its spread from ball to ball, and the frame-to-frame spread about a ball's own mean."""
 
     log_bias: float
     log_sigma: float
+    frame_sigma: float
 
 
 SIZE_MODELS: dict[str, SizeModel] = {
-    # benchmarks/survey.py's tuning drives (drive 2 of tunnel and clutter), true balls within 11 m: the
-    # detectors' radius exceeds the sphere's image radius by 25 % (classical) and 8 % (onnx).
-    "classical": SizeModel(0.22, 0.21),
-    "onnx": SizeModel(0.081, 0.198),
+    # benchmarks/survey.py's tuning drives (drive 2 of tunnel and clutter), true balls within 11 m:
+    # classical, the track means of 5 hits span 0.07 to 0.74 (0.5 to 99.5 %), single frames 0.21 sd,
+    # 20-hit means 0.19 sd; onnx's radius is 0.14 smaller (8 % over the sphere's image, classical 25 %).
+    "classical": SizeModel(0.40, 0.17, 0.11),
+    "onnx": SizeModel(0.26, 0.17, 0.11),
 }
-"""Measured implied-size model per detector name (TrackerConfig.size_log_bias, size_log_sigma)."""
+"""Measured implied-size model per detector name (TrackerConfig.size_log_bias, size_log_sigma, size_frame_sigma)."""
 
 
 def implied_size(

@@ -62,8 +62,10 @@ class TrackerConfig:
     ``size_gate``: a track is confirmed only while its measurements' implied ball size is consistent
     with a ball's (``update(..., sizes=)``: log of implied over true radius, NaN unknown): the mean
     of its sizes minus ``size_log_bias`` (the detector's radius bias) must pass the two-sided z test
-    at ``size_p`` with per-measurement sigma ``size_log_sigma`` (a dome lamp ranges like a larger
-    ball, a small glint like a smaller one). Without sizes it does not apply.
+    at ``size_p`` with the sigma of an n-hit mean, sqrt(``size_log_sigma``^2 +
+    ``size_frame_sigma``^2 / n): a ball's size error is mostly its own (lighting, blooming), the
+    same in every frame, so averaging frames does not remove it. A small glint ranges like a
+    smaller ball and fails. Without sizes it does not apply.
     """
 
     gate_probability: float = 0.9999
@@ -81,8 +83,9 @@ class TrackerConfig:
     evidence_view_deg: float = 5.0
     size_gate: bool = True
     size_p: float = 0.01
-    size_log_bias: float = 0.22
-    size_log_sigma: float = 0.21
+    size_log_bias: float = 0.40
+    size_log_sigma: float = 0.17
+    size_frame_sigma: float = 0.11
 
     def __post_init__(self) -> None:
         if not 0.0 < self.gate_probability < 1.0:
@@ -105,6 +108,8 @@ class TrackerConfig:
             raise TrackingError(f"size_p must lie in (0, 1), got {self.size_p}")
         if not (math.isfinite(self.size_log_sigma) and self.size_log_sigma > 0.0 and math.isfinite(self.size_log_bias)):
             raise TrackingError(f"size_log_sigma must be finite and positive, got {self.size_log_sigma}")
+        if not (math.isfinite(self.size_frame_sigma) and self.size_frame_sigma >= 0.0):
+            raise TrackingError(f"size_frame_sigma must be finite and >= 0, got {self.size_frame_sigma}")
         if not (math.isfinite(self.accel_sigma) and self.accel_sigma >= 0.0):
             raise TrackingError(f"accel_sigma must be finite and >= 0, got {self.accel_sigma}")
 
@@ -159,7 +164,8 @@ class _Track:
         if not cfg.size_gate or not self.size_n:
             return True
         mean = self.size_sum / self.size_n - cfg.size_log_bias
-        return abs(mean) <= cfg.size_log_sigma * _z_isf(0.5 * cfg.size_p) / math.sqrt(self.size_n)
+        sigma = math.sqrt(cfg.size_log_sigma**2 + cfg.size_frame_sigma**2 / self.size_n)
+        return abs(mean) <= sigma * _z_isf(0.5 * cfg.size_p)
 
     def observe(self, z: np.ndarray, R: np.ndarray, stamp: float, viewpoint: np.ndarray | None) -> None:
         W = np.linalg.inv(R)

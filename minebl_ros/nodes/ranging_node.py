@@ -193,6 +193,7 @@ class RangingConfig:
                 size_p=float(v["target_size_p"]),
                 size_log_bias=size.log_bias,
                 size_log_sigma=size.log_sigma,
+                size_frame_sigma=size.frame_sigma,
             ),
             sync_slop_ns=int(float(v["sync_slop_ms"]) * 1e6),
             max_input_age=float(v["max_input_age"]),
