@@ -58,6 +58,14 @@ HOP = R["transport_soak_dds"]["transport_848x480_30hz"]["shm_profile best_effort
 DET = R["detection_heldout"]["detectors"]
 ONNX, CLASSICAL = DET["onnx"], DET["classical"]
 UNSEEN = R["unseen_scenes"]
+SURVEY = R["survey"]
+
+
+def phantom(scene: str, rule: str) -> str:
+    return f"{100 * SURVEY[scene]['phantom'][rule]['phantom_share']:.1f}"
+
+
+SIZE, SIZE_MAP = "evidence + size, no map", "evidence + size + distractor map"
 FAMILY = R["family_pose"]["pooled"]["held-out"]
 NEES = {k: v["nees_per_dof"] for k, v in PC.items()}
 OURS = RANGES["guarded + centre + offset (default)"]
@@ -229,6 +237,15 @@ README: list[tuple[str, Callable[[], str]]] = [
         lambda: (
             f"{100 * PC['clutter']['phantom_target_share']:.0f} % of the target fixes published in the clutter "
             f"scenario and {100 * PC['tunnel']['phantom_target_share']:.0f} % in the tunnel"
+        ),
+    ),
+    (
+        "phantom targets with the size test",
+        lambda: (
+            f"fits a ball: tunnel {phantom('tunnel', SIZE)} %, clutter {phantom('clutter', SIZE)} %. "
+            "With a distractor map "
+            f"surveyed from another drive (`distractor_positions`, from `minebl survey`): tunnel "
+            f"{phantom('tunnel', SIZE_MAP)} %, clutter {phantom('clutter', SIZE_MAP)} %"
         ),
     ),
     (
