@@ -87,7 +87,9 @@ def test_the_step_gives_the_tracker_each_targets_implied_size_and_anchors_stay_l
     first = _frames()[0][0]
     published = {}
     for name, bias in (("measured", TrackerConfig().size_log_bias), ("off", 3.0)):
-        cfg = TrackerConfig(require_evidence=False, confirm_hits=2, confirm_window=3, size_log_bias=bias)
+        cfg = TrackerConfig(
+            require_evidence=False, confirm_hits=2, confirm_window=3, size_gate=True, size_log_bias=bias
+        )
         step = RangingStep(
             bundled_anchors(), sim.camera_in_base, RangingParams(), IdentifierConfig(), cfg, first.base_in_map
         )

@@ -78,7 +78,7 @@ def test_label_frame_sizes_gate_targets_and_never_anchors() -> None:
     meas = [n.measurement for n in nodes]
     labels = [n.id for n in nodes[:-1]] + [None]
     ident = Identification(labels, "tracked", camera_in_map=CAM, covariance=np.eye(6) * 1e-6)
-    cfg = TrackerConfig(confirm_hits=1, confirm_window=1, require_evidence=False)
+    cfg = TrackerConfig(confirm_hits=1, confirm_window=1, require_evidence=False, size_gate=True)
     lamp = np.full(len(meas), np.log(0.5))  # every ball, anchors too, half a ball's size (a glint)
     out = label_frame(meas, ident, TargetTracker(cfg), 0.0, sizes=lamp)
     assert [n.id for n in out.nodes] == list(ANCHORS.ids) and not out.tracks[0].confirmed

@@ -199,7 +199,7 @@ def test_evidence_parameters_are_validated() -> None:
 
 def test_a_static_ball_of_a_lamps_size_is_never_confirmed() -> None:
     """Ranges as one ball from lines of sight apart, but its image is three times a ball's."""
-    cfg = TrackerConfig(evidence_view_deg=5.0)
+    cfg = TrackerConfig(evidence_view_deg=5.0, size_gate=True)
     ball, lamp = TargetTracker(cfg), TargetTracker(cfg)
     rng = np.random.default_rng(11)
     point = np.array([6.0, 2.0, 1.5])
@@ -211,10 +211,10 @@ def test_a_static_ball_of_a_lamps_size_is_never_confirmed() -> None:
         ball_confirmed |= b.confirmed
         assert not s.confirmed, f"lamp-sized ball confirmed at {t:.2f} s"
     assert ball_confirmed
-    # A glint smaller than a ball is refused too; unknown sizes (NaN) or the gate off do not refuse.
-    small = TargetTracker(TrackerConfig(require_evidence=False, confirm_hits=1, confirm_window=1))
+    # A glint smaller than a ball is refused too; unknown sizes (NaN) or the gate off (the default) do not refuse.
+    small = TargetTracker(TrackerConfig(require_evidence=False, confirm_hits=1, confirm_window=1, size_gate=True))
     assert not small.update(point[None], 0.0, COV[None], sizes=[np.log(0.5)])[0].confirmed
-    unknown = TargetTracker(TrackerConfig(require_evidence=False, confirm_hits=1, confirm_window=1))
+    unknown = TargetTracker(TrackerConfig(require_evidence=False, confirm_hits=1, confirm_window=1, size_gate=True))
     assert unknown.update(point[None], 0.0, COV[None], sizes=[np.nan])[0].confirmed
     off = TargetTracker(TrackerConfig(require_evidence=False, confirm_hits=1, confirm_window=1, size_gate=False))
     assert off.update(point[None], 0.0, COV[None], sizes=[np.log(0.5)])[0].confirmed

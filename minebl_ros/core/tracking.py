@@ -65,7 +65,8 @@ class TrackerConfig:
     at ``size_p`` with the sigma of an n-hit mean, sqrt(``size_log_sigma``^2 +
     ``size_frame_sigma``^2 / n): a ball's size error is mostly its own (lighting, blooming), the
     same in every frame, so averaging frames does not remove it. A small glint ranges like a
-    smaller ball and fails. Without sizes it does not apply.
+    smaller ball and fails. Without sizes it does not apply. Off by default: in the tunnel it costs
+    5 points of recall of true targets (BENCHMARKS.md, survey).
     """
 
     gate_probability: float = 0.9999
@@ -81,7 +82,7 @@ class TrackerConfig:
     evidence_p: float = 1e-3
     static_speed: float = 0.05
     evidence_view_deg: float = 5.0
-    size_gate: bool = True
+    size_gate: bool = False
     size_p: float = 0.01
     size_log_bias: float = 0.40
     size_log_sigma: float = 0.17

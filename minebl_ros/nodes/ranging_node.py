@@ -79,7 +79,7 @@ SPECS = [
     ParamSpec("target_require_evidence", True, "Publish a track only once it moves or ranges as one ball."),
     ParamSpec(
         "target_size_gate",
-        True,
+        False,
         "Publish a track only while its implied ball size (image radius x range) fits a ball "
         "(the detector's measured size error: centre_error_model's).",
     ),

@@ -14,9 +14,10 @@ each with its own state), so the variants see the same frames:
 - phantom targets of drive 1 on the full map: published target fixes more than 0.5 m from every
   true target, with today's M-of-N confirmation, with the evidence rule, with the evidence
   rule plus the distractor map surveyed from drive 2, and each of the two with the size test
-  (``TrackerConfig.size_gate``, the default); recall: the share of true targets within 10 m in
-  view of which a fix lies within 0.5 m. The size test's bias and spread were measured on drive 2
-  of the tunnel and clutter scenarios (the survey drives), never on drive 1.
+  (``TrackerConfig.size_gate``; the survey and localization runs use it too); recall: the share
+  of true targets within 10 m in view of which a fix lies within 0.5 m. The size test's bias and
+  spread were measured on drive 2 of the tunnel and clutter scenarios (the survey drives), never
+  on drive 1.
 """
 
 from __future__ import annotations
@@ -169,7 +170,8 @@ def bench_scene(name: str, frames: Sequence[int] | None = None, with_survey: boo
     part, hidden = hide_third(full, sim.base_pose(0.0).translation[0])
     today = OfflineConfig(tracker=TrackerConfig(require_evidence=False, size_gate=False))
     no_size = OfflineConfig(tracker=TrackerConfig(size_gate=False))
-    base = OfflineConfig()
+    # The size test is off by default (it costs the tunnel's recall); the survey and localization runs use it.
+    base = OfflineConfig(tracker=TrackerConfig(size_gate=True))
     # Drive 2: the survey of the distractors (on the full map) and of the new balls (partial map).
     v2 = {"full": _variant(sim2, full, base)}
     if with_survey:
@@ -204,7 +206,7 @@ def bench_scene(name: str, frames: Sequence[int] | None = None, with_survey: boo
     one = survey(v1["part"].frames, part)
     two = survey(v1["part"].frames + v2["part"].frames, part)
     out["survey"] = {"one drive": _survey_row(one, sim, hidden), "two drives": _survey_row(two, sim, hidden)}
-    # Localize drive 1 again on the extended maps; the full map's run is v1["size"] (the defaults).
+    # Localize drive 1 again on the extended maps; the full map's run is v1["size"] (same config as theirs).
     v3 = {
         "one": _variant(sim, one.extended_map(part), base),
         "two": _variant(sim, two.extended_map(part), base),
