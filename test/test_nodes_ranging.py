@@ -10,6 +10,7 @@ from simdata import bundled_anchors, default_simulator
 from std_msgs.msg import Header
 
 from minebl_msgs.msg import AnchorMap, NodeDetection, NodeDetectionArray, RangeArray
+from minebl_ros.core.labelling import SIZE_MODELS
 from minebl_ros.nodes.detector_node import DetectorNode
 from minebl_ros.nodes.ranging_node import RangingNode
 from minebl_ros.ros import qos
@@ -149,3 +150,18 @@ def test_ranging_node_publishes_no_target_at_a_mapped_distractor(ros) -> None:
     assert len([n for n in got[-1].nodes if n.id in bundled_anchors().ids]) >= 4
     res = node.set_parameters([Parameter("distractor_positions", value=[1.0, 2.0])])[0]
     assert not res.successful and "x, y, z per distractor" in res.reason
+
+
+def test_ranging_node_size_test_parameters(ros) -> None:
+    extra = [Parameter("target_size_gate", value=False), Parameter("target_size_p", value=0.05)]
+    node = ros.add(RangingNode(context=ros.context, parameter_overrides=extra))
+    cfg = node._params.snapshot.tracker
+    assert not cfg.size_gate and cfg.size_p == 0.05
+    res = node.set_parameters([Parameter("target_size_p", value=0.0)])[0]
+    assert not res.successful
+    res = node.set_parameters([Parameter("target_size_gate", value=True)])[0]
+    assert res.successful and node._params.snapshot.tracker.size_gate
+    assert node._params.snapshot.tracker.size_p == 0.05
+    # The size error follows the detector whose detections arrive.
+    assert node.set_parameters([Parameter("centre_error_model", value="onnx")])[0].successful
+    assert node._params.snapshot.tracker.size_log_bias == SIZE_MODELS["onnx"].log_bias
