@@ -114,7 +114,9 @@ def _feed_odometry(ros, probe: Probe, node, t0: float, t1: float) -> None:
     while t0 + 0.02 * k <= t1 + 1e-9:
         probe.odom.publish(odometry(t0 + 0.02 * k, t0))
         k += 1
-    last = t0 + 0.02 * (k - 1)
+    # The stamp as the node reads it back (whole nanoseconds): a float computed beside it differs in
+    # its last bits for about one start time in eight.
+    last = stamp_to_sec(sec_to_stamp(t0 + 0.02 * (k - 1)))
     assert ros.spin_until(lambda: node.localization.estimator.latest_input == last)
 
 
