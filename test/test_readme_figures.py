@@ -204,7 +204,7 @@ README: list[tuple[str, Callable[[], str]]] = [
         "soak drops",
         lambda: (
             f"dropped {SOAK['frames_sent'] - SOAK['frames_ranged']} of {SOAK['frames_sent']} frames, memory "
-            f"+{max(SOAK['memory_growth_pct'].values()):.1f} % at most"
+            f"+{max(v for n, v in SOAK['memory_growth_pct'].items() if n.endswith('_node')):.1f} % at most"
         ),
     ),
     (
