@@ -64,10 +64,6 @@ class RangingResult:
         return self.labels.identification
 
 
-def _key(m: NodeMeasurement) -> tuple[float, float]:
-    return round(float(m.u), 4), round(float(m.v), 4)
-
-
 class RangingStep:
     """The ranging node's per-frame state and sequence: ranger, identifier (pose track) and tracker.
 
@@ -101,7 +97,6 @@ class RangingStep:
         self._anchor_ids = set(anchors.ids)
         self._chain: DenoiseChain | None = None
         self._view: tuple[CameraIntrinsics, float, ViewModel] | None = None
-        self._radii: dict[tuple[float, float], float] = {}  # last measured frame's image radius (px) per centre
         self._fx = float("nan")
 
     def set_anchors(self, anchors: AnchorMap) -> None:
@@ -138,7 +133,6 @@ class RangingStep:
         measured = self.ranger.measure(detections, depth_m, intr, stamp, motion, self.centre_model)
         self.last_stamp = stamp
         out = [m for m in measured if m is not None]
-        self._radii = {_key(m): float(d[2]) for d, m in zip(detections, measured, strict=True) if m is not None}
         self._fx = intr.fx
         return out
 
@@ -153,7 +147,7 @@ class RangingStep:
         t1 = time.perf_counter()
         sizes = None
         if self.tracker.config.size_gate and ident.ok and ident.target_indices:
-            radii = [self._radii.get(_key(m), float("nan")) for m in measurements]
+            radii = [m.radius_px for m in measurements]
             sizes = implied_size(measurements, radii, self._fx, self.ranger.params.ball_radius)
         labels = label_frame(measurements, ident, self.tracker, stamp, self.distractors, sizes)
         self.ranger.set_velocities(target_velocities(labels, measurements))

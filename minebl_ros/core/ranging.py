@@ -310,7 +310,7 @@ def measure_windows(
             if occluder is not None:
                 c = c + _occluder_covariance(occluder, n_c[j], nn[j], float(range_hat[j]), gx[j], gy[j], f2)
         indep = float(dr_dd[j] ** 2 * var_mean_d[j])
-        out[live[j]] = NodeMeasurement(float(w.u), float(w.v), position[j], c, int(n[j]), indep)
+        out[live[j]] = NodeMeasurement(float(w.u), float(w.v), position[j], c, int(n[j]), indep, float(w.radius_px))
     return out
 
 
@@ -745,7 +745,7 @@ class NodeRanger:
                     r_f = (var_ind * r_pred + var_pred * r_new) / s
                     var_f = var_pred * var_ind / s
                     cov = m.covariance + (var_f - var_ind) * np.outer(n, n)
-                    fused = NodeMeasurement(m.u, m.v, n * r_f, cov, m.num_pixels, var_f)
+                    fused = m._replace(position=n * r_f, covariance=cov, independent_variance=var_f)
             else:
                 track = self._next_track
                 self._next_track += 1

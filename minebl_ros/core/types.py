@@ -20,6 +20,8 @@ class NodeMeasurement(NamedTuple):
     independent_variance: the part of the range variance (along the centre ray, m^2) that is
     independent from frame to frame (the pixels' matcher noise), which averaging over frames
     reduces; the rest (sphere model, detector centre, disparity offset) it does not. NaN: unknown.
+    radius_px: the detection's image radius the centre was measured from (the targets' size test);
+    NaN when unknown (a centre received in a message).
     """
 
     u: float
@@ -28,6 +30,7 @@ class NodeMeasurement(NamedTuple):
     covariance: np.ndarray
     num_pixels: int
     independent_variance: float = float("nan")
+    radius_px: float = float("nan")
 
 
 class Range(NamedTuple):
